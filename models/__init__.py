@@ -1,0 +1,14 @@
+"""MJCF models of the SSRL task, shipped as package data."""
+
+from pathlib import Path
+
+MODELS_DIR = Path(__file__).resolve().parent
+
+
+def model_path(name: str) -> Path:
+    """Path of a shipped MJCF file, e.g. ``model_path("truck.xml")``."""
+    path = MODELS_DIR / name
+    if not path.is_file():
+        available = sorted(p.name for p in MODELS_DIR.glob("*.xml"))
+        raise FileNotFoundError(f"no model {name!r} in {MODELS_DIR}; available: {available}")
+    return path

@@ -1,0 +1,107 @@
+"""One trial: the Leader and a Follower push the cart in a dm_control environment."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import dm_env
+import numpy as np
+
+from ssrl.followers.base import Follower, FollowerObservation, TrialOutcome
+from ssrl.leader import PDLeader
+
+
+@dataclass
+class TrialRecord:
+    """What one trial did. `path` and `infos` are filled only when recording."""
+
+    leader_goal: str  # the Leader's goal at the end of the trial
+    success: bool
+    steps: int
+    status: str
+    team_return: float  # sum of the task's reward (eq. 19 for the Leader's goal)
+    final_position: np.ndarray
+    switch_step: int | None = None
+    path: np.ndarray | None = None  # (steps + 1, 2) cart positions, m
+    infos: list[Mapping[str, float | int | str]] = field(default_factory=list)
+    leader_goals: list[str] = field(default_factory=list)  # per step, when recording
+
+
+def follower_observation(
+    timestep: dm_env.TimeStep, step: int, message: str | None
+) -> FollowerObservation:
+    """The Follower's view of a task observation: the cart's sensors and nothing else."""
+    o = timestep.observation
+    c, s = o["heading"]
+    return FollowerObservation(
+        position=np.array(o["position"], dtype=np.float64),
+        heading=math.atan2(s, c),
+        yaw_rate=float(o["yaw_rate"][0]),
+        step=step,
+        message=message,
+    )
+
+
+def run_trial(
+    env,
+    leader: PDLeader,
+    follower: Follower,
+    goal: str,
+    trial: int = 0,
+    switch: tuple[int, str] | None = None,
+    record: bool = False,
+) -> TrialRecord:
+    """Runs one trial to its end.
+
+    Args:
+      env: a truck `Push` environment (its task's active goal is set here).
+      goal: the Leader's goal at the start.
+      switch: optional (step, new_goal): the Leader changes its mind at that control step.
+      record: keep the path and the Follower's per-step `info()`.
+    """
+    task = env.task
+    task.set_goal(goal)
+    timestep = env.reset()
+    leader.reset()
+    follower.begin_trial(trial)
+    listens = bool(getattr(follower, "listens", False))
+    path = [np.array(timestep.observation["position"])] if record else None
+    infos: list[Mapping[str, float | int | str]] = []
+    goals: list[str] = []
+    current = goal
+    team_return = 0.0
+    step = 0
+    while True:
+        if switch is not None and step == switch[0]:
+            current = switch[1]
+            task.set_goal(current)
+        obs = follower_observation(timestep, step, current if listens else None)
+        if timestep.last():
+            break
+        theta_f, omega_f = follower.act(obs)
+        if record:
+            infos.append(dict(follower.info()))
+            goals.append(current)
+        theta_l, omega_l = leader.act(obs.position, obs.heading, current)
+        timestep = env.step(np.array([theta_l, omega_l, theta_f, omega_f]))
+        team_return += float(timestep.reward)
+        step += 1
+        if record:
+            path.append(np.array(timestep.observation["position"]))
+    status = task.status if task.status != "running" else "time_limit"
+    outcome = TrialOutcome(success=status == "goal_reached", steps=step, status=status)
+    follower.end_trial(obs, outcome)
+    return TrialRecord(
+        leader_goal=current,
+        success=outcome.success,
+        steps=step,
+        status=status,
+        team_return=team_return,
+        final_position=obs.position.copy(),
+        switch_step=None if switch is None else switch[0],
+        path=np.array(path) if record else None,
+        infos=infos,
+        leader_goals=goals,
+    )

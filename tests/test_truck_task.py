@@ -1,0 +1,177 @@
+"""The dm_control task: conformance, observations, rewards, termination and bad input."""
+
+import math
+import unittest
+
+import numpy as np
+import pytest
+from dm_env import test_utils
+
+from tasks import truck
+
+
+class TestDmEnvConformance(test_utils.EnvironmentTestMixin, unittest.TestCase):
+    """dm_env's own conformance checks (pytest collects unittest cases)."""
+
+    def make_object_under_test(self):
+        return truck.load("push", task_kwargs={"random": 0})
+
+
+def test_load_and_suite():
+    assert "push" in truck.SUITE
+    env = truck.load("push")
+    spec = env.action_spec()
+    assert spec.shape == (4,)
+    assert spec.name.split("\t") == list(truck.ACTION_NAMES)
+    np.testing.assert_allclose(spec.minimum, [-math.pi / 4, -3, -math.pi / 4, -3])
+    np.testing.assert_allclose(spec.maximum, [math.pi / 4, 3, math.pi / 4, 3])
+    assert env.control_timestep() == pytest.approx(truck.CONTROL_TIMESTEP)
+    assert set(env.task.goal_names) == {"up", "upper_right", "right"}
+    # Named elements the videos and tests rely on.
+    for cam in ("top_down", "overview", "chase"):
+        assert env.physics.model.name2id(cam, "camera") >= 0
+    for goal in env.task.goal_names:
+        assert env.physics.model.name2id(f"goal_{goal}", "site") >= 0
+
+
+def test_viewer_runtime_accepts_the_environment():
+    """`dm_control.viewer.launch` drives environments through its Runtime; run it headless."""
+    from dm_control.viewer import runtime
+
+    env = truck.load("push")
+    rt = runtime.Runtime(env, policy=lambda ts: np.zeros(4))
+    rt.tick(0.5, paused=False)
+    assert rt.state == runtime.State.RUNNING
+    assert rt.get_time() > 0
+
+
+def test_observation_accessors_agree():
+    env = truck.load("push", task_kwargs={"random": 3})
+    ts = env.reset()
+    for _ in range(30):
+        ts = env.step([0.4, 3.0, 0.4, 3.0])
+    ph, obs = env.physics, ts.observation
+    np.testing.assert_allclose(obs["position"], ph.position())
+    assert math.atan2(obs["heading"][1], obs["heading"][0]) == pytest.approx(ph.heading())
+    assert obs["yaw_rate"][0] == pytest.approx(ph.yaw_rate())
+    for i, (name, xy) in enumerate(env.task.goals.items()):
+        assert obs["goal_distance"][i] == pytest.approx(ph.distance_to(xy)), name
+        assert obs["goal_bearing"][i] == pytest.approx(ph.bearing_to(xy)), name
+    # The cart turned left (positive steering): heading grew from pi/2.
+    assert ph.heading() > math.pi / 2 + 0.3
+
+
+def test_start_pose_noise_is_seeded_and_bounded():
+    starts = []
+    for seed in (0, 0, 1):
+        env = truck.load("push", task_kwargs={"random": seed})
+        env.reset()
+        starts.append((*env.physics.position(), env.physics.heading()))
+    assert starts[0] == starts[1]
+    assert starts[0] != starts[2]
+    x, y, h = starts[2]
+    assert abs(x) <= 0.1 + 1e-9 and abs(y) <= 0.1 + 1e-9
+    assert abs(h - math.pi / 2) <= 0.05 + 1e-9
+
+
+def test_reward_is_eq_19():
+    assert truck.goal_reward(0.5, 0.1) == 5.0
+    assert truck.goal_reward(3.0, 0.1) == pytest.approx(-0.2)
+    env = truck.load("push", task_kwargs={"goal": "right", "kappa": 0.2})
+    env.reset()
+    d = env.physics.distance_to(env.task.goals["right"])
+    ts = env.step(np.zeros(4))
+    d = env.physics.distance_to(env.task.goals["right"])
+    assert ts.reward == pytest.approx(0.2 * (1 - d))
+
+
+def test_goal_reached_terminates():
+    env = truck.load("push", task_kwargs={"goal": "up", "position_noise": 0.0})
+    env.reset()
+    env.physics.set_pose(0.0, 6.5, math.pi / 2)  # 0.5 m from "up"
+    ts = env.step(np.zeros(4))
+    assert ts.last() and ts.discount == 0.0
+    assert ts.reward == 5.0
+    assert env.task.status == "goal_reached"
+
+
+def test_leaving_the_arena_terminates():
+    env = truck.load("push", task_kwargs={"arena_half_size": 2.0, "goal": "right"})
+    env.reset()
+    ts = env.step(np.zeros(4))
+    for _ in range(200):
+        ts = env.step([0.0, 3.0, 0.0, 3.0])  # straight up, away from "right"
+        if ts.last():
+            break
+    assert ts.last() and ts.discount == 0.0
+    assert env.task.status == "left_arena"
+
+
+def test_time_limit_truncates():
+    env = truck.load("push", task_kwargs={"time_limit": 1.0})
+    ts = env.reset()
+    n = 0
+    while not ts.last():
+        ts = env.step(np.zeros(4))
+        n += 1
+    assert n == 10 and ts.discount == 1.0
+
+
+def test_custom_goals():
+    env = truck.load("push", task_kwargs={"goals": {"a": (3, 0), "b": (-3, 2)}, "goal": "b"})
+    ts = env.reset()
+    assert env.task.goal == "b"
+    assert ts.observation["goal_distance"].shape == (2,)
+
+
+@pytest.mark.parametrize(
+    "action, message",
+    [
+        ([0.0, np.nan, 0.0, 0.0], "leader_drive=nan"),
+        ([0.0, 0.0, np.inf, 0.0], "follower_steer=inf"),
+        ([0.0, 0.0, 0.0], "shape (4,)"),
+        (np.zeros((2, 2)), "shape (4,)"),
+    ],
+)
+def test_bad_actions_are_refused_before_mujoco(action, message):
+    env = truck.load("push")
+    env.reset()
+    env.step(np.zeros(4))
+    before = env.physics.get_state().copy()
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        env.step(action)
+    np.testing.assert_array_equal(env.physics.get_state(), before)
+
+
+def test_out_of_range_actions_are_clipped():
+    """Documented behaviour: finite out-of-range values act exactly like their clipped value."""
+
+    def final_state(action):
+        env = truck.load("push", task_kwargs={"random": 0})
+        env.reset()
+        for _ in range(20):
+            env.step(action)
+        return env.physics.get_state().copy()
+
+    wild = np.array([5.0, 10.0, -7.0, -99.0])
+    spec = truck.load("push").action_spec()
+    np.testing.assert_array_equal(
+        final_state(wild), final_state(np.clip(wild, spec.minimum, spec.maximum))
+    )
+
+
+def test_bad_task_names_and_arguments():
+    with pytest.raises(ValueError, match="unknown truck task 'fly'"):
+        truck.load("fly")
+    with pytest.raises(ValueError, match=r"unknown task argument\(s\) \['speed'\]"):
+        truck.load("push", task_kwargs={"speed": 3})
+    with pytest.raises(ValueError, match="unknown goal 'left'"):
+        truck.load("push", task_kwargs={"goal": "left"})
+    with pytest.raises(ValueError, match="kappa must be"):
+        truck.load("push", task_kwargs={"kappa": -1.0})
+    with pytest.raises(ValueError, match="time_limit must be"):
+        truck.load("push", task_kwargs={"time_limit": 0})
+    with pytest.raises(ValueError, match="goal 'a' must be an"):
+        truck.load("push", task_kwargs={"goals": {"a": 3}})
+    with pytest.raises(ValueError, match="start_position"):
+        truck.load("push", task_kwargs={"start_position": (50, 0)})
