@@ -1,0 +1,293 @@
+"""Locally linear state predictors F^j of SSRL (paper section 4.1, eq. 4).
+
+Each situation j owns one predictor F^j that maps a feature vector phi (built by the caller
+from the state x and the motor output u) to the predicted observation y. The paper learns
+F^j "by ridge regression based on the assimilated experiences"; here that regression is done
+incrementally by recursive least squares so the cost per sample does not grow with the
+number of samples.
+
+This module also holds the small argument checks shared by the other learner modules.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+# A saved state: a flat mapping of names to numpy arrays or JSON-able scalars, so that it can
+# be written with ``np.savez`` (loaded with ``allow_pickle=False``) or, scalars only, as JSON.
+StateDict = dict[str, np.ndarray | int | float | bool]
+
+__all__ = ["LinearPredictor", "StateDict"]
+
+
+# --------------------------------------------------------------------------------------------
+# Shared argument checks (private to the learners package).
+# --------------------------------------------------------------------------------------------
+
+
+def _check_int(name: str, value: Any, minimum: int | None = None) -> int:
+    # bool is an int subclass; accepting True as "1 predictor" would hide caller bugs.
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    value = int(value)
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return value
+
+
+def _check_index(name: str, value: Any, size: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer index, got {value!r}")
+    value = int(value)
+    if not 0 <= value < size:
+        raise ValueError(f"{name} must be in [0, {size}), got {value}")
+    return value
+
+
+def _check_float(
+    name: str,
+    value: Any,
+    *,
+    low: float = -math.inf,
+    high: float = math.inf,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> float:
+    """Return ``value`` as a finite float in the given interval, else raise ValueError."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
+    value = float(value)
+    lo_ok = value > low if low_open else value >= low
+    hi_ok = value < high if high_open else value <= high
+    if not math.isfinite(value) or not lo_ok or not hi_ok:
+        interval = f"{'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
+        raise ValueError(f"{name} must be finite and in {interval}, got {value!r}")
+    return value
+
+
+def _as_vector(name: str, value: Any, size: int) -> np.ndarray:
+    """Return ``value`` as a fresh finite float64 vector of shape (size,), else raise."""
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array, got {value!r}") from exc
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got shape {arr.shape}")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise ValueError(
+            f"{name} must be finite; non-finite values {arr[bad].tolist()} at indices "
+            f"{bad.tolist()}"
+        )
+    return arr
+
+
+def _state_scalar(d: Mapping[str, Any], key: str) -> Any:
+    # np.savez turns scalars into 0-d arrays; accept both those and plain Python scalars.
+    if key not in d:
+        raise ValueError(f"state dict is missing key {key!r}")
+    value = d[key]
+    if isinstance(value, np.ndarray):
+        if value.shape != ():
+            raise ValueError(f"state dict entry {key!r} must be a scalar, got shape {value.shape}")
+        value = value.item()
+    return value
+
+
+def _state_array(d: Mapping[str, Any], key: str, shape: tuple[int, ...]) -> np.ndarray:
+    if key not in d:
+        raise ValueError(f"state dict is missing key {key!r}")
+    arr = np.array(d[key], dtype=np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"state dict entry {key!r} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"state dict entry {key!r} contains non-finite values")
+    return arr
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    view = arr.view()
+    view.flags.writeable = False
+    return view
+
+
+# --------------------------------------------------------------------------------------------
+# The predictor.
+# --------------------------------------------------------------------------------------------
+
+
+class LinearPredictor:
+    """Locally linear state predictor F^j(phi) = W^T phi, fitted by incremental ridge regression.
+
+    After assimilating samples (phi_i, y_i), i = 1..n, the weights equal the closed-form ridge
+    solution ``W = (X^T X + ridge I)^-1 X^T Y`` (X rows phi_i, Y rows y_i). They are maintained
+    by recursive least squares: with ``P = (ridge I + sum_i phi_i phi_i^T)^-1`` (initially
+    ``I / ridge``) and ``W = 0``, each sample costs O(d^2) through the Sherman-Morrison identity
+
+        u = P phi,   k = u / (1 + phi^T u),   W <- W + k e^T,   P <- P - u k^T
+
+    where ``e = y - W^T phi`` is the a-priori prediction error.
+
+    Numerical stability: P is symmetrized, ``P <- (P + P^T) / 2``, after every update. The
+    downdate ``u k^T`` is symmetric only in exact arithmetic; over hundreds of thousands of
+    updates rounding would accumulate an antisymmetric part in P, which feeds back into the
+    gain and can destroy positive definiteness. An update whose result would not be finite is
+    rejected as a whole.
+
+    The model has no implicit bias term: append a constant feature to phi for an affine F^j.
+
+    Args:
+        n_features: dimension d of phi (>= 1).
+        n_outputs: dimension of y (>= 1).
+        ridge: ridge strength lambda > 0; it also keeps P well defined for collinear or
+            constant features.
+    """
+
+    def __init__(self, n_features: int, n_outputs: int, ridge: float) -> None:
+        self._n_features = _check_int("n_features", n_features, minimum=1)
+        self._n_outputs = _check_int("n_outputs", n_outputs, minimum=1)
+        self._ridge = _check_float("ridge", ridge, low=0.0, low_open=True)
+        self._weights = np.zeros((self._n_features, self._n_outputs))
+        self._inverse_gram = np.eye(self._n_features) / self._ridge
+        self._n_samples = 0
+
+    # -- properties -------------------------------------------------------------------------
+
+    @property
+    def n_features(self) -> int:
+        return self._n_features
+
+    @property
+    def n_outputs(self) -> int:
+        return self._n_outputs
+
+    @property
+    def ridge(self) -> float:
+        return self._ridge
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples assimilated so far."""
+        return self._n_samples
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Read-only view of W, shape (n_features, n_outputs); F(phi) = W^T phi."""
+        return _readonly(self._weights)
+
+    @property
+    def inverse_gram(self) -> np.ndarray:
+        """Read-only view of P = (ridge I + sum phi phi^T)^-1, shape (n_features, n_features)."""
+        return _readonly(self._inverse_gram)
+
+    # -- prediction and learning ------------------------------------------------------------
+
+    def predict(self, phi: np.ndarray) -> np.ndarray:
+        """Predicted observation F^j(phi), shape (n_outputs,)."""
+        return self._predict(_as_vector("phi", phi, self._n_features))
+
+    def error(self, phi: np.ndarray, y: np.ndarray) -> float:
+        """Squared prediction error e^j = ||y - F^j(phi)||^2 (eq. 4); inf if it overflows."""
+        phi = _as_vector("phi", phi, self._n_features)
+        y = _as_vector("y", y, self._n_outputs)
+        return self._error(phi, y)
+
+    def update(self, phi: np.ndarray, y: np.ndarray) -> None:
+        """Assimilate one sample (phi, y) by recursive least squares, O(d^2).
+
+        Raises:
+            ValueError: if phi or y has the wrong shape or non-finite entries, or if the
+                update would make the state non-finite; the state is then unchanged.
+        """
+        phi = _as_vector("phi", phi, self._n_features)
+        y = _as_vector("y", y, self._n_outputs)
+        self._update(phi, y)
+
+    def copy(self) -> LinearPredictor:
+        """Independent deep copy."""
+        new = LinearPredictor.__new__(LinearPredictor)
+        new._n_features = self._n_features
+        new._n_outputs = self._n_outputs
+        new._ridge = self._ridge
+        new._weights = self._weights.copy()
+        new._inverse_gram = self._inverse_gram.copy()
+        new._n_samples = self._n_samples
+        return new
+
+    # -- persistence ------------------------------------------------------------------------
+
+    def state_dict(self) -> StateDict:
+        """Flat, pickle-free state: arrays for W and P, Python scalars for the rest."""
+        return {
+            "n_features": self._n_features,
+            "n_outputs": self._n_outputs,
+            "ridge": self._ridge,
+            "n_samples": self._n_samples,
+            "weights": self._weights.copy(),
+            "inverse_gram": self._inverse_gram.copy(),
+        }
+
+    @classmethod
+    def from_state_dict(cls, d: Mapping[str, Any]) -> LinearPredictor:
+        """Rebuild a predictor from :meth:`state_dict` output (also after np.savez/np.load)."""
+        new = cls(
+            _state_scalar(d, "n_features"),
+            _state_scalar(d, "n_outputs"),
+            _state_scalar(d, "ridge"),
+        )
+        new._n_samples = _check_int("n_samples", _state_scalar(d, "n_samples"), minimum=0)
+        new._weights = _state_array(d, "weights", (new._n_features, new._n_outputs))
+        new._inverse_gram = _state_array(d, "inverse_gram", (new._n_features, new._n_features))
+        return new
+
+    def __repr__(self) -> str:
+        return (
+            f"LinearPredictor(n_features={self._n_features}, n_outputs={self._n_outputs}, "
+            f"ridge={self._ridge!r}, n_samples={self._n_samples})"
+        )
+
+    # -- unchecked internals, for callers that validated phi and y already -------------------
+
+    def _predict(self, phi: np.ndarray) -> np.ndarray:
+        return self._weights.T @ phi
+
+    def _error(self, phi: np.ndarray, y: np.ndarray) -> float:
+        # An error too large for float64 is reported as inf rather than warned about; the
+        # recognizer turns it into a clear ValueError.
+        with np.errstate(over="ignore", invalid="ignore"):
+            residual = y - self._weights.T @ phi
+            return float(residual @ residual)
+
+    def _update(self, phi: np.ndarray, y: np.ndarray) -> None:
+        with np.errstate(over="ignore", invalid="ignore"):
+            u = self._inverse_gram @ phi
+            # 1 + phi^T P phi >= 1 in exact arithmetic because P is positive definite; rounding
+            # in a nearly singular direction could push it below, so do not let it shrink.
+            denom = max(1.0 + float(phi @ u), 1.0)
+            gain = u / denom
+            residual = y - self._weights.T @ phi
+            weights = self._weights + np.outer(gain, residual)
+            inverse_gram = self._inverse_gram - np.outer(u, gain)
+            inverse_gram = 0.5 * (inverse_gram + inverse_gram.T)
+        # Checking the intermediates too: with |phi| ~ 1e200, phi^T u overflows to inf, the gain
+        # becomes 0 and the "update" would silently assimilate nothing.
+        finite = (
+            math.isfinite(denom)
+            and np.all(np.isfinite(u))
+            and np.all(np.isfinite(residual))
+            and np.all(np.isfinite(weights))
+            and np.all(np.isfinite(inverse_gram))
+        )
+        if not finite:
+            raise ValueError(
+                "update rejected: it would make the predictor state non-finite "
+                f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
+            )
+        self._weights = weights
+        self._inverse_gram = inverse_gram
+        self._n_samples += 1
