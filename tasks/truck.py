@@ -147,23 +147,20 @@ def get_model_and_assets(
 class Physics(mujoco.Physics):
     """Physics with named accessors for the cart. Angles in rad, positions in m (world frame)."""
 
-    def _sensor(self, name: str) -> np.ndarray:
-        adr, dim = self._sensor_slices[name]
-        return self.data.sensordata[adr : adr + dim]
+    def _reload_from_data(self, data) -> None:
+        super()._reload_from_data(data)
+        # Sensor slices looked up once per model: named indexing costs microseconds on every
+        # call, and the observation is read every control step.
+        m = self.model
+        self._slices = {
+            m.id2name(i, "sensor"): (int(m.sensor_adr[i]), int(m.sensor_adr[i] + m.sensor_dim[i]))
+            for i in range(m.nsensor)
+        }
+        self._raw_data = data.ptr  # the bare mujoco.MjData: its arrays are plain numpy views
 
-    @property
-    def _sensor_slices(self) -> dict[str, tuple[int, int]]:
-        # Looked up once per model: named indexing costs microseconds on every call, and the
-        # observation is read every control step.
-        cache = self.__dict__.get("_slices_cache")
-        if cache is None or cache[0] is not self.model.ptr:
-            m = self.model
-            slices = {}
-            for i in range(m.nsensor):
-                slices[m.id2name(i, "sensor")] = (int(m.sensor_adr[i]), int(m.sensor_dim[i]))
-            cache = (self.model.ptr, slices)
-            self.__dict__["_slices_cache"] = cache
-        return cache[1]
+    def _sensor(self, name: str) -> np.ndarray:
+        a, b = self._slices[name]
+        return self._raw_data.sensordata[a:b]
 
     def position(self) -> np.ndarray:
         """Cart position C = (x, y): the ground point midway between the axles."""
@@ -311,17 +308,19 @@ class Push(base.Task):
 
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
         """Cart state only: what a sensor on the cart reads. Nothing says which goal is active."""
-        p = physics._sensor("position")
-        f = physics._sensor("forward")
-        h = math.atan2(f[1], f[0])
-        rel = self._goal_xy - p[:2]
+        sd = physics._raw_data.sensordata
+        sl = physics._slices
+        p = sd[sl["position"][0] : sl["position"][0] + 2]
+        fx, fy = sd[sl["forward"][0] : sl["forward"][0] + 2]
+        h = math.atan2(fy, fx)
+        rel = self._goal_xy - p
         bearings = np.arctan2(rel[:, 1], rel[:, 0]) - h
         obs = collections.OrderedDict()
-        obs["position"] = p[:2].copy()
+        obs["position"] = p.copy()
         obs["heading"] = np.array([math.cos(h), math.sin(h)])
-        obs["yaw_rate"] = np.array([physics._sensor("gyro")[2]])
-        obs["steering_angle"] = physics._sensor("steering_angle").copy()
-        obs["wheel_speed"] = physics._sensor("wheel_speed").copy()
+        obs["yaw_rate"] = sd[sl["gyro"][0] + 2 : sl["gyro"][0] + 3].copy()
+        obs["steering_angle"] = sd[slice(*sl["steering_angle"])].copy()
+        obs["wheel_speed"] = sd[slice(*sl["wheel_speed"])].copy()
         obs["goal_distance"] = np.hypot(rel[:, 0], rel[:, 1])
         obs["goal_bearing"] = (bearings + np.pi) % (2 * np.pi) - np.pi
         return obs
