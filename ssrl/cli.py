@@ -22,6 +22,47 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _exp1(args: argparse.Namespace) -> int:
+    from ssrl.config import FollowerConfig, from_dict
+    from ssrl.experiments.exp1 import Exp1Config, run_exp1
+    from ssrl.storage import read_json
+
+    follower = FollowerConfig()
+    if args.follower_config:
+        follower = from_dict(FollowerConfig, read_json(args.follower_config))
+    config = Exp1Config(
+        schedule=args.schedule,
+        trials_per_phase=args.trials_per_phase,
+        seed=args.seed,
+        followers=tuple(f.strip() for f in args.followers.split(",") if f.strip()),
+        checkpoint_every=args.checkpoint_every,
+        follower=follower,
+    )
+    out = args.out or f"runs/exp1-seed{config.seed}"
+    summary = run_exp1(config, out, workers=args.workers, fresh=args.fresh)
+    print(f"run folder: {out}")
+    print(format_exp1_summary(summary))
+    return 0
+
+
+def format_exp1_summary(summary: dict) -> str:
+    lines = [
+        f"{'follower':<8}{'phase':>6} {'leader goal':<12}{'success':>8}{'last100':>8}"
+        f"{'recovery':>9}{'goal match':>11}{'purity':>8}{'situations':>11}"
+    ]
+    for name, f in summary["followers"].items():
+        for p in f["phases"]:
+            rec = "-" if p["recovery_trials"] is None else str(p["recovery_trials"])
+            pur = p.get("situation_purity")
+            lines.append(
+                f"{name:<8}{p['phase'] + 1:>6} {p['leader_goal']:<12}{p['success_rate']:>8.2f}"
+                f"{p['success_last100']:>8.2f}{rec:>9}{p['goal_match']:>11.2f}"
+                f"{'-' if pur is None else f'{pur:.3f}':>8}"
+                f"{p.get('n_situations', '-')!s:>11}"
+            )
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ssrl", description="Situation-Sensitive Reinforcement Learning on a shared cart."
@@ -31,6 +72,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the Leader with a copying, idle and straight partner")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_demo)
+
+    p = sub.add_parser("exp1", help="Experiment 1: the Leader switches goal every phase")
+    p.add_argument("--schedule", default="1,2,3", help="Leader goals per phase (1-3 or names)")
+    p.add_argument("--trials-per-phase", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--followers", default="ssrl,single,oracle")
+    p.add_argument("--out", help="run folder (default runs/exp1-seed<SEED>)")
+    p.add_argument("--workers", type=int, help="parallel processes (default: one per core)")
+    p.add_argument("--checkpoint-every", type=int, default=100, help="trials per checkpoint")
+    p.add_argument("--follower-config", help="JSON file of FollowerConfig fields to override")
+    p.add_argument("--fresh", action="store_true", help="discard what the run folder holds")
+    p.set_defaults(func=_exp1)
 
     p = sub.add_parser("bench", help="costs against raw physics, side by side")
     p.add_argument("--only", nargs="*", help="benchmark rows to run (default: all)")

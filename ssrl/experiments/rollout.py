@@ -27,6 +27,8 @@ class TrialRecord:
     path: np.ndarray | None = None  # (steps + 1, 2) cart positions, m
     infos: list[Mapping[str, float | int | str]] = field(default_factory=list)
     leader_goals: list[str] = field(default_factory=list)  # per step, when recording
+    actions: np.ndarray | None = None  # (steps, 2) the Follower's (theta_F, omega_F)
+    posteriors: list[np.ndarray] = field(default_factory=list)  # P(situation) per step
 
 
 def follower_observation(
@@ -70,6 +72,9 @@ def run_trial(
     path = [np.array(timestep.observation["position"])] if record else None
     infos: list[Mapping[str, float | int | str]] = []
     goals: list[str] = []
+    actions: list[tuple[float, float]] = []
+    posteriors: list[np.ndarray] = []
+    posterior_of = getattr(follower, "situation_posterior", None) if record else None
     current = goal
     team_return = 0.0
     step = 0
@@ -84,6 +89,9 @@ def run_trial(
         if record:
             infos.append(dict(follower.info()))
             goals.append(current)
+            actions.append((theta_f, omega_f))
+            if posterior_of is not None:
+                posteriors.append(np.array(posterior_of(), dtype=np.float64))
         theta_l, omega_l = leader.act(obs.position, obs.heading, current)
         timestep = env.step(np.array([theta_l, omega_l, theta_f, omega_f]))
         team_return += float(timestep.reward)
@@ -104,4 +112,6 @@ def run_trial(
         path=np.array(path) if record else None,
         infos=infos,
         leader_goals=goals,
+        actions=np.array(actions, dtype=np.float64).reshape(-1, 2) if record else None,
+        posteriors=posteriors,
     )

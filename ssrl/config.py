@@ -1,0 +1,160 @@
+"""Typed, validated configs that travel config -> experiment -> follower -> module.
+
+Every config is a frozen dataclass whose `__post_init__` checks each field and names the field,
+the value and the allowed range on failure. `from_dict` refuses unknown keys, so a typo in a
+config file is an error instead of a silently ignored setting. Configs are written as JSON next
+to the results they produced.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A config field has a bad value or a config file has an unknown key."""
+
+
+def check_range(
+    owner: str,
+    name: str,
+    value: Any,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+    integer: bool = False,
+) -> None:
+    """Raises ConfigError unless `low (<|<=) value (<|<=) high` and value is a finite number."""
+    kind = int if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kind):
+        raise ConfigError(
+            f"{owner}.{name} must be {'an integer' if integer else 'a number'}, got {value!r}"
+        )
+    if not math.isfinite(value):
+        raise ConfigError(f"{owner}.{name} must be finite, got {value!r}")
+    lo_ok = low is None or (value > low if low_open else value >= low)
+    hi_ok = high is None or (value < high if high_open else value <= high)
+    if not (lo_ok and hi_ok):
+        lo = "-inf" if low is None else f"{low:g}"
+        hi = "inf" if high is None else f"{high:g}"
+        left = "(" if low_open or low is None else "["
+        right = ")" if high_open or high is None else "]"
+        left = "(" if low_open or low is None else "["
+        right = ")" if high_open or high is None else "]"
+        interval = f"{left}{lo}, {hi}{right}"
+        raise ConfigError(f"{owner}.{name} = {value!r} is outside the allowed range {interval}")
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """A JSON-ready dict of a (nested) config dataclass; tuples become lists."""
+    return dataclasses.asdict(config)
+
+
+def from_dict(cls: type[T], data: Mapping[str, Any]) -> T:
+    """Builds `cls` from a mapping, refusing unknown keys and converting nested configs."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{cls.__name__} expects a mapping, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"unknown key(s) {unknown} for {cls.__name__}; known: {sorted(fields)}")
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for name, value in data.items():
+        kwargs[name] = _convert(hints[name], value, f"{cls.__name__}.{name}")
+    return cls(**kwargs)
+
+
+def _convert(hint: Any, value: Any, where: str) -> Any:
+    if dataclasses.is_dataclass(hint) and isinstance(value, Mapping):
+        return from_dict(hint, value)
+    origin = typing.get_origin(hint)
+    if origin is tuple and isinstance(value, list | tuple):
+        args = typing.get_args(hint)
+        inner = args[0] if args else Any
+        return tuple(_convert(inner, v, where) for v in value)
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(hint):
+            if arg is type(None) and value is None:
+                return None
+            if dataclasses.is_dataclass(arg) and isinstance(value, Mapping):
+                return from_dict(arg, value)
+        return value
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+@dataclass(frozen=True)
+class FollowerConfig:
+    """Every parameter of the Follower's learners. The paper gives no values: all are ours.
+
+    Chosen on this project's MuJoCo cart (see README, "Choosing the parameters"); the same
+    values serve `ssrl`, `single` and `oracle`, which differ only in structure.
+    """
+
+    # Situation recognizer (section 4.1, eqs. 4-6).
+    # sigma: eq. 5 temperature. Averaged errors of the right and a wrong predictor differ by
+    # ~0.03 (rad/s)^2 on this cart; sigma = 0.05 makes that a posterior ratio of e^6.
+    sigma: float = 0.05
+    # delta_l, delta_u: a predictor's own averaged error is 0.003-0.008 on its situation and
+    # >= 0.034 on another's; the thresholds sit between, apart enough to avoid churn.
+    delta_l: float = 0.012
+    delta_u: float = 0.03
+    # decay: exponential averaging rate of e (per control step): a ~30-step (3 s) memory,
+    # carried across trials so a trial starts in the previous trial's situation.
+    decay: float = 1.0 / 30.0
+    # max_predictors: the cap; a sample that would allocate past it is ignored ("capped").
+    max_predictors: int = 8
+    # promote_steps: a candidate joins the list after this many consecutive steps below
+    # delta_l (5 averaging time constants), so a decaying old predictor can claim it first.
+    promote_steps: int = 150
+    # ridge: the ridge regression's lambda on features of order 1.
+    ridge: float = 1e-2
+
+    # Q-learning (section 4.2, eqs. 7-9).
+    q_lr: float = 0.1  # alpha
+    gamma: float = 0.95  # a 20-step (2 s) horizon, a quarter of a trial
+    beta: float = 200.0  # Boltzmann inverse temperature, per unit of Q
+    q_init: float = 0.0  # optimistic: the shaped reward is negative outside the goal radius
+    kappa: float = 0.1  # eq. 19 slope outside the goal radius
+    rho_max: float = 8.0  # m; [0, rho_max] in n_rho bins, beyond in the last
+    n_rho: int = 10
+    n_alpha: int = 8
+
+    # Goal-switching network (section 4.3, eqs. 10-11).
+    switch_lr: float = 0.1  # nu: a ~10-trial memory of each (situation, goal) pair's reward
+    switch_beta: float = 20.0  # B: w is a progress fraction in [.., 1]; 0.2 apart is e^4
+
+    def __post_init__(self) -> None:
+        o = type(self).__name__
+        check_range(o, "sigma", self.sigma, 0, None, low_open=True)
+        check_range(o, "delta_l", self.delta_l, 0, None, low_open=True)
+        check_range(o, "delta_u", self.delta_u, 0, None, low_open=True)
+        if not self.delta_l < self.delta_u:
+            raise ConfigError(
+                f"{o}.delta_l = {self.delta_l!r} must be < delta_u = {self.delta_u!r}"
+            )
+        check_range(o, "decay", self.decay, 0, 1, low_open=True)
+        check_range(o, "max_predictors", self.max_predictors, 1, 64, integer=True)
+        check_range(o, "promote_steps", self.promote_steps, 1, None, integer=True)
+        check_range(o, "ridge", self.ridge, 0, None, low_open=True)
+        check_range(o, "q_lr", self.q_lr, 0, 1, low_open=True)
+        check_range(o, "gamma", self.gamma, 0, 1, high_open=True)
+        check_range(o, "beta", self.beta, 0, None)
+        check_range(o, "q_init", self.q_init)
+        check_range(o, "kappa", self.kappa, 0, None, low_open=True)
+        check_range(o, "rho_max", self.rho_max, 0, None, low_open=True)
+        check_range(o, "n_rho", self.n_rho, 1, 1000, integer=True)
+        check_range(o, "n_alpha", self.n_alpha, 2, 1000, integer=True)
+        check_range(o, "switch_lr", self.switch_lr, 0, 1, low_open=True)
+        check_range(o, "switch_beta", self.switch_beta, 0, None)

@@ -1,0 +1,131 @@
+"""Exact replay of a recorded trial: the same seed, the same Follower actions, the same physics.
+
+The run folder keeps, for every control step, the Follower's action and what it believed
+(situation, goal, P(situation)). Re-simulating a trial from its start-pose seed with those
+actions and the Leader's (deterministic) PD law reproduces the recorded trajectory bit for bit,
+without re-running the learning that led to it.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ssrl.experiments.exp1 import load_config, make_env, read_trials, trial_seed
+from ssrl.experiments.rollout import follower_observation
+from ssrl.leader import PDLeader
+from ssrl.storage import load_npz
+
+
+@dataclass(frozen=True)
+class StepView:
+    """What a viewer of step t sees: the recorded beliefs and the Leader's goal."""
+
+    step: int
+    leader_goal: str
+    follower_goal: str
+    situation: int
+    posterior: np.ndarray
+
+
+@dataclass
+class Replay:
+    follower: str
+    trial: int
+    path: np.ndarray  # (steps + 1, 2) positions re-simulated
+    recorded_path: np.ndarray  # (steps + 1, 2) as recorded during the run
+    final_position: np.ndarray
+    recorded_final_position: np.ndarray
+    row: dict
+
+
+class RunData:
+    """A run folder opened for replay: its config, trials and per-step records."""
+
+    def __init__(self, run_dir: str | os.PathLike) -> None:
+        self.run_dir = Path(run_dir)
+        if not (self.run_dir / "config.json").exists():
+            raise FileNotFoundError(f"{self.run_dir}: not a run folder (no config.json)")
+        self.config = load_config(self.run_dir)
+        self.rows = read_trials(self.run_dir / "trials.csv")
+        self._steps: dict[str, dict[str, np.ndarray]] = {}
+
+    def steps(self, follower: str) -> dict[str, np.ndarray]:
+        if follower not in self.rows:
+            raise ValueError(f"no follower {follower!r} in {self.run_dir}; has {list(self.rows)}")
+        if follower not in self._steps:
+            self._steps[follower] = load_npz(self.run_dir / f"steps_{follower}.npz")
+        return self._steps[follower]
+
+    def row(self, follower: str, trial: int) -> dict:
+        rows = self.rows.get(follower)
+        if rows is None:
+            raise ValueError(f"no follower {follower!r} in {self.run_dir}; has {list(self.rows)}")
+        if not 0 <= trial < len(rows):
+            raise ValueError(f"trial {trial} is out of range 0..{len(rows) - 1}")
+        return rows[trial]
+
+
+def replay_trial(
+    run: RunData | str | os.PathLike,
+    follower: str,
+    trial: int,
+    on_step: Callable[[object, StepView], None] | None = None,
+    env=None,
+) -> Replay:
+    """Re-simulates one trial; `on_step(physics, view)` is called before every control step
+    and once after the last (for rendering)."""
+    run = run if isinstance(run, RunData) else RunData(run)
+    row = run.row(follower, trial)
+    st = run.steps(follower)
+    config = run.config
+    env = env or make_env(config)
+    goal_names = list(env.task.goals)
+    a, b = int(st["step_offsets"][trial]), int(st["step_offsets"][trial + 1])
+    pa, pb = int(st["path_offsets"][trial]), int(st["path_offsets"][trial + 1])
+    actions = st["action"][a:b]
+    leader_goals = [goal_names[i] for i in st["leader_goal"][a:b]]
+    leader = PDLeader(env.task.goals, control_timestep=env.control_timestep())
+
+    env.task.random.seed(trial_seed(config.seed, trial))
+    env.task.set_goal(leader_goals[0] if leader_goals else row["leader_goal"])
+    ts = env.reset()
+    leader.reset()
+    path = [np.array(ts.observation["position"])]
+
+    def view(t: int) -> StepView:
+        i = a + min(t, b - a - 1)
+        return StepView(
+            step=t,
+            leader_goal=leader_goals[min(t, len(leader_goals) - 1)] if leader_goals else "",
+            follower_goal=goal_names[st["goal"][i]] if st["goal"][i] >= 0 else "",
+            situation=int(st["situation"][i]),
+            posterior=np.asarray(st["posterior"][i], dtype=np.float64),
+        )
+
+    for t in range(b - a):
+        goal = leader_goals[t]
+        if goal != env.task.goal:
+            env.task.set_goal(goal)
+        if on_step is not None:
+            on_step(env.physics, view(t))
+        obs = follower_observation(ts, t, None)
+        theta_l, omega_l = leader.act(obs.position, obs.heading, goal)
+        ts = env.step(np.array([theta_l, omega_l, actions[t, 0], actions[t, 1]]))
+        path.append(np.array(ts.observation["position"]))
+    if on_step is not None and b > a:
+        on_step(env.physics, view(b - a))
+    recorded = st["path"][pa:pb].astype(np.float64)
+    return Replay(
+        follower=follower,
+        trial=trial,
+        path=np.array(path),
+        recorded_path=recorded,
+        final_position=path[-1],
+        recorded_final_position=np.array([row["final_x"], row["final_y"]]),
+        row=row,
+    )

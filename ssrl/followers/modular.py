@@ -1,0 +1,401 @@
+"""The learning Followers: `ssrl` (the paper's method), `single` (its baseline), `oracle`.
+
+All three share the same Q-learning on the same state and reward, and differ only in how the
+current internal goal G^m is chosen:
+
+* `SSRLFollower`: a situation recognizer (section 4.1) tracks which subjective dynamics the
+  cart shows; a goal-switching network (eqs. 10-11) maps each situation to a goal; one Q-table
+  per goal (eqs. 7-9).
+* `SingleFollower`: the paper's baseline (Fig. 10 caption, "single Q-table and internal
+  goal-switching module without state predictors"): one situation, so the switching network
+  has a single row, and one Q-table shared by every goal. Its state [rho, alpha] is relative
+  to whichever goal it has selected.
+* `OracleFollower`: explicit communication (section 2.2.1): told the Leader's goal, it uses
+  that goal's Q-table. The upper bound for implicit estimation.
+
+The Follower's state is s = [rho, alpha], distance and bearing from the cart to its selected
+goal, digitised 10 x 8; its reward is eq. 19 for that goal. It knows where its candidate goals
+are (they are its internal reward functions), never which one the Leader pursues.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from ssrl.config import FollowerConfig, from_dict, to_dict
+from ssrl.followers.base import FollowerObservation, TrialOutcome
+from ssrl.learners.qlearning import FOLLOWER_ACTIONS, QTable, StateDiscretizer
+from ssrl.learners.recognizer import RecognizerConfig, SituationRecognizer
+from ssrl.learners.switching import GoalSwitchingNetwork
+
+GOAL_RADIUS = 1.0  # m, eq. 19
+GOAL_REWARD = 5.0  # eq. 19
+N_FEATURES = 7
+FORMAT_VERSION = 1
+
+
+def goal_reward(distance: float, kappa: float) -> float:
+    """Paper eq. 19, the internal reward G^m of a goal at `distance` (m)."""
+    return GOAL_REWARD if distance < GOAL_RADIUS else kappa * (1.0 - distance)
+
+
+def predictor_features(
+    position: np.ndarray, heading: float, origin: np.ndarray, action: np.ndarray
+) -> np.ndarray:
+    """phi(x, u_F) of the state predictors: [cos h, sin h, x, y, theta_F, omega_F, 1].
+
+    Position is relative to where the trial started, so predictors carry over to any start.
+    Locally linear in these, the Leader's PD law for a fixed goal gives the yaw rate well (own
+    error 0.003-0.008 (rad/s)^2) and separates the goals (another goal's predictor: >= 0.034).
+    """
+    return np.array(
+        [
+            math.cos(heading),
+            math.sin(heading),
+            position[0] - origin[0],
+            position[1] - origin[1],
+            action[0],
+            action[1] / 3.0,
+            1.0,
+        ]
+    )
+
+
+class _ModularFollower:
+    """Q-learning toward a selected internal goal; subclasses choose the goal."""
+
+    name = "modular"
+    listens = False
+    shared_q = False
+
+    def __init__(
+        self,
+        goals: Mapping[str, Sequence[float]],
+        config: FollowerConfig | None = None,
+        seed: int | np.random.SeedSequence = 0,
+    ) -> None:
+        if not goals:
+            raise ValueError("a Follower needs at least one internal goal")
+        self.config = config or FollowerConfig()
+        self.goal_names = tuple(goals)
+        self.goal_xy = np.array([goals[g] for g in self.goal_names], dtype=np.float64)
+        self.rng = np.random.default_rng(seed)
+        c = self.config
+        self.discretizer = StateDiscretizer(c.rho_max, c.n_rho, c.n_alpha)
+        n_tables = 1 if self.shared_q else len(self.goal_names)
+        self.q = [
+            QTable(self.discretizer.n_states, len(FOLLOWER_ACTIONS), c.q_lr, c.gamma, c.q_init)
+            for _ in range(n_tables)
+        ]
+        self.goal = 0  # index of the selected internal goal G^m
+        self.situation = -1  # the selected situation j*; -1 before any
+        self._reset_trial_state()
+
+    # -- the Follower protocol ------------------------------------------------------------
+    def begin_trial(self, trial: int) -> None:
+        self._reset_trial_state()
+
+    def act(self, obs: FollowerObservation) -> tuple[float, float]:
+        position = obs.position
+        if self._origin is None:
+            self._origin = position.copy()
+            self._select_goal(obs)
+        else:
+            self._learn(obs)
+            self._update_goal(obs)
+        m = self.goal
+        s = self._state(position, obs.heading, m)
+        a = self._table(m).boltzmann(s, self.config.beta, self.rng)
+        action = FOLLOWER_ACTIONS[a]
+        self._previous = (position.copy(), obs.heading, action, s, a, m)
+        return float(action[0]), float(action[1])
+
+    def end_trial(self, obs: FollowerObservation, outcome: TrialOutcome) -> None:
+        if self._previous is not None:
+            self._learn(obs)
+        m = self.goal
+        d_end = self._distance(obs.position, m)
+        if self._goal_start_distance is not None:
+            self._end_of_trial_credit(m, d_end)
+
+    def info(self) -> dict[str, float | int | str]:
+        return {"situation": self.situation, "goal": self.goal_names[self.goal]}
+
+    def situation_posterior(self) -> np.ndarray:
+        """P(situation j) now; a single certain situation for Followers without a recognizer."""
+        return np.ones(1)
+
+    # -- pieces ---------------------------------------------------------------------------
+    def _reset_trial_state(self) -> None:
+        self._origin: np.ndarray | None = None
+        self._previous = None
+        self._goal_start_distance: float | None = None
+
+    def _table(self, m: int) -> QTable:
+        return self.q[0 if self.shared_q else m]
+
+    def _distance(self, position: np.ndarray, m: int) -> float:
+        g = self.goal_xy[m]
+        return math.hypot(g[0] - position[0], g[1] - position[1])
+
+    def _state(self, position: np.ndarray, heading: float, m: int) -> int:
+        g = self.goal_xy[m]
+        rho = math.hypot(g[0] - position[0], g[1] - position[1])
+        alpha = math.atan2(g[1] - position[1], g[0] - position[0]) - heading
+        return self.discretizer.index(rho, alpha)
+
+    def _learn(self, obs: FollowerObservation) -> None:
+        """Learns from the step just taken: the dynamics it showed, then eq. 7 for its goal."""
+        prev_pos, prev_heading, prev_action, s, a, m = self._previous
+        self._observe_dynamics(prev_pos, prev_heading, prev_action, obs)
+        d = self._distance(obs.position, m)
+        r = goal_reward(d, self.config.kappa)
+        s_next = self._state(obs.position, obs.heading, m)
+        # Reaching goal m ends G^m's episode; any other end of the trial is a truncation.
+        self._table(m).update(s, a, r, s_next, terminal=d < GOAL_RADIUS)
+
+    def _set_goal(self, m: int, position: np.ndarray) -> None:
+        self.goal = m
+        self._goal_start_distance = self._distance(position, m)
+
+    def _end_of_trial_credit(self, m: int, d_end: float) -> None:
+        pass
+
+    def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
+        pass
+
+    def _select_goal(self, obs: FollowerObservation) -> None:
+        """Picks the internal goal at the start of a trial."""
+        raise NotImplementedError
+
+    def _update_goal(self, obs: FollowerObservation) -> None:
+        """Re-picks the internal goal after a step, where the Follower has a reason to."""
+
+    # -- saving ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """Everything the Follower has learned, as arrays; loads without pickle."""
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "kind": self.name,
+            "goals": {
+                n: list(map(float, xy)) for n, xy in zip(self.goal_names, self.goal_xy, strict=True)
+            },
+            "config": to_dict(self.config),
+            "goal": self.goal,
+            "situation": self.situation,
+            "rng": self.rng.bit_generator.state,
+        }
+        out = {"meta": np.array(json.dumps(meta))}
+        for i, q in enumerate(self.q):
+            for k, v in q.state_dict().items():
+                out[f"q{i}.{k}"] = np.asarray(v)
+        return out
+
+    def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
+        meta = json.loads(str(d["meta"]))
+        self.goal = int(meta["goal"])
+        self.situation = int(meta["situation"])
+        self.rng.bit_generator.state = meta["rng"]
+        for i in range(len(self.q)):
+            prefix = f"q{i}."
+            self.q[i] = QTable.from_state_dict(
+                {k[len(prefix) :]: v for k, v in d.items() if k.startswith(prefix)}
+            )
+
+
+def _prefixed(d: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    return {k[len(prefix) :]: v for k, v in d.items() if k.startswith(prefix)}
+
+
+class SSRLFollower(_ModularFollower):
+    """The paper's Situation-Sensitive RL Follower (section 4)."""
+
+    name = "ssrl"
+
+    def __init__(
+        self,
+        goals: Mapping[str, Sequence[float]],
+        config: FollowerConfig | None = None,
+        seed: int | np.random.SeedSequence = 0,
+    ) -> None:
+        super().__init__(goals, config, seed)
+        c = self.config
+        self.recognizer_config = RecognizerConfig(
+            sigma=c.sigma,
+            delta_l=c.delta_l,
+            delta_u=c.delta_u,
+            decay=c.decay,
+            max_predictors=c.max_predictors,
+            promote_steps=c.promote_steps,
+            ridge=c.ridge,
+        )
+        self.recognizer = SituationRecognizer(self.recognizer_config, N_FEATURES, 1)
+        # Row j of the network is situation j; one extra row follows an active candidate.
+        self.switching = GoalSwitchingNetwork(0, len(self.goal_names), c.switch_beta, c.switch_lr)
+        self._posterior = np.ones(0)
+        self._situation_changed = False
+
+    def info(self) -> dict[str, float | int | str]:
+        return {
+            "situation": self.situation,
+            "goal": self.goal_names[self.goal],
+            "n_situations": self.recognizer.n_situations,
+        }
+
+    def situation_posterior(self) -> np.ndarray:
+        return self._posterior
+
+    def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
+        phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
+        rec = self.recognizer.step(phi, np.array([obs.yaw_rate]))
+        self._posterior = rec.posterior
+        if rec.dropped:
+            self.switching.remove_last_situation()
+        if rec.allocated:
+            self.switching.add_situation()
+        self._situation_changed = rec.selected != self.situation
+        self.situation = rec.selected
+
+    def _update_goal(self, obs: FollowerObservation) -> None:
+        # A new situation means the Leader's intention may have changed: re-pick the goal.
+        if self._situation_changed:
+            self._select_goal(obs)
+
+    def _select_goal(self, obs: FollowerObservation) -> None:
+        if self.situation < 0:
+            m = int(self.rng.integers(len(self.goal_names)))
+        else:
+            m = self.switching.select(self.situation, self.rng)
+        self._set_goal(m, obs.position)
+
+    def _end_of_trial_credit(self, m: int, d_end: float) -> None:
+        if self.situation >= 0:
+            self.switching.update(self.situation, m, progress(self._goal_start_distance, d_end))
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        out = super().state_dict()
+        for k, v in self.recognizer.state_dict().items():
+            out[f"recognizer.{k}"] = np.asarray(v)
+        for k, v in self.switching.state_dict().items():
+            out[f"switching.{k}"] = np.asarray(v)
+        out["posterior"] = np.asarray(self._posterior, dtype=np.float64)
+        return out
+
+    def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
+        super().load_state_dict(d)
+        self.recognizer = SituationRecognizer.from_state_dict(_prefixed(d, "recognizer."))
+        self.switching = GoalSwitchingNetwork.from_state_dict(_prefixed(d, "switching."))
+        self._posterior = np.array(d["posterior"], dtype=np.float64)
+
+
+class SingleFollower(_ModularFollower):
+    """The paper's baseline: one Q-table for every goal and a one-row switching network."""
+
+    name = "single"
+    shared_q = True
+
+    def __init__(
+        self,
+        goals: Mapping[str, Sequence[float]],
+        config: FollowerConfig | None = None,
+        seed: int | np.random.SeedSequence = 0,
+    ) -> None:
+        super().__init__(goals, config, seed)
+        c = self.config
+        self.switching = GoalSwitchingNetwork(1, len(self.goal_names), c.switch_beta, c.switch_lr)
+        self.situation = 0
+
+    def _select_goal(self, obs: FollowerObservation) -> None:
+        self._set_goal(self.switching.select(0, self.rng), obs.position)
+
+    def _end_of_trial_credit(self, m: int, d_end: float) -> None:
+        self.switching.update(0, m, progress(self._goal_start_distance, d_end))
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        out = super().state_dict()
+        for k, v in self.switching.state_dict().items():
+            out[f"switching.{k}"] = np.asarray(v)
+        return out
+
+    def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
+        super().load_state_dict(d)
+        self.switching = GoalSwitchingNetwork.from_state_dict(_prefixed(d, "switching."))
+
+
+class OracleFollower(_ModularFollower):
+    """Explicit communication: told the Leader's goal, it uses that goal's Q-table."""
+
+    name = "oracle"
+    listens = True
+
+    def _told(self, obs: FollowerObservation) -> int:
+        if obs.message is None:
+            raise RuntimeError("the oracle Follower needs the explicit channel (listens=True)")
+        return self.goal_names.index(obs.message)
+
+    def _select_goal(self, obs: FollowerObservation) -> None:
+        self._set_goal(self._told(obs), obs.position)
+
+    def _update_goal(self, obs: FollowerObservation) -> None:
+        m = self._told(obs)
+        if m != self.goal:
+            self._set_goal(m, obs.position)
+
+
+def progress(d_start: float, d_end: float) -> float:
+    """Eq. 11's R: 1 if the goal was reached, else the fraction of the distance covered."""
+    if d_end < GOAL_RADIUS:
+        return 1.0
+    return 1.0 - d_end / max(d_start, 1e-9)
+
+
+FOLLOWERS: dict[str, type[_ModularFollower]] = {
+    "ssrl": SSRLFollower,
+    "single": SingleFollower,
+    "oracle": OracleFollower,
+}
+
+
+def make_follower(
+    name: str,
+    goals: Mapping[str, Sequence[float]],
+    config: FollowerConfig | None = None,
+    seed: int | np.random.SeedSequence = 0,
+) -> _ModularFollower:
+    """One of our Followers by name."""
+    try:
+        cls = FOLLOWERS[name]
+    except KeyError:
+        raise ValueError(f"unknown follower {name!r}; available: {sorted(FOLLOWERS)}") from None
+    return cls(goals, config, seed)
+
+
+def save_follower(follower: _ModularFollower, path) -> None:
+    """Writes a Follower to an .npz file (arrays and a JSON header; no pickle)."""
+    from ssrl.storage import atomic_savez
+
+    atomic_savez(path, follower.state_dict())
+
+
+def load_follower(path) -> _ModularFollower:
+    """Reads a Follower written by `save_follower`."""
+    from ssrl.storage import load_npz
+
+    d = load_npz(path)
+    try:
+        meta = json.loads(str(d["meta"]))
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise ValueError(
+                f"{path}: follower format version {meta.get('format_version')!r}, "
+                f"this code reads {FORMAT_VERSION}"
+            )
+        config = from_dict(FollowerConfig, meta["config"])
+        follower = make_follower(meta["kind"], meta["goals"], config)
+        follower.load_state_dict(d)
+    except (KeyError, TypeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a saved Follower ({type(e).__name__}: {e})") from None
+    return follower
