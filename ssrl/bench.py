@@ -90,7 +90,118 @@ def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
     )
 
 
-BENCHES: dict[str, Callable[[], BenchRow]] = {"env_step": bench_env_step}
+def bench_follower_decision(rounds: int = 9) -> BenchRow:
+    """One SSRL decision (predict, recognise, learn, act) against one control step of physics.
+
+    The Follower replays a recorded stream of observations, so only its own cost is timed.
+    """
+    from ssrl.experiments.rollout import run_trial
+    from ssrl.followers.base import TrialOutcome
+    from ssrl.followers.modular import make_follower
+    from ssrl.leader import PDLeader
+    from tasks import truck
+
+    env = truck.load("push", task_kwargs={"random": 0})
+    leader = PDLeader(env.task.goals)
+    model, data, n_sub = raw_physics(env)
+
+    class Recorder:
+        def __init__(self, inner):
+            self.inner, self.name, self.listens, self.obs = inner, inner.name, False, []
+
+        def begin_trial(self, trial):
+            self.inner.begin_trial(trial)
+
+        def act(self, obs):
+            self.obs.append(obs)
+            return self.inner.act(obs)
+
+        def end_trial(self, obs, outcome):
+            self.inner.end_trial(obs, outcome)
+
+        def info(self):
+            return self.inner.info()
+
+    rec = Recorder(make_follower("ssrl", env.task.goals, seed=0))
+    for i, goal in enumerate(["up", "upper_right", "right"] * 3):
+        run_trial(env, leader, rec, goal, trial=i)
+    stream = rec.obs[-480:]
+    outcome = TrialOutcome(False, 160, "time_limit")
+
+    def run_follower() -> None:
+        f = rec.inner
+        f.begin_trial(0)
+        for o in stream:
+            f.act(o)
+        f.end_trial(stream[-1], outcome)
+
+    def run_raw() -> None:
+        mujoco.mj_resetData(model, data)
+        data.ctrl[:] = (0.2, 3.0, 0.2, 3.0)
+        for _ in stream:
+            mujoco.mj_step(model, data, n_sub)
+
+    run_follower(), run_raw()
+    t_f, t_raw = _interleaved(run_follower, run_raw, rounds)
+    m_f = statistics.median(t_f) / len(stream) * 1e6
+    m_raw = statistics.median(t_raw) / len(stream) * 1e6
+    return BenchRow(
+        name="SSRL decision vs one control step of physics",
+        unit="us",
+        measured=m_f,
+        baseline=m_raw,
+        ratio=m_f / m_raw,
+        target="< 1",
+    )
+
+
+def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
+    """A whole (reduced) Experiment 1, three Followers in one process, per control step,
+    against raw physics for the same number of control steps."""
+    import tempfile
+
+    from ssrl.experiments.exp1 import Exp1Config, run_exp1
+    from tasks import truck
+
+    config = Exp1Config(trials_per_phase=trials_per_phase, checkpoint_every=10**6)
+    env = truck.load("push")
+    model, data, n_sub = raw_physics(env)
+    steps = [0]
+
+    def run_exp() -> None:
+        with tempfile.TemporaryDirectory() as d:
+            run_exp1(config, d, workers=1, figures=False, quiet=True, fresh=True)
+            import csv
+
+            with open(f"{d}/trials.csv") as f:
+                steps[0] = sum(int(r["steps"]) for r in csv.DictReader(f))
+
+    def run_raw() -> None:
+        mujoco.mj_resetData(model, data)
+        data.ctrl[:] = (0.2, 3.0, 0.2, 3.0)
+        for _ in range(steps[0]):
+            mujoco.mj_step(model, data, n_sub)
+
+    run_exp()
+    t_e, t_raw = _interleaved(run_exp, run_raw, rounds)
+    m_e = statistics.median(t_e) / steps[0] * 1e6
+    m_raw = statistics.median(t_raw) / steps[0] * 1e6
+    return BenchRow(
+        name=f"Experiment 1 ({trials_per_phase} trials/phase, 3 followers, 1 process) "
+        "per control step vs physics",
+        unit="us",
+        measured=m_e,
+        baseline=m_raw,
+        ratio=m_e / m_raw,
+        target="paper scale < 10 min",
+    )
+
+
+BENCHES: dict[str, Callable[[], BenchRow]] = {
+    "env_step": bench_env_step,
+    "follower_decision": bench_follower_decision,
+    "exp1": bench_exp1,
+}
 
 
 def machine() -> str:

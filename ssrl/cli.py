@@ -37,12 +37,34 @@ def _exp1(args: argparse.Namespace) -> int:
         followers=tuple(f.strip() for f in args.followers.split(",") if f.strip()),
         checkpoint_every=args.checkpoint_every,
         follower=follower,
+        switch_every=_int_list(args.switch_every, "--switch-every"),
+        trials_per_k=args.trials_per_k,
+        mid_trial_trials=args.mid_trial_trials,
     )
     out = args.out or f"runs/exp1-seed{config.seed}"
     summary = run_exp1(config, out, workers=args.workers, fresh=args.fresh)
     print(f"run folder: {out}")
     print(format_exp1_summary(summary))
     return 0
+
+
+def _summarize(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ssrl.experiments.exp1 import finish_exp1, load_config
+
+    summary = finish_exp1(Path(args.run_dir), load_config(args.run_dir))
+    print(format_exp1_summary(summary))
+    return 0
+
+
+def _int_list(text: str | None, flag: str) -> tuple[int, ...]:
+    if not text:
+        return ()
+    try:
+        return tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"{flag} takes a comma list of integers, got {text!r}") from None
 
 
 def format_exp1_summary(summary: dict) -> str:
@@ -60,6 +82,20 @@ def format_exp1_summary(summary: dict) -> str:
                 f"{'-' if pur is None else f'{pur:.3f}':>8}"
                 f"{p.get('n_situations', '-')!s:>11}"
             )
+    for e in summary.get("switching", []):
+        if e is summary["switching"][0]:
+            lines.append(
+                f"\n{'follower':<8}{'k':>6}{'success':>9}{'goal match':>11}{'purity':>8}"
+                f"{'delay median':>14}{'delay p90':>11}"
+            )
+        pur, med, p90 = (
+            e.get(k) for k in ("situation_purity", "detection_delay_median", "detection_delay_p90")
+        )
+        lines.append(
+            f"{e['follower']:<8}{e['k']!s:>6}{e['success_rate']:>9.2f}{e['goal_match']:>11.2f}"
+            f"{'-' if pur is None else f'{pur:.3f}':>8}{'-' if med is None else med:>14}"
+            f"{'-' if p90 is None else p90:>11}"
+        )
     return "\n".join(lines)
 
 
@@ -82,8 +118,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="parallel processes (default: one per core)")
     p.add_argument("--checkpoint-every", type=int, default=100, help="trials per checkpoint")
     p.add_argument("--follower-config", help="JSON file of FollowerConfig fields to override")
+    p.add_argument(
+        "--switch-every", help="after the schedule, blocks where the goal changes every k trials"
+    )
+    p.add_argument("--trials-per-k", type=int, default=300, help="trials in each such block")
+    p.add_argument(
+        "--mid-trial-trials", type=int, default=0, help="then trials with a mid-trial switch"
+    )
     p.add_argument("--fresh", action="store_true", help="discard what the run folder holds")
     p.set_defaults(func=_exp1)
+
+    p = sub.add_parser("summarize", help="recompute summary.json and figures of a finished run")
+    p.add_argument("run_dir")
+    p.set_defaults(func=_summarize)
 
     p = sub.add_parser("bench", help="costs against raw physics, side by side")
     p.add_argument("--only", nargs="*", help="benchmark rows to run (default: all)")

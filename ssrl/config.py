@@ -134,6 +134,10 @@ class FollowerConfig:
     # Goal-switching network (section 4.3, eqs. 10-11).
     switch_lr: float = 0.1  # nu: a ~10-trial memory of each (situation, goal) pair's reward
     switch_beta: float = 20.0  # B: w is a progress fraction in [.., 1]; 0.2 apart is e^4
+    # switch_init: optimistic, as q_init is: an untried goal looks as good as a reached one
+    # (R = 1), so every goal is tried in a new situation. With 0, the first goal tried that
+    # makes any progress (R > 0) locks out the untried ones at B = 20.
+    switch_init: float = 1.0
 
     def __post_init__(self) -> None:
         o = type(self).__name__
@@ -158,3 +162,4 @@ class FollowerConfig:
         check_range(o, "n_alpha", self.n_alpha, 2, 1000, integer=True)
         check_range(o, "switch_lr", self.switch_lr, 0, 1, low_open=True)
         check_range(o, "switch_beta", self.switch_beta, 0, None)
+        check_range(o, "switch_init", self.switch_init)

@@ -8,7 +8,13 @@ import pytest
 from ssrl.cli import main
 from ssrl.config import ConfigError, from_dict
 from ssrl.experiments.exp1 import Exp1Config, parse_schedule, run_exp1, run_follower
-from ssrl.experiments.metrics import moving_average, recovery_trials, situation_map
+from ssrl.experiments.metrics import (
+    delay_stats,
+    detection_delays,
+    moving_average,
+    recovery_trials,
+    situation_map,
+)
 from ssrl.experiments.replay import replay_trial
 
 SMALL = dict(schedule=("up", "right"), trials_per_phase=3, checkpoint_every=2)
@@ -28,7 +34,7 @@ def test_run_folder_contents(small_run):
     for f in ("ssrl", "single", "oracle"):
         assert (out / f"follower_{f}.npz").exists()
     lines = (out / "trials.csv").read_text().splitlines()
-    assert lines[0].startswith("follower,trial,phase,leader_goal,follower_goal,situation")
+    assert lines[0].startswith("follower,trial,phase,block,leader_goal,follower_goal,situation")
     assert len(lines) == 1 + 3 * 6
     cfg = json.loads((out / "config.json").read_text())["config"]
     assert from_dict(Exp1Config, cfg) == Exp1Config(**SMALL)
@@ -102,8 +108,8 @@ def test_config_validation():
         parse_schedule("1,4")
     with pytest.raises(ConfigError, match="trials_per_phase = 0 is outside"):
         Exp1Config(trials_per_phase=0)
-    with pytest.raises(ConfigError, match="unknown follower 'mmrl'"):
-        Exp1Config(followers=("ssrl", "mmrl"))
+    with pytest.raises(ConfigError, match="unknown follower 'mm rl'"):
+        Exp1Config(followers=("ssrl", "mm rl"))
     with pytest.raises(ConfigError, match=r"unknown key\(s\) \['trials'\]"):
         from_dict(Exp1Config, {"trials": 3})
 
@@ -111,3 +117,41 @@ def test_config_validation():
 def test_cli_reports_bad_input(capsys, tmp_path):
     assert main(["exp1", "--schedule", "1,left", "--out", str(tmp_path)]) == 2
     assert "unknown goal 'left'" in capsys.readouterr().err
+
+
+def test_detection_delay_on_a_known_sequence():
+    # Leader goal 0 for 6 steps then 1 for 6; the Follower's situation follows 3 steps late.
+    goal = np.array([0] * 6 + [1] * 6)
+    situation = np.array([5] * 6 + [5, 5, 5, 7, 7, 7])
+    trial = np.zeros(12, int)
+    delays = detection_delays(situation, goal, trial, [0, 6], {0: 5, 1: 7})
+    assert delays == [0.0, 3.0]
+    # Never matching before the next switch: undetected.
+    delays = detection_delays(np.full(12, 5), goal, trial, [0, 6], {0: 5, 1: 7})
+    assert delays == [0.0, float("inf")]
+    s = delay_stats([0, 1, 2, 3, float("inf")])
+    assert s["median"] == 2.0 and s["p90"] is None and s["undetected"] == 1
+
+
+def test_switching_blocks_are_planned_and_summarized(tmp_path):
+    from ssrl.experiments.exp1 import plan_trials
+
+    config = Exp1Config(
+        **{
+            **SMALL,
+            "switch_every": (1, 2),
+            "trials_per_k": 4,
+            "mid_trial_trials": 2,
+            "followers": ("ssrl", "oracle"),
+        }
+    )
+    plans = plan_trials(config)
+    assert [p.block for p in plans].count("k=1") == 4
+    k1 = [p.goal for p in plans if p.block == "k=1"]
+    assert all(a != b for a, b in zip(k1, k1[1:], strict=False))
+    mids = [p for p in plans if p.block == "mid"]
+    assert len(mids) == 2 and all(p.switch and p.switch[1] != p.goal for p in mids)
+    summary = run_exp1(config, tmp_path, workers=1, quiet=True, figures=False)
+    ks = [(e["follower"], e["k"]) for e in summary["switching"]]
+    assert ("ssrl", 1) in ks and ("oracle", "mid") in ks
+    assert all(len(p["phases"]) == 2 for p in summary["followers"].values())

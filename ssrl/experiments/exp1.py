@@ -35,7 +35,7 @@ import numpy as np
 from ssrl import __version__
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
 from ssrl.experiments.rollout import TrialRecord, run_trial
-from ssrl.followers.modular import FOLLOWERS, make_follower
+from ssrl.followers.registry import build_follower, check_follower_spec, file_label
 from ssrl.leader import GoalSchedule, PDLeader
 from ssrl.storage import atomic_savez, atomic_write_json, atomic_write_text, load_npz, read_json
 
@@ -44,6 +44,7 @@ TRIAL_COLUMNS = (
     "follower",
     "trial",
     "phase",
+    "block",
     "leader_goal",
     "follower_goal",
     "situation",
@@ -88,6 +89,13 @@ class Exp1Config:
     time_limit: float = 16.0  # s per trial (160 decisions)
     checkpoint_every: int = 100  # trials between resumable checkpoints
     follower: FollowerConfig = field(default_factory=FollowerConfig)
+    # After the schedule: evaluation blocks, learning still on, in which the Leader picks a new
+    # random goal every k trials (k = 1: every trial), one block of trials_per_k per k.
+    switch_every: tuple[int, ...] = ()
+    trials_per_k: int = 300
+    # Then a block in which the Leader changes goal once inside every trial, at a random step.
+    mid_trial_trials: int = 0
+    mid_trial_steps: tuple[int, int] = (20, 80)  # the switch step is uniform in this range
 
     def __post_init__(self) -> None:
         o = type(self).__name__
@@ -97,20 +105,60 @@ class Exp1Config:
         check_range(o, "time_limit", self.time_limit, 0, None, low_open=True)
         check_range(o, "checkpoint_every", self.checkpoint_every, 1, None, integer=True)
         if not self.followers:
-            raise ConfigError(f"{o}.followers is empty; choose from {sorted(FOLLOWERS)}")
+            raise ConfigError(f"{o}.followers is empty")
         for name in self.followers:
-            if name not in FOLLOWERS:
-                raise ConfigError(
-                    f"{o}.followers has unknown follower {name!r}; choose from {sorted(FOLLOWERS)}"
-                )
+            try:
+                check_follower_spec(name)
+            except ConfigError as e:
+                raise ConfigError(f"{o}.followers: {e}") from None
         if len(set(self.followers)) != len(self.followers):
             raise ConfigError(f"{o}.followers lists a follower twice: {list(self.followers)}")
         if not isinstance(self.follower, FollowerConfig):
             raise ConfigError(f"{o}.follower must be a FollowerConfig")
+        for k in self.switch_every:
+            check_range(o, "switch_every", k, 1, None, integer=True)
+        check_range(o, "trials_per_k", self.trials_per_k, 1, None, integer=True)
+        check_range(o, "mid_trial_trials", self.mid_trial_trials, 0, None, integer=True)
+        lo, hi = self.mid_trial_steps
+        check_range(o, "mid_trial_steps", lo, 1, None, integer=True)
+        check_range(o, "mid_trial_steps", hi, lo, round(self.time_limit / 0.1) - 1, integer=True)
 
     @property
     def n_trials(self) -> int:
-        return len(self.schedule) * self.trials_per_phase
+        return len(plan_trials(self))
+
+
+@dataclass(frozen=True)
+class TrialPlan:
+    """What the Leader does in one trial."""
+
+    goal: str  # the Leader's goal at the start
+    phase: int  # learning phases 0..P-1, then one per evaluation block
+    block: str  # "learn", "k=<k>" or "mid"
+    switch: tuple[int, str] | None = None  # (control step, new goal) inside the trial
+
+
+def plan_trials(config: Exp1Config) -> list[TrialPlan]:
+    """Every trial's plan, the same for every Follower of a run."""
+    plans = [
+        TrialPlan(g, p, "learn")
+        for p, g in enumerate(config.schedule)
+        for _ in range(config.trials_per_phase)
+    ]
+    phase = len(config.schedule)
+    for k in config.switch_every:
+        rng = np.random.default_rng([config.seed, zlib.crc32(b"switch"), k])
+        sched = GoalSchedule.every(k, GOAL_ORDER, config.trials_per_k, rng)
+        plans += [TrialPlan(g, phase, f"k={k}") for g in sched.goals]
+        phase += 1
+    if config.mid_trial_trials:
+        rng = np.random.default_rng([config.seed, zlib.crc32(b"mid")])
+        lo, hi = config.mid_trial_steps
+        for _ in range(config.mid_trial_trials):
+            first, second = rng.choice(len(GOAL_ORDER), size=2, replace=False)
+            step = int(rng.integers(lo, hi + 1))
+            plans.append(TrialPlan(GOAL_ORDER[first], phase, "mid", (step, GOAL_ORDER[second])))
+    return plans
 
 
 def trial_seed(seed: int, trial: int) -> int:
@@ -141,13 +189,16 @@ class _Log:
             k: [] for k in ("path", "action", "situation", "goal", "posterior", "leader_goal")
         }
 
-    def add(self, trial: int, phase: int, rec: TrialRecord, goal_index: dict[str, int]) -> None:
+    def add(
+        self, trial: int, plan: TrialPlan, rec: TrialRecord, goal_index: dict[str, int]
+    ) -> None:
         n = rec.steps
         end_info = rec.infos[-1] if rec.infos else {}
         self.rows.append(
             {
                 "trial": trial,
-                "phase": phase,
+                "phase": plan.phase,
+                "block": plan.block,
                 "leader_goal": rec.leader_goal,
                 "follower_goal": end_info.get("goal", ""),
                 "situation": end_info.get("situation", -1),
@@ -211,10 +262,12 @@ def _rows_csv(rows: list[dict], follower: str) -> str:
 
 
 def _checkpoint_path(run_dir: Path, name: str) -> Path:
-    return run_dir / f"checkpoint_{name}.npz"
+    return run_dir / f"checkpoint_{file_label(name)}.npz"
 
 
 def _save_checkpoint(run_dir: Path, name: str, next_trial: int, follower, log: _Log) -> None:
+    if not hasattr(follower, "state_dict"):
+        return  # a user's Follower without state_dict(): it restarts instead of resuming
     arrays = {f"follower.{k}": v for k, v in follower.state_dict().items()}
     arrays.update({f"log.{k}": v for k, v in log.arrays().items()})
     arrays["next_trial"] = np.array(next_trial)
@@ -251,30 +304,35 @@ def run_follower(
     goals = env.task.goals
     goal_index = {g: i for i, g in enumerate(goals)}
     leader = PDLeader(goals, control_timestep=env.control_timestep())
-    follower = make_follower(name, goals, config.follower, follower_seed(config.seed, name))
-    schedule = GoalSchedule.blocks(config.schedule, config.trials_per_phase)
-    n_post = config.follower.max_predictors + 1 if name == "ssrl" else 1
+    follower = build_follower(name, goals, config.follower, follower_seed(config.seed, name))
+    plans = plan_trials(config)
+    n_post = config.follower.max_predictors + 1
     start, log = 0, _Log(n_post)
     if _checkpoint_path(run_dir, name).exists():
         start, log = _load_checkpoint(run_dir, name, follower, n_post)
     successes = [r["success"] for r in log.rows]
-    for trial in range(start, len(schedule)):
+    for trial in range(start, len(plans)):
+        plan = plans[trial]
         env.task.random.seed(trial_seed(config.seed, trial))
-        rec = run_trial(env, leader, follower, schedule[trial], trial=trial, record=True)
-        log.add(trial, schedule.phases[trial], rec, goal_index)
+        rec = run_trial(
+            env, leader, follower, plan.goal, trial=trial, switch=plan.switch, record=True
+        )
+        log.add(trial, plan, rec, goal_index)
         successes.append(int(rec.success))
         done = trial + 1
         if progress is not None:
-            progress(name, done, len(schedule), float(np.mean(successes[-50:])))
-        if done % config.checkpoint_every == 0 or done == len(schedule):
+            progress(name, done, len(plans), float(np.mean(successes[-50:])))
+        if done % config.checkpoint_every == 0 or done == len(plans):
             _save_checkpoint(run_dir, name, done, follower, log)
         if stop_after is not None and done >= stop_after:
             break
     arrays = log.arrays()
-    if len(log.rows) == len(schedule):
-        atomic_savez(run_dir / f"steps_{name}.npz", arrays)
-        atomic_savez(run_dir / f"follower_{name}.npz", follower.state_dict())
-        atomic_write_text(run_dir / f"trials_{name}.csv", _rows_csv(log.rows, name))
+    if len(log.rows) == len(plans):
+        label = file_label(name)
+        atomic_savez(run_dir / f"steps_{label}.npz", arrays)
+        if hasattr(follower, "state_dict"):
+            atomic_savez(run_dir / f"follower_{label}.npz", follower.state_dict())
+        atomic_write_text(run_dir / f"trials_{label}.csv", _rows_csv(log.rows, name))
     return arrays
 
 
@@ -394,9 +452,9 @@ def finish_exp1(run_dir: Path, config: Exp1Config, figures: bool = True) -> dict
     from ssrl.experiments.metrics import summarize_exp1
 
     header = ",".join(TRIAL_COLUMNS) + "\n"
-    body = "".join((run_dir / f"trials_{n}.csv").read_text() for n in config.followers)
+    body = "".join((run_dir / f"trials_{file_label(n)}.csv").read_text() for n in config.followers)
     atomic_write_text(run_dir / "trials.csv", header + body)
-    steps = {n: load_npz(run_dir / f"steps_{n}.npz") for n in config.followers}
+    steps = {n: load_npz(run_dir / f"steps_{file_label(n)}.npz") for n in config.followers}
     rows = read_trials(run_dir / "trials.csv")
     from tasks import truck
 
@@ -417,6 +475,7 @@ def read_trials(path: Path) -> dict[str, list[dict]]:
             row = {
                 "trial": int(r["trial"]),
                 "phase": int(r["phase"]),
+                "block": r["block"],
                 "leader_goal": r["leader_goal"],
                 "follower_goal": r["follower_goal"],
                 "situation": int(r["situation"]),

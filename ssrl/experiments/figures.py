@@ -57,7 +57,7 @@ def trajectories(
     from matplotlib.collections import LineCollection
 
     names = list(rows)
-    phases = sorted({r["phase"] for r in rows[names[0]]})
+    phases = sorted({r["phase"] for r in rows[names[0]] if r.get("block", "learn") == "learn"})
     fig, axes = plt.subplots(
         len(names), len(phases), figsize=(3.2 * len(phases), 3.2 * len(names)), squeeze=False
     )
@@ -180,6 +180,39 @@ def reward_functions(path: Path, goals: Mapping[str, Sequence[float]], kappa: fl
     plt.close(fig)
 
 
+def switching_figure(path: Path, switching: list[dict]) -> None:
+    """Success against k (log axis) per Follower; detection delay against k where recognised."""
+    plt = _plt()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    names = list(dict.fromkeys(e["follower"] for e in switching))
+    for name in names:
+        es = [e for e in switching if e["follower"] == name and e["k"] != "mid"]
+        ks = [e["k"] for e in es]
+        line = ax1.plot(ks, [e["success_rate"] for e in es], "o-", label=name)[0]
+        mid = [e for e in switching if e["follower"] == name and e["k"] == "mid"]
+        if mid:
+            ax1.axhline(mid[0]["success_rate"], color=line.get_color(), ls=":", lw=1)
+        d = [(e["k"], e["detection_delay_median"], e["detection_delay_p90"]) for e in es]
+        d = [x for x in d if x[1] is not None]
+        if d:
+            k, med, p90 = zip(*d, strict=True)
+            ax2.plot(k, med, "o-", color=line.get_color(), label=f"{name} median")
+            p90 = [np.nan if v is None else v for v in p90]
+            ax2.plot(k, p90, "s--", color=line.get_color(), label=f"{name} p90", alpha=0.6)
+    for ax in (ax1, ax2):
+        ax.set_xscale("log")
+        ax.set_xlabel("k: trials between the Leader's goal changes")
+    ax1.set_ylabel("success rate (dotted: mid-trial switch)")
+    ax1.set_ylim(-0.02, 1.02)
+    ax2.set_ylabel("detection delay (control steps)")
+    ax1.legend(fontsize=7)
+    if ax2.lines:
+        ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def exp1_figures(
     run_dir: Path,
     config,
@@ -196,6 +229,10 @@ def exp1_figures(
     p = run_dir / "success.png"
     success_curves(p, rows)
     out.append(p)
+    if summary.get("switching"):
+        p = run_dir / "switching.png"
+        switching_figure(p, summary["switching"])
+        out.append(p)
     p = run_dir / "goal_probabilities.png"
     goal_probabilities(p, list(goals), rows, steps)
     out.append(p)

@@ -7,6 +7,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from ssrl.followers.registry import resolve_follower
+
 RECOVERY_WINDOW = 50
 RECOVERY_LEVEL = 0.8
 PURITY_SKIP = 50  # trials at the start of each phase left out of situation purity
@@ -71,20 +73,28 @@ def summarize_exp1(
         ),
         "followers": {},
     }
+    mappings: dict[str, dict[int, int]] = {}
+    recognizes: dict[str, bool] = {}
     for name in config.followers:
-        r = rows[name]
+        all_rows = rows[name]
+        r = [x for x in all_rows if x.get("block", "learn") == "learn"]
         st = steps[name]
-        n_trials = len(r)
+        n_trials = len(all_rows)
         step_trial = np.repeat(np.arange(n_trials), np.diff(st["step_offsets"]))
-        trial_phase = np.array([x["phase"] for x in r])
+        trial_phase = np.array([x["phase"] for x in all_rows])
+        learning = np.array([x.get("block", "learn") == "learn" for x in all_rows])
         step_phase = trial_phase[step_trial]
-        phase_start = {p: min(x["trial"] for x in r if x["phase"] == p) for p in set(trial_phase)}
+        phase_start: dict[int, int] = {}
+        for x in all_rows:
+            phase_start.setdefault(x["phase"], x["trial"])
         in_phase_index = step_trial - np.array([phase_start[p] for p in step_phase])
-        keep = in_phase_index >= PURITY_SKIP
-        has_recognizer = name == "ssrl"
+        keep = (in_phase_index >= PURITY_SKIP) & learning[step_trial]
+        # Purity means something only for a Follower that tells situations apart.
+        has_recognizer = bool(getattr(resolve_follower(name), "recognizes_situations", False))
         mapping = situation_map(st["situation"], st["leader_goal"], keep) if has_recognizer else {}
+        mappings[name], recognizes[name] = mapping, has_recognizer
         phases = []
-        for p in sorted(set(trial_phase)):
+        for p in sorted({x["phase"] for x in r}):
             pr = [x for x in r if x["phase"] == p]
             succ = [x["success"] for x in pr]
             goal = pr[0]["leader_goal"]
@@ -123,4 +133,114 @@ def summarize_exp1(
                 float(np.mean(st["situation"][keep] == mapped[keep])) if keep.any() else None
             )
         out["followers"][name] = f
+    switching = summarize_switching(goal_names, rows, steps, mappings, recognizes)
+    if switching:
+        out["switching"] = switching
+        out["detection_delay_definition"] = (
+            "control steps from the Leader's goal switch to the first step whose selected "
+            "situation is the one mapped (by majority over the learning phases) to the new "
+            "goal; undetected if the goal changes again (mid-trial: the trial ends) first"
+        )
+    return out
+
+
+def detection_delays(
+    situation: np.ndarray,
+    leader_goal: np.ndarray,
+    step_trial: np.ndarray,
+    switch_steps: Sequence[int],
+    mapping: Mapping[int, int],
+    same_trial_only: bool = False,
+) -> list[float]:
+    """Control steps from each Leader switch to the first step whose selected situation is the
+    one mapped to the new goal; inf where the goal changed again (or the trial ended, with
+    `same_trial_only`) first. `switch_steps` index the flat per-step arrays."""
+    out = []
+    n = len(situation)
+    bounds = sorted(switch_steps) + [n]
+    for i, start in enumerate(bounds[:-1]):
+        goal = int(leader_goal[start])
+        target = mapping.get(goal)
+        end = bounds[i + 1]
+        if same_trial_only:
+            end = min(end, int(np.searchsorted(step_trial, step_trial[start], side="right")))
+        if target is None:
+            out.append(float("inf"))
+            continue
+        hit = np.flatnonzero(situation[start:end] == target)
+        out.append(float(hit[0]) if hit.size else float("inf"))
+    return out
+
+
+def delay_stats(delays: Sequence[float]) -> dict:
+    """Median and 90th percentile of detection delays; None where the order statistic falls
+    on an undetected switch."""
+    d = np.sort(np.asarray(delays, dtype=np.float64))
+    if d.size == 0:
+        return {"median": None, "p90": None, "n_switches": 0, "undetected": 0}
+
+    def q(p: float):
+        v = d[min(len(d) - 1, int(np.ceil(p * len(d))) - 1)]
+        return None if not np.isfinite(v) else float(v)
+
+    return {
+        "median": q(0.5),
+        "p90": q(0.9),
+        "n_switches": int(d.size),
+        "undetected": int(np.sum(~np.isfinite(d))),
+    }
+
+
+def summarize_switching(
+    goal_names: Sequence[str],
+    rows: Mapping[str, list[dict]],
+    steps: Mapping[str, dict],
+    mappings: Mapping[str, Mapping[int, int]],
+    recognizes: Mapping[str, bool],
+) -> list[dict]:
+    """The evaluation blocks after the schedule: per block (k or mid) and Follower."""
+    out = []
+    for name, r in rows.items():
+        st = steps[name]
+        so = st["step_offsets"]
+        step_trial = np.repeat(np.arange(len(r)), np.diff(so))
+        blocks = [b for b in dict.fromkeys(x["block"] for x in r) if b != "learn"]
+        for block in blocks:
+            trials = [x for x in r if x["block"] == block]
+            t0, t1 = trials[0]["trial"], trials[-1]["trial"] + 1
+            a, b = int(so[t0]), int(so[t1])
+            entry = {
+                "k": int(block[2:]) if block.startswith("k=") else "mid",
+                "follower": name,
+                "trials": len(trials),
+                "success_rate": float(np.mean([x["success"] for x in trials])),
+                "goal_match": float(
+                    np.mean([x["follower_goal"] == x["leader_goal"] for x in trials])
+                ),
+                "situation_purity": None,
+                "detection_delay_median": None,
+                "detection_delay_p90": None,
+            }
+            mapping = mappings.get(name, {})
+            if recognizes.get(name) and mapping:
+                sit, lg = st["situation"][a:b], st["leader_goal"][a:b].astype(np.int64)
+                lookup = np.full(len(goal_names), -2)
+                for g, s in mapping.items():
+                    lookup[g] = s
+                entry["situation_purity"] = float(np.mean(sit == lookup[lg]))
+                idx = np.arange(a, b)
+                prev = np.maximum(idx - 1, 0)
+                changed = (st["leader_goal"][idx] != st["leader_goal"][prev]) & (idx > 0)
+                if block == "mid":  # only the switches inside a trial
+                    changed &= step_trial[idx] == step_trial[prev]
+                switch_steps = np.flatnonzero(changed).tolist()
+                delays = detection_delays(
+                    sit, lg, step_trial[a:b], switch_steps, mapping, same_trial_only=block == "mid"
+                )
+                stats = delay_stats(delays)
+                entry["detection_delay_median"] = stats["median"]
+                entry["detection_delay_p90"] = stats["p90"]
+                entry["n_switches"] = stats["n_switches"]
+                entry["undetected_switches"] = stats["undetected"]
+            out.append(entry)
     return out

@@ -17,6 +17,7 @@ import numpy as np
 
 from ssrl.experiments.exp1 import load_config, make_env, read_trials, trial_seed
 from ssrl.experiments.rollout import follower_observation
+from ssrl.followers.registry import file_label
 from ssrl.leader import PDLeader
 from ssrl.storage import load_npz
 
@@ -58,7 +59,8 @@ class RunData:
         if follower not in self.rows:
             raise ValueError(f"no follower {follower!r} in {self.run_dir}; has {list(self.rows)}")
         if follower not in self._steps:
-            self._steps[follower] = load_npz(self.run_dir / f"steps_{follower}.npz")
+            path = self.run_dir / f"steps_{file_label(follower)}.npz"
+            self._steps[follower] = load_npz(path)
         return self._steps[follower]
 
     def row(self, follower: str, trial: int) -> dict:

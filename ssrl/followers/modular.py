@@ -71,6 +71,7 @@ class _ModularFollower:
     name = "modular"
     listens = False
     shared_q = False
+    recognizes_situations = False  # True: summaries report situation purity
 
     def __init__(
         self,
@@ -215,6 +216,7 @@ class SSRLFollower(_ModularFollower):
     """The paper's Situation-Sensitive RL Follower (section 4)."""
 
     name = "ssrl"
+    recognizes_situations = True
 
     def __init__(
         self,
@@ -235,7 +237,9 @@ class SSRLFollower(_ModularFollower):
         )
         self.recognizer = SituationRecognizer(self.recognizer_config, N_FEATURES, 1)
         # Row j of the network is situation j; one extra row follows an active candidate.
-        self.switching = GoalSwitchingNetwork(0, len(self.goal_names), c.switch_beta, c.switch_lr)
+        self.switching = GoalSwitchingNetwork(
+            0, len(self.goal_names), c.switch_beta, c.switch_lr, c.switch_init
+        )
         self._posterior = np.ones(0)
         self._situation_changed = False
 
@@ -306,7 +310,9 @@ class SingleFollower(_ModularFollower):
     ) -> None:
         super().__init__(goals, config, seed)
         c = self.config
-        self.switching = GoalSwitchingNetwork(1, len(self.goal_names), c.switch_beta, c.switch_lr)
+        self.switching = GoalSwitchingNetwork(
+            1, len(self.goal_names), c.switch_beta, c.switch_lr, c.switch_init
+        )
         self.situation = 0
 
     def _select_goal(self, obs: FollowerObservation) -> None:
