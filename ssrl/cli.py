@@ -58,6 +58,12 @@ def _summarize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from ssrl.experiments.calibrate import calibrate_main
+
+    return calibrate_main(args.trials, args.seed)
+
+
 def _int_list(text: str | None, flag: str) -> tuple[int, ...]:
     if not text:
         return ()
@@ -127,6 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--fresh", action="store_true", help="discard what the run folder holds")
     p.set_defaults(func=_exp1)
+
+    p = sub.add_parser("calibrate", help="prediction errors behind the recognizer thresholds")
+    p.add_argument("--trials", type=int, default=30, help="trials per goal")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_calibrate)
 
     p = sub.add_parser("summarize", help="recompute summary.json and figures of a finished run")
     p.add_argument("run_dir")

@@ -155,3 +155,13 @@ def test_switching_blocks_are_planned_and_summarized(tmp_path):
     ks = [(e["follower"], e["k"]) for e in summary["switching"]]
     assert ("ssrl", 1) in ks and ("oracle", "mid") in ks
     assert all(len(p["phases"]) == 2 for p in summary["followers"].values())
+
+
+def test_calibration_separates_the_goals():
+    """Each goal's predictor fits its own data better than any other goal's predictor does."""
+    from ssrl.experiments.calibrate import error_matrix
+
+    goals, m = error_matrix(trials=3, seed=0)
+    assert m.shape == (3, 3)
+    for j in range(3):
+        assert np.argmin(m[:, j]) == j, (goals[j], m[:, j])
