@@ -6,4 +6,10 @@ Layers (each imports only from the layers below it):
   ssrl.cli -- the `ssrl` command, thin over the rest.
 """
 
+from ssrl._mujoco_gl import default_headless_backend
+
+# Before anything imports MuJoCo's renderer: on a machine without a display, off-screen
+# rendering must go through EGL (only an unset MUJOCO_GL is filled in; a user's choice wins).
+default_headless_backend()
+
 __version__ = "0.1.0"

@@ -197,10 +197,17 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
     )
 
 
+def bench_video() -> BenchRow:
+    from ssrl.video import bench_video_pipeline
+
+    return bench_video_pipeline()
+
+
 BENCHES: dict[str, Callable[[], BenchRow]] = {
     "env_step": bench_env_step,
     "follower_decision": bench_follower_decision,
     "exp1": bench_exp1,
+    "video": bench_video,
 }
 
 
