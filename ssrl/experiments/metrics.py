@@ -138,9 +138,31 @@ def summarize_exp1(
         out["switching"] = switching
         out["detection_delay_definition"] = (
             "control steps from the Leader's goal switch to the first step whose selected "
-            "situation is the one mapped (by majority over the learning phases) to the new "
-            "goal; undetected if the goal changes again (mid-trial: the trial ends) first"
+            "situation stands for the new goal (the goal the Follower selects most often in "
+            "that situation over the run); undetected if the goal changes again (mid-trial: "
+            "the trial ends) first. Purity in these blocks: share of steps whose situation "
+            "stands for the Leader's goal."
         )
+    return out
+
+
+def delays_until_correct(
+    correct: np.ndarray,
+    step_trial: np.ndarray,
+    switch_steps: Sequence[int],
+    same_trial_only: bool = False,
+) -> list[float]:
+    """Control steps from each switch to the first step where `correct` holds; inf where the
+    next switch (or, with `same_trial_only`, the trial's end) comes first. `switch_steps`
+    index the flat per-step arrays."""
+    out = []
+    bounds = sorted(switch_steps) + [len(correct)]
+    for i, start in enumerate(bounds[:-1]):
+        end = bounds[i + 1]
+        if same_trial_only:
+            end = min(end, int(np.searchsorted(step_trial, step_trial[start], side="right")))
+        hit = np.flatnonzero(correct[start:end])
+        out.append(float(hit[0]) if hit.size else float("inf"))
     return out
 
 
@@ -152,23 +174,19 @@ def detection_delays(
     mapping: Mapping[int, int],
     same_trial_only: bool = False,
 ) -> list[float]:
-    """Control steps from each Leader switch to the first step whose selected situation is the
-    one mapped to the new goal; inf where the goal changed again (or the trial ended, with
-    `same_trial_only`) first. `switch_steps` index the flat per-step arrays."""
-    out = []
-    n = len(situation)
-    bounds = sorted(switch_steps) + [n]
-    for i, start in enumerate(bounds[:-1]):
-        goal = int(leader_goal[start])
-        target = mapping.get(goal)
-        end = bounds[i + 1]
-        if same_trial_only:
-            end = min(end, int(np.searchsorted(step_trial, step_trial[start], side="right")))
-        if target is None:
-            out.append(float("inf"))
-            continue
-        hit = np.flatnonzero(situation[start:end] == target)
-        out.append(float(hit[0]) if hit.size else float("inf"))
+    """Control steps from each Leader switch to the first step whose selected situation is
+    `mapping[new goal]` (goal -> situation); see `delays_until_correct`."""
+    target = np.array([mapping.get(int(g), -2) for g in leader_goal])
+    return delays_until_correct(situation == target, step_trial, switch_steps, same_trial_only)
+
+
+def goal_of_situation(situation: np.ndarray, goal: np.ndarray) -> dict[int, int]:
+    """Situation -> the internal goal the Follower selected most often in it: what the situation
+    stands for in the Follower's own mind (a duplicate situation maps to its goal too)."""
+    out = {}
+    for s in np.unique(situation):
+        if s >= 0:
+            out[int(s)] = Counter(goal[situation == s].tolist()).most_common(1)[0][0]
     return out
 
 
@@ -221,21 +239,20 @@ def summarize_switching(
                 "detection_delay_median": None,
                 "detection_delay_p90": None,
             }
-            mapping = mappings.get(name, {})
-            if recognizes.get(name) and mapping:
+            if recognizes.get(name):
                 sit, lg = st["situation"][a:b], st["leader_goal"][a:b].astype(np.int64)
-                lookup = np.full(len(goal_names), -2)
-                for g, s in mapping.items():
-                    lookup[g] = s
-                entry["situation_purity"] = float(np.mean(sit == lookup[lg]))
+                means = goal_of_situation(st["situation"], st["goal"])
+                stands_for = np.array([means.get(int(x), -2) for x in sit])
+                correct = stands_for == lg
+                entry["situation_purity"] = float(np.mean(correct))
                 idx = np.arange(a, b)
                 prev = np.maximum(idx - 1, 0)
                 changed = (st["leader_goal"][idx] != st["leader_goal"][prev]) & (idx > 0)
                 if block == "mid":  # only the switches inside a trial
                     changed &= step_trial[idx] == step_trial[prev]
                 switch_steps = np.flatnonzero(changed).tolist()
-                delays = detection_delays(
-                    sit, lg, step_trial[a:b], switch_steps, mapping, same_trial_only=block == "mid"
+                delays = delays_until_correct(
+                    correct, step_trial[a:b], switch_steps, same_trial_only=block == "mid"
                 )
                 stats = delay_stats(delays)
                 entry["detection_delay_median"] = stats["median"]
