@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import shlex
+import signal
 import sys
 
 from ssrl._mujoco_gl import default_headless_backend
@@ -23,13 +25,16 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _exp1(args: argparse.Namespace) -> int:
-    from ssrl.config import FollowerConfig, from_dict
+    from ssrl.config import ConfigError, FollowerConfig, from_dict
     from ssrl.experiments.exp1 import Exp1Config, run_exp1
     from ssrl.storage import read_json
 
     follower = FollowerConfig()
     if args.follower_config:
-        follower = from_dict(FollowerConfig, read_json(args.follower_config))
+        try:
+            follower = from_dict(FollowerConfig, read_json(args.follower_config))
+        except ConfigError as e:
+            raise ConfigError(f"{args.follower_config}: {e}") from None
     config = Exp1Config(
         schedule=args.schedule,
         trials_per_phase=args.trials_per_phase,
@@ -56,6 +61,14 @@ def _summarize(args: argparse.Namespace) -> int:
     summary = finish_exp1(Path(args.run_dir), load_config(args.run_dir))
     print(format_exp1_summary(summary))
     return 0
+
+
+def _video(args: argparse.Namespace) -> int:
+    from ssrl.video import video_main
+
+    return video_main(
+        args.run_dir, args.out, args.trials, args.camera, args.width, args.height, args.fps
+    )
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -134,6 +147,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fresh", action="store_true", help="discard what the run folder holds")
     p.set_defaults(func=_exp1)
 
+    p = sub.add_parser("video", help="render trials of a run folder to MP4")
+    p.add_argument("run_dir")
+    p.add_argument("--out", help="output folder (default videos/)")
+    p.add_argument(
+        "--trials",
+        help="e.g. ssrl:12,single:40 or 12,40 (default: a success and a failure "
+        "per follower and phase)",
+    )
+    p.add_argument("--camera", default="top_down", choices=["top_down", "overview", "chase"])
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--fps", type=float, help="default: real time (10 fps)")
+    p.set_defaults(func=_video)
+
     p = sub.add_parser("calibrate", help="prediction errors behind the recognizer thresholds")
     p.add_argument("--trials", type=int, default=30, help="trials per goal")
     p.add_argument("--seed", type=int, default=0)
@@ -151,13 +178,40 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit codes: 0 done; 2 bad input (options, config or saved files); 1 the machine failed
+    us (disk full, folder in use, a worker died); 128 + N stopped by signal N (130: Ctrl-C)."""
     default_headless_backend()
     args = build_parser().parse_args(argv)
+    from ssrl.experiments.runlock import RunLockedError
+
+    failures: tuple[type[BaseException], ...] = (RunLockedError, OSError)
+    if args.command == "exp1":
+        from ssrl.experiments.exp1 import WorkerDied
+
+        failures += (WorkerDied,)
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"ssrl {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except failures as e:
+        print(f"ssrl {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt as e:
+        # RunInterrupted says what was saved and how to resume; a bare KeyboardInterrupt is a
+        # second Ctrl-C (or one outside the trial loop): every file written is still whole.
+        signum = getattr(e, "signum", signal.SIGINT)
+        if str(e):
+            print(f"ssrl {args.command}: {e}", file=sys.stderr)
+        else:
+            hint = "; run the same command again to resume" if args.command == "exp1" else ""
+            print(f"ssrl {args.command}: interrupted{hint}", file=sys.stderr)
+        if args.command == "exp1":
+            given = sys.argv[1:] if argv is None else argv
+            # --fresh again would throw away what was just saved.
+            cmd = " ".join(shlex.quote(a) for a in ["ssrl", *given] if a != "--fresh")
+            print(f"to resume: {cmd}", file=sys.stderr)
+        return 128 + signum
 
 
 if __name__ == "__main__":

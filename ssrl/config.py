@@ -33,25 +33,32 @@ def check_range(
     high_open: bool = False,
     integer: bool = False,
 ) -> None:
-    """Raises ConfigError unless `low (<|<=) value (<|<=) high` and value is a finite number."""
+    """Raises ConfigError unless `low (<|<=) value (<|<=) high` and value is a finite number.
+
+    Every message names the field, the value and the allowed range.
+    """
+    lo = "-inf" if low is None else _fmt(low)
+    hi = "inf" if high is None else _fmt(high)
+    left = "(" if low_open or low is None else "["
+    right = ")" if high_open or high is None else "]"
+    interval = f"{left}{lo}, {hi}{right}"
     kind = int if integer else (int, float)
     if isinstance(value, bool) or not isinstance(value, kind):
         raise ConfigError(
-            f"{owner}.{name} must be {'an integer' if integer else 'a number'}, got {value!r}"
+            f"{owner}.{name} must be {'an integer' if integer else 'a number'} in {interval}, "
+            f"got {value!r}"
         )
     if not math.isfinite(value):
-        raise ConfigError(f"{owner}.{name} must be finite, got {value!r}")
+        raise ConfigError(f"{owner}.{name} must be finite, in {interval}, got {value!r}")
     lo_ok = low is None or (value > low if low_open else value >= low)
     hi_ok = high is None or (value < high if high_open else value <= high)
     if not (lo_ok and hi_ok):
-        lo = "-inf" if low is None else f"{low:g}"
-        hi = "inf" if high is None else f"{high:g}"
-        left = "(" if low_open or low is None else "["
-        right = ")" if high_open or high is None else "]"
-        left = "(" if low_open or low is None else "["
-        right = ")" if high_open or high is None else "]"
-        interval = f"{left}{lo}, {hi}{right}"
         raise ConfigError(f"{owner}.{name} = {value!r} is outside the allowed range {interval}")
+
+
+def _fmt(bound: float) -> str:
+    # Integers exactly (2**32 - 1, not 4.29497e+09); floats short.
+    return str(bound) if isinstance(bound, int) else f"{bound:g}"
 
 
 def to_dict(config: Any) -> dict[str, Any]:
@@ -146,7 +153,8 @@ class FollowerConfig:
         check_range(o, "delta_u", self.delta_u, 0, None, low_open=True)
         if not self.delta_l < self.delta_u:
             raise ConfigError(
-                f"{o}.delta_l = {self.delta_l!r} must be < delta_u = {self.delta_u!r}"
+                f"{o}.delta_l = {self.delta_l!r} must be < delta_u = {self.delta_u!r} (allowed: "
+                f"0 < {o}.delta_l < {o}.delta_u)"
             )
         check_range(o, "decay", self.decay, 0, 1, low_open=True)
         check_range(o, "max_predictors", self.max_predictors, 1, 64, integer=True)

@@ -116,7 +116,8 @@ class _ModularFollower:
         return float(action[0]), float(action[1])
 
     def end_trial(self, obs: FollowerObservation, outcome: TrialOutcome) -> None:
-        if self._previous is not None:
+        # After a physics fault the last observation is stale: learn nothing from it.
+        if self._previous is not None and outcome.status != "unstable":
             self._learn(obs)
         m = self.goal
         d_end = self._distance(obs.position, m)
@@ -401,7 +402,14 @@ def load_follower(path) -> _ModularFollower:
             )
         config = from_dict(FollowerConfig, meta["config"])
         follower = make_follower(meta["kind"], meta["goals"], config)
+        for key, want in follower.state_dict().items():
+            # Q-tables are sized by the config: a table of another size is damage, even when
+            # the sizes stored beside it agree with it.
+            if key.endswith(".values") and np.shape(d[key]) != np.shape(want):
+                raise ValueError(f"{key!r} has shape {np.shape(d[key])}, expected {want.shape}")
         follower.load_state_dict(d)
     except (KeyError, TypeError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: not a saved Follower ({type(e).__name__}: {e})") from None
+    except ValueError as e:
+        raise ValueError(f"{path}: damaged Follower file: {e}") from None
     return follower
