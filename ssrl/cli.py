@@ -71,6 +71,13 @@ def _video(args: argparse.Namespace) -> int:
     )
 
 
+def _report(args: argparse.Namespace) -> int:
+    from ssrl.experiments.report import exp1_report
+
+    print(exp1_report(args.run_dirs))
+    return 0
+
+
 def _calibrate(args: argparse.Namespace) -> int:
     from ssrl.experiments.calibrate import calibrate_main
 
@@ -160,6 +167,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--fps", type=float, help="default: real time (10 fps)")
     p.set_defaults(func=_video)
+
+    p = sub.add_parser("report", help="Markdown tables of Experiment 1 runs over seeds")
+    p.add_argument("run_dirs", nargs="+")
+    p.set_defaults(func=_report)
 
     p = sub.add_parser("calibrate", help="prediction errors behind the recognizer thresholds")
     p.add_argument("--trials", type=int, default=30, help="trials per goal")

@@ -165,3 +165,14 @@ def test_calibration_separates_the_goals():
     assert m.shape == (3, 3)
     for j in range(3):
         assert np.argmin(m[:, j]) == j, (goals[j], m[:, j])
+
+
+def test_report_tables_come_from_the_summaries(small_run):
+    from ssrl.experiments.report import exp1_report
+
+    out, summary = small_run
+    text = exp1_report([out, out])
+    row = next(line for line in text.splitlines() if line.startswith("| oracle | 2 | right"))
+    rate = summary["followers"]["oracle"]["phases"][1]["success_last100"]
+    assert f"| {rate:.2f} |" in row
+    assert row.endswith("| - | - |")  # no recognizer: no purity, no situations
