@@ -203,11 +203,18 @@ def bench_video() -> BenchRow:
     return bench_video_pipeline()
 
 
+def bench_sweep() -> BenchRow:
+    from ssrl.experiments.sweep import bench_sweep as run
+
+    return run()
+
+
 BENCHES: dict[str, Callable[[], BenchRow]] = {
     "env_step": bench_env_step,
     "follower_decision": bench_follower_decision,
     "exp1": bench_exp1,
     "video": bench_video,
+    "sweep": bench_sweep,
 }
 
 

@@ -71,6 +71,21 @@ def _video(args: argparse.Namespace) -> int:
     )
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from ssrl.experiments.sweep import sweep_main
+
+    return sweep_main(
+        args.experiment,
+        args.seeds,
+        args.backend,
+        args.address,
+        args.out,
+        args.workers,
+        args.trials_per_phase,
+        args.followers,
+    )
+
+
 def _report(args: argparse.Namespace) -> int:
     from ssrl.experiments.report import exp1_report
 
@@ -167,6 +182,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--fps", type=float, help="default: real time (10 fps)")
     p.set_defaults(func=_video)
+
+    p = sub.add_parser("sweep", help="one experiment per seed, aggregated over seeds")
+    # No choices=: an experiment not sweepable yet gets the sweep's own message.
+    p.add_argument("experiment", help="the experiment to sweep: exp1")
+    p.add_argument("--seeds", required=True, help="e.g. 0-15, 0,3,7 or 0-3,8")
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--address", help="a Ray cluster: auto, or HOST:PORT (with --backend ray)")
+    p.add_argument("--out", help="sweep folder (default runs/sweep-<EXPERIMENT>)")
+    p.add_argument("--workers", type=int, help="seeds at once (default: one per core)")
+    p.add_argument("--trials-per-phase", type=int, help="default: the experiment's (1000)")
+    p.add_argument("--followers", help="comma-separated (default: the experiment's)")
+    p.set_defaults(func=_sweep)
 
     p = sub.add_parser("report", help="Markdown tables of Experiment 1 runs over seeds")
     p.add_argument("run_dirs", nargs="+")

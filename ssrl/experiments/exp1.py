@@ -750,10 +750,10 @@ class _StopRequest:
 class _Progress:
     """One status line per Follower: trials done and the live 50-trial success rate."""
 
-    def __init__(self, names: Sequence[str], stream=sys.stderr) -> None:
+    def __init__(self, names: Sequence[str], stream=None) -> None:
         self.state = {n: (0, 1, 0.0) for n in names}
-        self.stream = stream
-        self.tty = stream.isatty()
+        self.stream = stream or sys.stderr  # looked up now: pytest and Jupyter swap it
+        self.tty = self.stream.isatty()
         self.t0 = time.time()
         self._last_print = 0.0
 

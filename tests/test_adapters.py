@@ -1,0 +1,275 @@
+"""The Gymnasium and PettingZoo adapters, and the runnable snippets of docs/interfaces.md."""
+
+import math
+import re
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# Imported at collection, not first inside a snippet: exp1's progress display binds
+# sys.stderr as a default argument at import, and a test's capture stream is closed after it.
+import ssrl.experiments.exp1  # noqa: F401
+from ssrl.experiments.rollout import run_trial
+from ssrl.followers.scripted import ConstantFollower
+from ssrl.leader import PDLeader
+from tasks import truck
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "interfaces.md"
+
+# check_env's advice that does not apply: actions are in the task's units on purpose, and envs
+# built directly have no registry spec.
+KNOWN_ADVICE = ("symmetric and normalized space", "not having a spec")
+
+
+def _gym():
+    return pytest.importorskip("gymnasium", reason="the Gymnasium adapter needs ssrl[gym]")
+
+
+def _check_env_strictly(env) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env)
+    other = [str(w.message) for w in caught if not any(k in str(w.message) for k in KNOWN_ADVICE)]
+    assert other == []
+
+
+def test_gym_envs_pass_check_env():
+    _gym()
+    from ssrl.adapters.gymnasium_env import TruckFollowerEnv, TruckJointEnv
+
+    follower = TruckFollowerEnv()
+    _check_env_strictly(follower)
+    assert follower.observation_space.shape == (5,)
+    assert follower.action_space.shape == (2,)
+    joint = TruckJointEnv(goal="right")
+    _check_env_strictly(joint)
+    assert joint.action_space.shape == (4,)
+    assert set(joint.observation_space) == set(joint.dm_env.observation_spec())
+
+
+def test_registered_ids_make_working_envs():
+    gym = _gym()
+    import ssrl.adapters.gymnasium_env as g
+
+    env = gym.make(g.FOLLOWER_ENV_ID, goal="up", time_limit=1.0)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs) and info["leader_goal"] == "up"
+    steps = 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(np.array([0.0, 3.0]))
+        steps += 1
+        if terminated or truncated:
+            break
+    assert (steps, terminated, truncated, info["status"]) == (10, False, True, "time_limit")
+    joint = gym.make(g.JOINT_ENV_ID)
+    obs, _ = joint.reset(seed=1)
+    assert joint.observation_space.contains(obs)
+
+
+def test_follower_env_is_run_trial_with_the_pd_leader():
+    """An episode of the Follower's seat equals the experiments' trial loop, bit for bit."""
+    _gym()
+    from ssrl.adapters.gymnasium_env import TruckFollowerEnv
+
+    env = TruckFollowerEnv(goal="upper_right")
+    obs, _ = env.reset(seed=7)
+    positions, total = [obs[:2]], 0.0
+    while True:
+        obs, reward, terminated, truncated, info = env.step([0.0, 3.0])
+        positions.append(obs[:2])
+        total += reward
+        if terminated or truncated:
+            break
+    # The adapter seeds the start pose with the first draw of reset(seed)'s generator.
+    ref_env = truck.load("push", task_kwargs={"random": 0})
+    ref_env.task.random.seed(int(np.random.default_rng(7).integers(2**32)))
+    rec = run_trial(
+        ref_env,
+        PDLeader(ref_env.task.goals, control_timestep=0.1),
+        ConstantFollower(0.0, 3.0, "straight"),
+        "upper_right",
+        record=True,
+    )
+    np.testing.assert_array_equal(np.array(positions), rec.path)
+    assert total == pytest.approx(rec.team_return, abs=1e-9)
+    assert info["status"] == rec.status and len(positions) - 1 == rec.steps
+
+
+def test_follower_observation_never_tells_the_goal():
+    _gym()
+    from ssrl.adapters.gymnasium_env import TruckFollowerEnv
+
+    firsts, infos = [], []
+    for goal in ("up", "right"):
+        obs, info = TruckFollowerEnv(goal=goal).reset(seed=3)
+        firsts.append(obs)
+        infos.append(info["leader_goal"])
+    np.testing.assert_array_equal(firsts[0], firsts[1])
+    assert infos == ["up", "right"]
+
+
+def test_goal_per_episode_is_seeded_and_overridable():
+    _gym()
+    from ssrl.adapters.gymnasium_env import TruckFollowerEnv
+
+    def goals(env, n=12):
+        out = [env.reset(seed=0)[1]["leader_goal"]]
+        return out + [env.reset()[1]["leader_goal"] for _ in range(n - 1)]
+
+    a, b = goals(TruckFollowerEnv()), goals(TruckFollowerEnv())
+    assert a == b and len(set(a)) == 3
+    env = TruckFollowerEnv()
+    assert env.reset(seed=0, options={"goal": "right"})[1]["leader_goal"] == "right"
+    with pytest.raises(ValueError, match="unknown goal 'left'"):
+        env.reset(options={"goal": "left"})
+
+
+def test_gym_env_terminates_at_the_goal_and_refuses_misuse():
+    _gym()
+    from ssrl.adapters.gymnasium_env import TruckFollowerEnv
+
+    env = TruckFollowerEnv(goals={"near": (0.0, 2.0)})
+    env.reset(seed=0)
+    while True:
+        _, reward, terminated, truncated, info = env.step([0.0, 3.0])
+        if terminated or truncated:
+            break
+    assert (terminated, truncated, info["status"], reward) == (True, False, "goal_reached", 5.0)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step([0.0, 3.0])
+    with pytest.raises(ValueError, match="set per episode"):
+        TruckFollowerEnv(random=3)
+    with pytest.raises(ValueError, match="unknown goal"):
+        TruckFollowerEnv(goal="left")
+
+
+def test_gym_env_renders_the_cart():
+    _gym()
+    from ssrl.adapters.gymnasium_env import TruckFollowerEnv
+
+    env = TruckFollowerEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    try:
+        frame = env.render()
+    except Exception as e:  # no OpenGL on this machine: nothing to check here
+        pytest.skip(f"off-screen rendering unavailable: {e}")
+    assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
+    assert frame.std() > 0  # not a blank image
+    assert TruckFollowerEnv().render() is None
+
+
+def test_shimmy_carries_the_raw_task():
+    _gym()
+    shimmy = pytest.importorskip("shimmy", reason="shimmy is not installed")
+    from gymnasium.utils.env_checker import check_env
+
+    env = shimmy.DmControlCompatibilityV0(truck.load("push"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # its spaces are unbounded: advice, not failures
+        check_env(env)  # raises on a failure
+    assert env.action_space.shape == (4,)
+
+
+# -- PettingZoo ------------------------------------------------------------------------------
+
+
+def _pz():
+    return pytest.importorskip("pettingzoo", reason="the PettingZoo adapter needs ssrl[pettingzoo]")
+
+
+def test_parallel_env_passes_the_api_and_seed_tests():
+    _pz()
+    from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+    from ssrl.adapters.pettingzoo_env import TruckParallelEnv
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the API test only warns about most problems
+        parallel_api_test(TruckParallelEnv(), num_cycles=1000)
+        parallel_seed_test(TruckParallelEnv, num_cycles=200)
+
+
+def test_only_the_leader_is_told_its_goal():
+    _pz()
+    from ssrl.adapters.pettingzoo_env import TruckParallelEnv
+
+    obs = {g: TruckParallelEnv(goal=g).reset(seed=5)[0] for g in ("up", "right")}
+    np.testing.assert_array_equal(obs["up"]["follower"], obs["right"]["follower"])
+    np.testing.assert_array_equal(obs["up"]["leader"][:5], obs["up"]["follower"])
+    assert list(obs["up"]["leader"][7:]) == [1.0, 0.0, 0.0]
+    assert list(obs["right"]["leader"][7:]) == [0.0, 0.0, 1.0]
+    env = TruckParallelEnv(goal="right")
+    o, _ = env.reset(seed=5)
+    assert env.observation_space("leader").contains(o["leader"])
+    assert env.observation_space("follower").contains(o["follower"])
+    assert env.state_space.contains(env.state())
+
+
+def test_pd_leader_and_a_copying_follower_reach_the_goal_together():
+    _pz()
+    from ssrl.adapters.pettingzoo_env import TruckParallelEnv
+
+    env = TruckParallelEnv(goal="upper_right")
+    obs, _ = env.reset(seed=0)
+    leader = PDLeader(env.task.goals)
+    steps = 0
+    while env.agents:
+        x, y, c, s = obs["leader"][:4]
+        a = leader.act((x, y), math.atan2(s, c), env.goal_names[int(obs["leader"][7:].argmax())])
+        obs, rewards, terms, truncs, infos = env.step({"leader": a, "follower": a})
+        steps += 1
+    assert terms == {"leader": True, "follower": True}
+    assert truncs == {"leader": False, "follower": False}
+    assert infos["leader"]["status"] == "goal_reached" and rewards["follower"] == 5.0
+    assert steps < 160
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step({"leader": a, "follower": a})
+
+
+# -- docs/interfaces.md ----------------------------------------------------------------------
+
+
+def _doc_blocks() -> list[tuple[str, str]]:
+    """(section heading, code) of every python block of the doc."""
+    blocks, section = [], ""
+    for part in re.split(r"(^## .*$)", DOC.read_text(), flags=re.M):
+        if part.startswith("## "):
+            section = part[3:].strip()
+            continue
+        for code in re.findall(r"^```python\n(.*?)^```", part, flags=re.M | re.S):
+            blocks.append((section, code))
+    return blocks
+
+
+def test_every_section_of_the_doc_has_a_runnable_snippet():
+    sections = {s for s, _ in _doc_blocks()}
+    assert sections >= {"Sweeps", "Gymnasium", "PettingZoo", "Bring your own follower"}
+
+
+@pytest.mark.parametrize(
+    "section, code", _doc_blocks(), ids=[f"{s}-{i}" for i, (s, _) in enumerate(_doc_blocks())]
+)
+def test_doc_snippet_runs(section, code, tmp_path, monkeypatch, capsys):
+    for module in ("gymnasium", "pettingzoo"):
+        if re.search(rf"\b{module}\b", code):
+            pytest.importorskip(module, reason=f"this snippet needs {module}")
+    monkeypatch.chdir(tmp_path)  # snippets write to runs/...
+    # `examples` is the checkout's folder, not an installed package; appended, so the installed
+    # ssrl still wins.
+    monkeypatch.setattr(sys, "path", [*sys.path, str(ROOT)])
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=f".*({'|'.join(KNOWN_ADVICE)})")
+        exec(compile(code, f"{DOC.name}:{section}", "exec"), {"__name__": "__doc_snippet__"})
+    printed = capsys.readouterr().out
+    if "print(" in code:
+        assert printed.strip(), "the snippet printed nothing"
+    if section == "Sweeps":
+        assert (tmp_path / "runs/sweep-demo/sweep.json").exists()
+    if section == "Bring your own follower":
+        assert "examples.custom_follower:make" in printed
