@@ -71,6 +71,14 @@ def _video(args: argparse.Namespace) -> int:
     )
 
 
+def _exp2(args: argparse.Namespace) -> int:
+    from ssrl.experiments.exp2 import exp2_main
+
+    return exp2_main(
+        args.from_dir, args.seed, args.out, args.episodes, args.followers, args.workers, args.fresh
+    )
+
+
 def _sweep(args: argparse.Namespace) -> int:
     from ssrl.experiments.sweep import sweep_main
 
@@ -168,6 +176,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--fresh", action="store_true", help="discard what the run folder holds")
     p.set_defaults(func=_exp1)
+
+    p = sub.add_parser(
+        "exp2", help="Experiment 2: the Leader plans through checkpoints past cliffs"
+    )
+    p.add_argument("--from", dest="from_dir", help="Exp1 run folder with follower_*.npz")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="run folder (default runs/exp2-seed<SEED>)")
+    p.add_argument("--episodes", type=int, default=300)
+    p.add_argument("--followers", default="single,ssrl,ssrl-cusum,mmrl,oracle")
+    p.add_argument("--workers", type=int, help="parallel processes (default: one per core)")
+    p.add_argument("--fresh", action="store_true", help="discard what the run folder holds")
+    p.set_defaults(func=_exp2)
 
     p = sub.add_parser("video", help="render trials of a run folder to MP4")
     p.add_argument("run_dir")

@@ -1,0 +1,240 @@
+"""Experiment 2's pieces: the Leader's planner, the faster detectors, saving, the runner."""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from ssrl.config import FollowerConfig
+from ssrl.experiments import exp2
+from ssrl.followers.base import FollowerObservation, TrialOutcome
+from ssrl.followers.cusum import CusumSSRLFollower
+from ssrl.followers.mmrl import MMRLFollower
+from ssrl.followers.modular import SSRLFollower
+from ssrl.learners.predictors import LinearPredictor
+from ssrl.planner import PlannerConfig, QPlanner, simulate_perfect
+from ssrl.storage import atomic_savez
+from tasks import checkpoints as cp
+
+GOALS = dict(cp.MOVES)
+
+
+# -- planner ----------------------------------------------------------------------------------
+
+
+def test_planner_learns_the_safe_shortest_path_on_the_lattice():
+    lattice = cp.build_lattice()
+    pit = lattice.nodes.index((14.0, 0.0))  # R then R ends in pit A
+    planner = QPlanner(lattice.successors, lattice.final, PlannerConfig(), seed=0)
+    success = simulate_perfect(planner, [pit], episodes=400)
+    path = planner.greedy_path()
+    assert path[-1] == lattice.final
+    assert pit not in path
+    assert len(path) == 4  # three moves: the shortest possible
+    assert np.mean(success[-100:]) > 0.9  # epsilon has decayed: exploration rarely hurts
+    assert np.mean(success[:20]) < np.mean(success[-100:])  # it learned something
+
+
+def test_planner_never_chooses_a_masked_move():
+    lattice = cp.build_lattice()
+    planner = QPlanner(lattice.successors, lattice.final, PlannerConfig(epsilon0=1.0), seed=1)
+    for node in range(lattice.n_nodes):
+        legal = set(lattice.legal(node))
+        for _ in range(50):
+            move = planner.choose(node)
+            assert (move is None and not legal) or move in legal
+    with pytest.raises(ValueError, match="masked"):
+        planner.update(1, 0, "fail")  # up from (0, 7) leaves the lattice
+
+
+def test_planner_round_trips_exactly():
+    lattice = cp.build_lattice()
+    planner = QPlanner(lattice.successors, lattice.final, PlannerConfig(), seed=3)
+    simulate_perfect(planner, [], episodes=30)
+    again = QPlanner.from_state_dict(planner.state_dict())
+    np.testing.assert_array_equal(again.q, planner.q)
+    assert [planner.choose(0) for _ in range(20)] == [again.choose(0) for _ in range(20)]
+
+
+# -- detectors on synthetic dynamics ------------------------------------------------------------
+
+
+def _drive(follower, schedule, seed):
+    """Yaw rate 0.3 + 0.5 theta_F in situation 0, -0.3 + 0.5 theta_F in 1, noise 0.05."""
+    rng = np.random.default_rng(seed)
+    pos, yaw, sits = np.zeros(2), 0.0, []
+    follower.begin_trial(0)
+    for t, s in enumerate(schedule):
+        a = follower.act(FollowerObservation(pos.copy(), math.pi / 2, yaw, t))
+        sits.append(follower.situation)
+        yaw = (0.3 if s == 0 else -0.3) + 0.5 * a[0] + rng.normal(0, 0.05)
+        pos = pos + rng.normal(0, 0.01, 2)
+    return np.array(sits)
+
+
+@pytest.fixture(scope="module")
+def trained_ssrl():
+    f = SSRLFollower(GOALS, FollowerConfig(), 0)
+    _drive(f, [0] * 400 + [1] * 400 + [0] * 300, seed=0)
+    assert f.recognizer.n_situations == 2
+    return f
+
+
+def _first_hit(sits, start, target):
+    hit = np.flatnonzero(sits[start:] == target)
+    return int(hit[0]) if hit.size else None
+
+
+def test_cusum_detects_a_return_in_a_few_steps_where_ssrl_lags(trained_ssrl):
+    schedule = [0] * 100 + [1] * 200 + [0] * 200
+    s_ssrl = _drive(copy.deepcopy(trained_ssrl), schedule, seed=1)
+    s_cusum = _drive(CusumSSRLFollower.from_ssrl(trained_ssrl), schedule, seed=1)
+    a, b = s_cusum[99], s_cusum[299]
+    assert a != b
+    d_cusum = [_first_hit(s_cusum, 100, b), _first_hit(s_cusum, 300, a)]
+    d_ssrl = [_first_hit(s_ssrl, 100, b), _first_hit(s_ssrl, 300, a)]
+    assert all(d is not None and d <= 3 for d in d_cusum), d_cusum
+    # SSRL's averaged error lets a fresh candidate claim the change first (or detection lags).
+    assert all(d is None or d > 3 * max(dc, 1) for d, dc in zip(d_ssrl, d_cusum, strict=True))
+
+
+def test_cusum_has_no_false_alarm_in_a_long_stationary_stretch(trained_ssrl):
+    f = CusumSSRLFollower.from_ssrl(trained_ssrl)
+    sits = _drive(f, [1] * 1500, seed=2)
+    assert np.sum(sits[1:] != sits[:-1]) <= 1  # at most the initial move to situation 1
+
+
+def test_mmrl_weighted_update_is_weighted_ridge_regression():
+    rng = np.random.default_rng(0)
+    X, y, w = rng.normal(size=(40, 7)), rng.normal(size=(40, 1)), rng.uniform(0, 1, 40)
+    p = LinearPredictor(7, 1, 1e-2)
+    for xi, yi, wi in zip(X, y, w, strict=True):
+        s = math.sqrt(wi)
+        p.update(s * xi, s * yi)
+    closed = np.linalg.solve(X.T @ (w[:, None] * X) + 1e-2 * np.eye(7), X.T @ (w[:, None] * y))
+    np.testing.assert_allclose(p.weights, closed, atol=1e-9)
+
+
+def test_mmrl_tracks_switches_with_fixed_modules(trained_ssrl):
+    f = MMRLFollower.from_ssrl(trained_ssrl)
+    sits = _drive(f, [0] * 100 + [1] * 100, seed=3)
+    assert len(f.modules) == 3 and set(sits.tolist()) <= {0, 1, 2}
+    assert sits[99] != sits[150]
+    assert abs(f.responsibility.sum() - 1) < 1e-12
+
+
+# -- saving -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", exp2.ALL_FOLLOWERS)
+def test_every_follower_round_trips_exactly(kind, trained_ssrl, tmp_path):
+    if kind == "ssrl-cusum":
+        f = CusumSSRLFollower.from_ssrl(trained_ssrl)
+    elif kind == "mmrl":
+        f = MMRLFollower.from_ssrl(trained_ssrl)
+    elif kind == "ssrl":
+        f = copy.deepcopy(trained_ssrl)
+    else:
+        f = exp2.make_exp2_follower(kind, GOALS, FollowerConfig(), 5)
+    schedule = [0] * 30 + [1] * 30
+    if kind != "oracle":  # the oracle needs the explicit channel to act
+        _drive(f, schedule, seed=4)
+    atomic_savez(tmp_path / "f.npz", f.state_dict())
+    g = exp2.load_exp2_follower(tmp_path / "f.npz")
+    assert type(g) is type(f)
+    a, b = f.state_dict(), g.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    if kind == "oracle":
+        return
+    assert _drive(f, schedule, seed=5).tolist() == _drive(g, schedule, seed=5).tolist()
+
+
+# -- metrics ----------------------------------------------------------------------------------
+
+
+def test_switch_metrics_counts_delays_and_false_switches():
+    # One episode, two segments: move U (0) for 10 steps, then R (2) for 10 steps.
+    move = np.array([0] * 10 + [2] * 10)
+    seg = np.array([0] * 10 + [1] * 10)
+    goal = np.array([0] * 10 + [0, 0, 0, 2, 2, 1, 2, 2, 2, 2])  # detects after 3, then a blip
+    steps = {
+        "step_offsets": np.array([0, 20]),
+        "leader_move": move,
+        "segment": seg,
+        "goal": goal,
+        "situation": goal,
+        "situation_goal": goal,
+    }
+    m = exp2.switch_metrics(steps, recognizes=False)
+    assert m["detection_delay_median"] == 3
+    assert m["n_switches"] == 1
+    # Changes: 0->2 (the detection), 2->1 and 1->2 (false): 2 false per 20 steps.
+    assert m["false_switch_rate"] == pytest.approx(10.0)
+
+
+# -- the runner, end to end at a tiny scale --------------------------------------------------
+
+
+def test_exp2_runs_end_to_end(tmp_path):
+    exp1_dir = tmp_path / "exp1"
+    exp1_dir.mkdir()
+    for kind in ("ssrl", "single", "oracle"):
+        f = exp2.make_exp2_follower(kind, GOALS, FollowerConfig(), 0)
+        atomic_savez(exp1_dir / f"follower_{kind}.npz", f.state_dict())
+    out = tmp_path / "run"
+    rc = exp2.exp2_main(str(exp1_dir), 0, str(out), 2, ",".join(exp2.ALL_FOLLOWERS), 1, False)
+    assert rc == 0
+    with open(out / "trials.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * len(exp2.ALL_FOLLOWERS)
+    summary = exp2.read_json(out / "summary.json")
+    for name in exp2.ALL_FOLLOWERS:
+        f = summary["followers"][name]
+        for key in (
+            "success_rate",
+            "success_last100",
+            "detection_delay_median",
+            "detection_delay_p90",
+            "false_switch_rate",
+            "learning_curve",
+        ):
+            assert key in f
+        assert (out / f"follower_{name}.npz").exists()
+    assert (out / "trajectories.png").stat().st_size > 0
+    assert (out / "success.png").stat().st_size > 0
+    # A folder holding another config's run is refused.
+    with pytest.raises(ValueError, match="different config"):
+        exp2.exp2_main(str(exp1_dir), 1, str(out), 2, "ssrl", 1, False)
+
+
+def test_lattice_follower_shifts_into_the_checkpoint_frame():
+    seen = []
+
+    class Probe:
+        name, listens = "probe", False
+
+        def begin_trial(self, trial):
+            pass
+
+        def act(self, obs):
+            seen.append(obs.position.copy())
+            return 0.0, 0.0
+
+        def end_trial(self, obs, outcome):
+            seen.append(obs.position.copy())
+
+        def info(self):
+            return {}
+
+    f = exp2.LatticeFollower(Probe(), cp.build_lattice().nodes)
+    f.begin_trial(0)
+    f.act(FollowerObservation(np.array([6.3, 0.2]), 0.0, 0.0, 0))
+    f.end_trial(FollowerObservation(np.array([6.8, 2.0]), 0.0, 0.0, 1), TrialOutcome(1, 1, "x"))
+    np.testing.assert_allclose(seen[0], [-0.7, 0.2])
+    np.testing.assert_allclose(seen[1], [-0.2, 2.0])  # same frame for the whole segment
