@@ -1,4 +1,4 @@
-"""The Gymnasium and PettingZoo adapters, and the runnable snippets of docs/interfaces.md."""
+"""The Gymnasium and PettingZoo adapters, and the runnable snippets of the README."""
 
 import math
 import re
@@ -18,7 +18,7 @@ from ssrl.leader import PDLeader
 from tasks import truck
 
 ROOT = Path(__file__).resolve().parents[1]
-DOC = ROOT / "docs" / "interfaces.md"
+DOC = ROOT / "README.md"
 
 # check_env's advice that does not apply: actions are in the task's units on purpose, and envs
 # built directly have no registry spec.
@@ -232,7 +232,7 @@ def test_pd_leader_and_a_copying_follower_reach_the_goal_together():
         env.step({"leader": a, "follower": a})
 
 
-# -- docs/interfaces.md ----------------------------------------------------------------------
+# -- the README snippets ----------------------------------------------------------------------
 
 
 def _doc_blocks() -> list[tuple[str, str]]:

@@ -15,7 +15,7 @@ Each trial's start-pose noise is seeded by (seed, trial), the same for every Fol
 random numbers), and each Follower's own randomness by (seed, follower name), so a run is
 reproducible bit for bit and a resumed run equals an uninterrupted one.
 
-Runs survive (docs/reliability.md): every file is written atomically; running the same command
+Runs survive (README, "Reliability"): every file is written atomically; running the same command
 on the same folder resumes from the last checkpoints; SIGINT/SIGTERM stop at the next trial
 boundary after a checkpoint (`RunInterrupted`); one process at a time writes a run folder
 (`runlock`); a physics fault ends one trial as "unstable", not the run.
