@@ -233,7 +233,7 @@ def run_benchmarks(names: list[str] | None = None, json_path: str | None = None)
         raise ValueError(f"unknown benchmark(s) {unknown}; available: {sorted(BENCHES)}")
     rows = []
     print(f"machine: {machine()}")
-    print("| row | measured (median) | raw physics (median) | ratio | target |")
+    print("| row | measured (median) | baseline (median) | ratio | target |")
     print("|---|---|---|---|---|")
     for name in names or list(BENCHES):
         row = BENCHES[name]()
