@@ -71,6 +71,13 @@ def assert_same_results(run: Path, ref: Path) -> None:
     assert not list(run.glob(".*.tmp")), "temporary files left behind"
 
 
+def _as_from_a_terminal() -> None:
+    # A job a non-interactive shell starts in the background (`cmd &`, as a CI runner may
+    # start us) inherits SIGINT ignored, and the CLI rightly leaves an ignored SIGINT alone.
+    # The run under test is what a user starts in a terminal, where Ctrl-C is delivered.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_cli(out: Path, *extra: str, new_session: bool = False) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "ssrl.cli", "exp1", *CLI_ARGS, *extra, "--out", str(out)],
@@ -78,6 +85,7 @@ def start_cli(out: Path, *extra: str, new_session: bool = False) -> subprocess.P
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=new_session,
+        preexec_fn=_as_from_a_terminal,
     )
 
 
