@@ -26,9 +26,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ssrl.config import FollowerConfig
-from ssrl.followers.modular import N_FEATURES, SSRLFollower, _ModularFollower, predictor_features
+from ssrl.followers.modular import (
+    N_FEATURES,
+    SSRLFollower,
+    _ModularFollower,
+    _prefixed,
+    predictor_features,
+)
 from ssrl.learners.predictors import LinearPredictor
-from ssrl.learners.switching import GoalSwitchingNetwork
 
 
 @dataclass(frozen=True)
@@ -86,9 +91,7 @@ class MMRLFollower(_ModularFollower):
         for p in self.modules:
             p._weights = init_rng.normal(0.0, self.mmrl.init_scale, size=(N_FEATURES, 1))
         self.responsibility = np.full(m, 1.0 / m)
-        self.switching = GoalSwitchingNetwork(
-            m, len(self.goal_names), c.switch_beta, c.switch_lr, c.switch_init
-        )
+        self.switching = self._new_switching(m)
         self._situation_changed = False
 
     @classmethod
@@ -157,18 +160,13 @@ class MMRLFollower(_ModularFollower):
             for k, v in p.state_dict().items():
                 out[f"module{i}.{k}"] = np.asarray(v)
         out["responsibility"] = self.responsibility.copy()
-        for k, v in self.switching.state_dict().items():
-            out[f"switching.{k}"] = np.asarray(v)
         return out
 
     def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
         super().load_state_dict(d)
         self.mmrl = MMRLConfig(**json.loads(str(d["mmrl.config"])))
-        self.modules = []
-        for i in range(self.mmrl.n_modules):
-            prefix = f"module{i}."
-            sub = {k[len(prefix) :]: v for k, v in d.items() if k.startswith(prefix)}
-            self.modules.append(LinearPredictor.from_state_dict(sub))
+        self.modules = [
+            LinearPredictor.from_state_dict(_prefixed(d, f"module{i}."))
+            for i in range(self.mmrl.n_modules)
+        ]
         self.responsibility = np.array(d["responsibility"], dtype=np.float64)
-        sub = {k[len("switching.") :]: v for k, v in d.items() if k.startswith("switching.")}
-        self.switching = GoalSwitchingNetwork.from_state_dict(sub)

@@ -94,7 +94,15 @@ class _ModularFollower:
         ]
         self.goal = 0  # index of the selected internal goal G^m
         self.situation = -1  # the selected situation j*; -1 before any
+        self.switching: GoalSwitchingNetwork | None = None  # eqs. 10-11, where there is one
         self._reset_trial_state()
+
+    def _new_switching(self, rows: int) -> GoalSwitchingNetwork:
+        """A goal-switching network of `rows` situations with this Follower's parameters."""
+        c = self.config
+        return GoalSwitchingNetwork(
+            rows, len(self.goal_names), c.switch_beta, c.switch_lr, c.switch_init
+        )
 
     # -- the Follower protocol ------------------------------------------------------------
     def begin_trial(self, trial: int) -> None:
@@ -195,6 +203,9 @@ class _ModularFollower:
         for i, q in enumerate(self.q):
             for k, v in q.state_dict().items():
                 out[f"q{i}.{k}"] = np.asarray(v)
+        if self.switching is not None:
+            for k, v in self.switching.state_dict().items():
+                out[f"switching.{k}"] = np.asarray(v)
         return out
 
     def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
@@ -203,10 +214,9 @@ class _ModularFollower:
         self.situation = int(meta["situation"])
         self.rng.bit_generator.state = meta["rng"]
         for i in range(len(self.q)):
-            prefix = f"q{i}."
-            self.q[i] = QTable.from_state_dict(
-                {k[len(prefix) :]: v for k, v in d.items() if k.startswith(prefix)}
-            )
+            self.q[i] = QTable.from_state_dict(_prefixed(d, f"q{i}."))
+        if self.switching is not None:
+            self.switching = GoalSwitchingNetwork.from_state_dict(_prefixed(d, "switching."))
 
 
 def _prefixed(d: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
@@ -238,9 +248,7 @@ class SSRLFollower(_ModularFollower):
         )
         self.recognizer = SituationRecognizer(self.recognizer_config, N_FEATURES, 1)
         # Row j of the network is situation j; one extra row follows an active candidate.
-        self.switching = GoalSwitchingNetwork(
-            0, len(self.goal_names), c.switch_beta, c.switch_lr, c.switch_init
-        )
+        self.switching = self._new_switching(0)
         self._posterior = np.ones(0)
         self._situation_changed = False
 
@@ -285,15 +293,12 @@ class SSRLFollower(_ModularFollower):
         out = super().state_dict()
         for k, v in self.recognizer.state_dict().items():
             out[f"recognizer.{k}"] = np.asarray(v)
-        for k, v in self.switching.state_dict().items():
-            out[f"switching.{k}"] = np.asarray(v)
         out["posterior"] = np.asarray(self._posterior, dtype=np.float64)
         return out
 
     def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
         super().load_state_dict(d)
         self.recognizer = SituationRecognizer.from_state_dict(_prefixed(d, "recognizer."))
-        self.switching = GoalSwitchingNetwork.from_state_dict(_prefixed(d, "switching."))
         self._posterior = np.array(d["posterior"], dtype=np.float64)
 
 
@@ -310,10 +315,7 @@ class SingleFollower(_ModularFollower):
         seed: int | np.random.SeedSequence = 0,
     ) -> None:
         super().__init__(goals, config, seed)
-        c = self.config
-        self.switching = GoalSwitchingNetwork(
-            1, len(self.goal_names), c.switch_beta, c.switch_lr, c.switch_init
-        )
+        self.switching = self._new_switching(1)
         self.situation = 0
 
     def _select_goal(self, obs: FollowerObservation) -> None:
@@ -321,16 +323,6 @@ class SingleFollower(_ModularFollower):
 
     def _end_of_trial_credit(self, m: int, d_end: float) -> None:
         self.switching.update(0, m, progress(self._goal_start_distance, d_end))
-
-    def state_dict(self) -> dict[str, np.ndarray]:
-        out = super().state_dict()
-        for k, v in self.switching.state_dict().items():
-            out[f"switching.{k}"] = np.asarray(v)
-        return out
-
-    def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
-        super().load_state_dict(d)
-        self.switching = GoalSwitchingNetwork.from_state_dict(_prefixed(d, "switching."))
 
 
 class OracleFollower(_ModularFollower):
