@@ -117,6 +117,31 @@ def load_task(time_limit: float, task_kwargs: Mapping[str, Any]):
     return truck.load("push", task_kwargs={"time_limit": time_limit, "random": 0, **task_kwargs})
 
 
+def open_seat(
+    seat: Any,
+    goal: str | None,
+    time_limit: float,
+    render_mode: str | None,
+    camera: str,
+    task_kwargs: Mapping[str, Any],
+) -> None:
+    """What every adapter holds, Gymnasium's and PettingZoo's: the task, its goals, the fixed
+    goal if any, and how to render."""
+    modes = seat.metadata["render_modes"]
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"render_mode must be one of {modes}")
+    seat._env = load_task(time_limit, task_kwargs)
+    seat.task = seat._env.task
+    seat.goal_names = tuple(seat.task.goals)
+    if goal is not None and goal not in seat.goal_names:
+        raise ValueError(f"unknown goal {goal!r}; this arena has {list(seat.goal_names)}")
+    seat.fixed_goal = goal
+    seat.render_mode = render_mode
+    seat.camera = camera
+    seat.leader_goal = None
+    seat._timestep = None
+
+
 def choose_goal(
     rng: np.random.Generator, goals: Sequence[str], fixed: str | None, options: Mapping | None
 ) -> str:
@@ -142,18 +167,7 @@ class _TruckEnv(gym.Env):
         camera: str = "top_down",
         **task_kwargs: Any,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
-        self._env = load_task(time_limit, task_kwargs)
-        self.task = self._env.task
-        self.goal_names = tuple(self.task.goals)
-        if goal is not None and goal not in self.goal_names:
-            raise ValueError(f"unknown goal {goal!r}; this arena has {list(self.goal_names)}")
-        self.fixed_goal = goal
-        self.render_mode = render_mode
-        self.camera = camera
-        self.leader_goal: str | None = None
-        self._timestep = None
+        open_seat(self, goal, time_limit, render_mode, camera, task_kwargs)
         self._done = True
 
     def _begin(self, seed: int | None, options: Mapping | None):

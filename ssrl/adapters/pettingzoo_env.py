@@ -36,7 +36,7 @@ from ssrl.adapters.gymnasium_env import (
     agent_box,
     choose_goal,
     goal_distance_bound,
-    load_task,
+    open_seat,
     sensor_space,
     sensor_vector,
     steer_drive_space,
@@ -72,21 +72,10 @@ class TruckParallelEnv(ParallelEnv):
         camera: str = "top_down",
         **task_kwargs: Any,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
-        self._env = load_task(time_limit, task_kwargs)
-        self.task = self._env.task
-        self.goal_names = tuple(self.task.goals)
-        if goal is not None and goal not in self.goal_names:
-            raise ValueError(f"unknown goal {goal!r}; this arena has {list(self.goal_names)}")
-        self.fixed_goal = goal
-        self.render_mode = render_mode
-        self.camera = camera
+        open_seat(self, goal, time_limit, render_mode, camera, task_kwargs)
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
-        self.leader_goal: str | None = None
         self._rng = np.random.default_rng()
-        self._timestep = None
         k = len(self.goal_names)
         far = goal_distance_bound(self.task)
         sensors = sensor_space(self.task.arena_half_size)
