@@ -121,7 +121,9 @@ def test_exit_codes():
 
 
 def test_bad_input_is_refused_before_anything_runs(tmp_path):
-    with pytest.raises(SweepError, match="Experiment 2 is not implemented yet.*sweeps run: exp1"):
+    with pytest.raises(
+        SweepError, match="Experiment 2 is not registered for sweeps yet.*sweeps run: exp1"
+    ):
         run_sweep("exp2", "0-1", tmp_path)
     with pytest.raises(SweepError, match="unknown experiment 'exp9'"):
         run_sweep("exp9", "0-1", tmp_path)
@@ -259,7 +261,7 @@ def test_the_cli_refuses_bad_sweeps(capsys, tmp_path):
     except SystemExit:
         pytest.skip("`ssrl sweep` is not wired into the CLI yet")
     assert main(["sweep", "exp2", "--seeds", "0-3", "--out", str(tmp_path)]) == 2
-    assert "Experiment 2 is not implemented yet" in capsys.readouterr().err
+    assert "Experiment 2 is not registered for sweeps yet" in capsys.readouterr().err
     assert main(["sweep", "exp1", "--seeds", "3-1", "--out", str(tmp_path)]) == 2
     assert "runs backwards" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []

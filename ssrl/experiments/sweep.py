@@ -219,7 +219,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
     ),
 }
-_NOT_YET = {"exp2": "Experiment 2 is not implemented yet, so it cannot be swept"}
+# Experiment 2 needs a trained Experiment 1 (--from) per sweep, which the sweep cannot pass yet.
+_NOT_YET = {
+    "exp2": "Experiment 2 is not registered for sweeps yet (it needs --from an Exp1 run): "
+    "run `ssrl exp2 --from RUN --seed N` per seed"
+}
 
 
 def get_experiment(name: str) -> Experiment:
