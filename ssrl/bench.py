@@ -48,12 +48,23 @@ def _interleaved(
     return ta, tb
 
 
-def raw_physics(env) -> tuple[mujoco.MjModel, mujoco.MjData, int]:
-    """A bare MjModel/MjData of the environment's model and its physics steps per control step."""
+_ACTION = (0.2, 3.0, 0.2, 3.0)  # both agents pushing and turning: a typical control step
+
+
+def raw_physics(env) -> tuple[Callable[[int], None], int]:
+    """The baseline of the physics rows: `run(n)` resets a bare MjData of the environment's
+    model and calls mj_step for n control steps' worth of substeps; and the substep count."""
     model = env.physics.model.ptr
     data = mujoco.MjData(model)
     n_sub = round(env.control_timestep() / model.opt.timestep)
-    return model, data, n_sub
+
+    def run(steps: int) -> None:
+        mujoco.mj_resetData(model, data)
+        data.ctrl[:] = _ACTION
+        for _ in range(steps):
+            mujoco.mj_step(model, data, n_sub)
+
+    return run, n_sub
 
 
 def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
@@ -61,8 +72,8 @@ def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
     from tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})
-    model, data, n_sub = raw_physics(env)
-    action = np.array([0.2, 3.0, 0.2, 3.0])
+    raw, n_sub = raw_physics(env)
+    action = np.array(_ACTION)
 
     def run_env() -> None:
         env.reset()
@@ -71,10 +82,7 @@ def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
                 env.reset()
 
     def run_raw() -> None:
-        mujoco.mj_resetData(model, data)
-        data.ctrl[:] = action
-        for _ in range(steps):
-            mujoco.mj_step(model, data, n_sub)
+        raw(steps)
 
     run_env(), run_raw()  # warm-up
     t_env, t_raw = _interleaved(run_env, run_raw, rounds)
@@ -103,7 +111,7 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
 
     env = truck.load("push", task_kwargs={"random": 0})
     leader = PDLeader(env.task.goals)
-    model, data, n_sub = raw_physics(env)
+    raw, _ = raw_physics(env)
 
     class Recorder:
         def __init__(self, inner):
@@ -136,10 +144,7 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
         f.end_trial(stream[-1], outcome)
 
     def run_raw() -> None:
-        mujoco.mj_resetData(model, data)
-        data.ctrl[:] = (0.2, 3.0, 0.2, 3.0)
-        for _ in stream:
-            mujoco.mj_step(model, data, n_sub)
+        raw(len(stream))
 
     run_follower(), run_raw()
     t_f, t_raw = _interleaved(run_follower, run_raw, rounds)
@@ -165,7 +170,7 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
 
     config = Exp1Config(trials_per_phase=trials_per_phase, checkpoint_every=10**6)
     env = truck.load("push")
-    model, data, n_sub = raw_physics(env)
+    raw, _ = raw_physics(env)
     steps = [0]
 
     def run_exp() -> None:
@@ -177,10 +182,7 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
                 steps[0] = sum(int(r["steps"]) for r in csv.DictReader(f))
 
     def run_raw() -> None:
-        mujoco.mj_resetData(model, data)
-        data.ctrl[:] = (0.2, 3.0, 0.2, 3.0)
-        for _ in range(steps[0]):
-            mujoco.mj_step(model, data, n_sub)
+        raw(steps[0])
 
     run_exp()
     t_e, t_raw = _interleaved(run_exp, run_raw, rounds)
