@@ -419,61 +419,6 @@ def _check_log(rows, log: dict[str, np.ndarray], next_trial: int, n_posterior: i
             raise ValueError(f"per-step array {k!r} has shape {log[k].shape}, expected {shape}")
 
 
-# State keys of our Followers whose size grows with learning (situations found so far); every
-# other key is fixed by the FollowerConfig and the goals, and must match a fresh Follower's.
-_GROWING = {
-    "meta",
-    "posterior",
-    "n_situations",
-    "avg_errors",
-    "candidate_active",
-    "candidate_avg_error",
-    "candidate_streak",
-}
-
-
-def _check_follower_state(fresh: dict, saved: dict) -> None:
-    """Raises ValueError where a saved state of our Followers does not fit this run's."""
-    meta = json.loads(str(saved["meta"]))
-    ref = json.loads(str(fresh["meta"]))
-    from ssrl.followers.modular import FORMAT_VERSION
-
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise ValueError(
-            f"follower format version {meta.get('format_version')!r}, this code reads "
-            f"{FORMAT_VERSION}"
-        )
-    for k in ("kind", "goals", "config"):
-        if meta.get(k) != ref[k]:
-            raise ValueError(f"the saved Follower has another {k} than this run's")
-    if not (isinstance(meta.get("goal"), int) and 0 <= meta["goal"] < len(ref["goals"])):
-        raise ValueError(f"selected goal {meta.get('goal')!r} is not a goal index")
-    extra = sorted(k for k in saved if k.startswith("q") and k not in fresh)
-    if extra:
-        raise ValueError(f"unexpected Q-table entries {extra[:3]}")
-    missing = [k for k in fresh if k not in saved]
-    if missing:
-        raise ValueError(f"missing {missing[:3]}")
-    # Array shapes first: they say what is wrong more plainly than the sizes stored beside them.
-    order = sorted(fresh, key=lambda k: k.rsplit(".", 1)[-1] not in ("values", "weights"))
-    for key in order:
-        last = key.rsplit(".", 1)[-1]
-        got = np.asarray(saved[key])
-        want = np.asarray(fresh[key])
-        if last in _GROWING:
-            continue
-        if last == "values":  # a Q-table: (states, actions) from the discretizer
-            if got.shape != want.shape:
-                raise ValueError(f"Q-table {key!r} has shape {got.shape}, expected {want.shape}")
-        elif last == "weights":  # the switching network: one row per situation
-            if got.ndim != 2 or got.shape[1] != want.shape[1]:
-                raise ValueError(
-                    f"{key!r} has shape {got.shape}, expected (situations, {want.shape[1]})"
-                )
-        elif got.shape != want.shape or not np.array_equal(got, want):
-            raise ValueError(f"{key!r} = {got.tolist()!r}, this run's config gives {want.tolist()}")
-
-
 def _load_checkpoint(
     run_dir: Path, name: str, follower, n_posterior: int, config: Exp1Config | None = None
 ):
@@ -500,10 +445,10 @@ def _load_checkpoint(
         log_arrays = {k[len("log.") :]: v for k, v in d.items() if k.startswith("log.")}
         _check_log(rows, log_arrays, next_trial, n_posterior)
         state = {k[len("follower.") :]: v for k, v in d.items() if k.startswith("follower.")}
-        from ssrl.followers.modular import FOLLOWERS
+        from ssrl.followers.modular import FOLLOWERS, check_saved_state
 
         if type(follower) is FOLLOWERS.get(name):
-            _check_follower_state(follower.state_dict(), state)
+            check_saved_state(follower.state_dict(), state)
         follower.load_state_dict(state)
         log = _Log.from_arrays(rows, log_arrays, n_posterior)
     except (ValueError, KeyError, TypeError, IndexError, AttributeError) as e:

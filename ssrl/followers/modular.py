@@ -373,6 +373,60 @@ def make_follower(
     return cls(goals, config, seed)
 
 
+# State keys of our Followers whose size grows with learning (situations found so far); every
+# other key is fixed by the FollowerConfig and the goals, and must match a fresh Follower's.
+_GROWING = {
+    "meta",
+    "posterior",
+    "n_situations",
+    "avg_errors",
+    "candidate_active",
+    "candidate_avg_error",
+    "candidate_streak",
+}
+
+
+def check_saved_state(fresh: Mapping[str, np.ndarray], saved: Mapping[str, np.ndarray]) -> None:
+    """Raises ValueError where a saved state does not fit a fresh Follower's (`fresh`, built
+    with the config and goals it must match)."""
+    meta = json.loads(str(saved["meta"]))
+    ref = json.loads(str(fresh["meta"]))
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ValueError(
+            f"follower format version {meta.get('format_version')!r}, this code reads "
+            f"{FORMAT_VERSION}"
+        )
+    for k in ("kind", "goals", "config"):
+        if meta.get(k) != ref[k]:
+            raise ValueError(f"the saved Follower has another {k} than expected")
+    if not (isinstance(meta.get("goal"), int) and 0 <= meta["goal"] < len(ref["goals"])):
+        raise ValueError(f"selected goal {meta.get('goal')!r} is not a goal index")
+    extra = sorted(k for k in saved if k.startswith("q") and k not in fresh)
+    if extra:
+        raise ValueError(f"unexpected Q-table entries {extra[:3]}")
+    missing = [k for k in fresh if k not in saved]
+    if missing:
+        raise ValueError(f"missing {missing[:3]}")
+    # Array shapes first: they say what is wrong more plainly than the sizes stored beside them.
+    order = sorted(fresh, key=lambda k: k.rsplit(".", 1)[-1] not in ("values", "weights"))
+    for key in order:
+        last = key.rsplit(".", 1)[-1]
+        got = np.asarray(saved[key])
+        want = np.asarray(fresh[key])
+        if last in _GROWING:
+            continue
+        if last == "values":  # a Q-table: (states, actions) from the discretizer
+            if got.shape != want.shape:
+                raise ValueError(f"Q-table {key!r} has shape {got.shape}, expected {want.shape}")
+        elif last == "weights":  # the switching network: one row per situation
+            if got.ndim != 2 or got.shape[1] != want.shape[1]:
+                raise ValueError(
+                    f"{key!r} has shape {got.shape}, expected (situations, {want.shape[1]})"
+                )
+        elif got.shape != want.shape or not np.array_equal(got, want):
+            raise ValueError(f"{key!r} = {got.tolist()!r}, the config gives {want.tolist()}")
+
+
 def save_follower(follower: _ModularFollower, path) -> None:
     """Writes a Follower to an .npz file (arrays and a JSON header; no pickle)."""
     from ssrl.storage import atomic_savez
@@ -394,11 +448,9 @@ def load_follower(path) -> _ModularFollower:
             )
         config = from_dict(FollowerConfig, meta["config"])
         follower = make_follower(meta["kind"], meta["goals"], config)
-        for key, want in follower.state_dict().items():
-            # Q-tables are sized by the config: a table of another size is damage, even when
-            # the sizes stored beside it agree with it.
-            if key.endswith(".values") and np.shape(d[key]) != np.shape(want):
-                raise ValueError(f"{key!r} has shape {np.shape(d[key])}, expected {want.shape}")
+        # Sizes are fixed by the config: a Q-table of another size is damage, even when the
+        # sizes stored beside it agree with it.
+        check_saved_state(follower.state_dict(), d)
         follower.load_state_dict(d)
     except (KeyError, TypeError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: not a saved Follower ({type(e).__name__}: {e})") from None
