@@ -4,12 +4,18 @@ Layers (each imports only from the layers below it):
   ssrl.leader, ssrl.learners, ssrl.followers -- pure numpy; they never import MuJoCo;
   ssrl.experiments -- the one place that wires a task (tasks/) to a Leader and a Follower;
   ssrl.cli -- the `ssrl` command, thin over the rest.
+
+Importing ssrl sets nothing in the environment and loads no OpenGL library: off-screen
+rendering chooses its backend when something first renders (`ssrl.video.gl`).
 """
 
-from ssrl._mujoco_gl import default_headless_backend
+import warnings
 
-# Before anything imports MuJoCo's renderer: on a machine without a display, off-screen
-# rendering must go through EGL (only an unset MUJOCO_GL is filled in; a user's choice wins).
-default_headless_backend()
+# With MUJOCO_GL unset, dm_control's import tries GLFW first, and on a machine without a display
+# GLFW warns that DISPLAY is missing. Rendering here never uses GLFW without a display, so that
+# one message is noise, on every command; any other GLFW warning still shows.
+warnings.filterwarnings(
+    "ignore", message=r".*The DISPLAY environment variable is missing", module="glfw"
+)
 
 __version__ = "0.1.0"

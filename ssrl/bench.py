@@ -9,44 +9,15 @@ from __future__ import annotations
 import json
 import platform
 import statistics
-import time
+import tempfile
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
-
-@dataclass
-class BenchRow:
-    name: str
-    unit: str
-    measured: float  # median cost of the piece
-    baseline: float  # median cost of the raw physics it wraps
-    ratio: float  # measured / baseline
-    target: str  # our target, in words
-
-    def line(self) -> str:
-        return (
-            f"| {self.name} | {self.measured:.1f} {self.unit} | {self.baseline:.1f} {self.unit} "
-            f"| {self.ratio:.2f} | {self.target} |"
-        )
-
-
-def _interleaved(
-    a: Callable[[], None], b: Callable[[], None], rounds: int
-) -> tuple[list[float], list[float]]:
-    ta, tb = [], []
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        a()
-        t1 = time.perf_counter()
-        b()
-        t2 = time.perf_counter()
-        ta.append(t1 - t0)
-        tb.append(t2 - t1)
-    return ta, tb
-
+from ssrl.timing import BenchRow, interleaved
 
 _ACTION = (0.2, 3.0, 0.2, 3.0)  # both agents pushing and turning: a typical control step
 
@@ -85,7 +56,7 @@ def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
         raw(steps)
 
     run_env(), run_raw()  # warm-up
-    t_env, t_raw = _interleaved(run_env, run_raw, rounds)
+    t_env, t_raw = interleaved(run_env, run_raw, rounds)
     m_env = statistics.median(t_env) / steps * 1e6
     m_raw = statistics.median(t_raw) / steps * 1e6
     return BenchRow(
@@ -147,7 +118,7 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
         raw(len(stream))
 
     run_follower(), run_raw()
-    t_f, t_raw = _interleaved(run_follower, run_raw, rounds)
+    t_f, t_raw = interleaved(run_follower, run_raw, rounds)
     m_f = statistics.median(t_f) / len(stream) * 1e6
     m_raw = statistics.median(t_raw) / len(stream) * 1e6
     return BenchRow(
@@ -163,8 +134,6 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
 def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
     """A whole (reduced) Experiment 1, three Followers in one process, per control step,
     against raw physics for the same number of control steps."""
-    import tempfile
-
     from ssrl.experiments.exp1 import Exp1Config, run_exp1
     from tasks import truck
 
@@ -185,7 +154,7 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
         raw(steps[0])
 
     run_exp()
-    t_e, t_raw = _interleaved(run_exp, run_raw, rounds)
+    t_e, t_raw = interleaved(run_exp, run_raw, rounds)
     m_e = statistics.median(t_e) / steps[0] * 1e6
     m_raw = statistics.median(t_raw) / steps[0] * 1e6
     return BenchRow(
@@ -199,23 +168,128 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
     )
 
 
-def bench_video() -> BenchRow:
-    from ssrl.video import bench_video_pipeline
-
-    return bench_video_pipeline()
+# -- the video pipeline and the sweep -------------------------------------------------------
 
 
-def bench_sweep() -> BenchRow:
-    from ssrl.experiments.sweep import bench_sweep as run
+def _bench_states(frames: int):
+    """`frames` states of a cart driven in a curve, and step views whose situation switches."""
+    from ssrl.experiments.replay import StepView
+    from tasks import truck
 
-    return run()
+    env = truck.load("push", task_kwargs={"random": 0, "time_limit": 1e6})
+    env.reset()
+    qpos, views = [], []
+    goals = list(env.task.goals)
+    for t in range(frames):
+        qpos.append(env.physics.data.qpos.copy())
+        sit = 0 if t < frames // 2 else 1
+        post = np.zeros(9)
+        post[sit], post[1 - sit] = 0.9, 0.1
+        views.append(StepView(t, goals[1], goals[sit], sit, post))
+        env.step(np.array([0.3, 3.0, 0.3, 3.0]))
+    return env, qpos, views
+
+
+def bench_video_pipeline(
+    frames: int = 60, width: int = 640, height: int = 480, rounds: int = 3
+) -> BenchRow:
+    """Frames per second of the whole pipeline (render + trail + overlay + encode to MP4)
+    against bare `OffscreenRenderer` rendering of the same states, same camera, resolution and
+    scene flags (shadows off), interleaved round by round; medians."""
+    from ssrl.video import Caption, FrameRenderer, VideoFile, check_size
+
+    check_size(width, height)
+    if frames < 2 or rounds < 1:
+        raise ValueError(f"frames must be >= 2 and rounds >= 1, got {frames}, {rounds}")
+    env, qpos, views = _bench_states(frames)
+    model = env.physics.model.ptr
+    data = mujoco.MjData(model)
+    caption = Caption("ssrl", 7, 1, 3)
+    fr = FrameRenderer(model, width, height, "top_down")
+    bare = fr.renderer  # the same OffscreenRenderer, without trail, colours, panel or encoder
+    flags = mujoco.mjtRndFlag
+
+    def set_state(q) -> None:
+        data.qpos[:] = q
+        data.time = 0.0
+        mujoco.mj_forward(model, data)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "bench.mp4"
+
+        def pipeline() -> None:
+            fr.reset_trail()
+            with VideoFile(out, 10.0) as vf:
+                for q, v in zip(qpos, views, strict=True):
+                    set_state(q)
+                    vf.add(fr.render(data, v, caption))
+                vf.close()
+
+        def raw() -> None:
+            for q in qpos:
+                set_state(q)
+                bare.update_scene(data, camera="top_down", scene_option=fr.option)
+                bare.scene.flags[flags.mjRND_SHADOW] = False
+                bare.scene.flags[flags.mjRND_REFLECTION] = False
+                bare.render()
+
+        try:
+            pipeline(), raw()  # warm-up
+            t_pipe, t_raw = interleaved(pipeline, raw, rounds)
+        finally:
+            fr.close()
+    pipe_fps = frames / statistics.median(t_pipe)
+    raw_fps = frames / statistics.median(t_raw)
+    return BenchRow(
+        name=f"video pipeline vs bare OffscreenRenderer, {width}x{height}, {frames} frames",
+        unit="fps",
+        measured=pipe_fps,
+        baseline=raw_fps,
+        ratio=pipe_fps / raw_fps,
+        target=">= 0.8",
+    )
+
+
+def bench_sweep(n_seeds: int = 4, trials_per_phase: int = 10, rounds: int = 2) -> BenchRow:
+    """Sweep throughput in seeds per minute, 2 local workers against 1, at a small fixed scale.
+
+    All three followers, figures off (drawn once, in the driver, after the parallel part). The
+    times include starting the worker processes, as a user's sweep does.
+    """
+    from ssrl.experiments.sweep import run_sweep
+
+    def sweep(workers: int) -> None:
+        with tempfile.TemporaryDirectory() as d:
+            run_sweep(
+                "exp1",
+                f"0-{n_seeds - 1}",
+                d,
+                workers=workers,
+                trials_per_phase=trials_per_phase,
+                followers=("ssrl", "single", "oracle"),
+                figures=False,
+                quiet=True,
+            )
+
+    t1, t2 = interleaved(lambda: sweep(1), lambda: sweep(2), rounds)
+    one = n_seeds / (statistics.median(t1) / 60)
+    two = n_seeds / (statistics.median(t2) / 60)
+    return BenchRow(
+        name=f"sweep exp1 ({n_seeds} seeds, {trials_per_phase} trials/phase, 3 followers): "
+        "2 workers vs 1",
+        unit="seeds/min",
+        measured=two,
+        baseline=one,
+        ratio=two / one,
+        target=">= 1.8 on 2 cores",
+    )
 
 
 BENCHES: dict[str, Callable[[], BenchRow]] = {
     "env_step": bench_env_step,
     "follower_decision": bench_follower_decision,
     "exp1": bench_exp1,
-    "video": bench_video,
+    "video": bench_video_pipeline,
     "sweep": bench_sweep,
 }
 

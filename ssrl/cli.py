@@ -7,8 +7,6 @@ import shlex
 import signal
 import sys
 
-from ssrl._mujoco_gl import default_headless_backend
-
 
 def _demo(args: argparse.Namespace) -> int:
     from ssrl.experiments.demo import run_demo
@@ -238,7 +236,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Exit codes: 0 done; 2 bad input (options, config or saved files); 1 the machine failed
     us (disk full, folder in use, a worker died); 128 + N stopped by signal N (130: Ctrl-C)."""
-    default_headless_backend()
     args = build_parser().parse_args(argv)
     from ssrl.experiments.runlock import RunLockedError
 

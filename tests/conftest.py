@@ -2,11 +2,6 @@ import os
 
 from hypothesis import settings
 
-from ssrl._mujoco_gl import default_headless_backend
-
-# Before any test imports dm_control: pick EGL on a headless machine (a user's MUJOCO_GL wins).
-default_headless_backend()
-
 # Property tests check invariants, not speed: a shared, loaded machine must not fail them on
 # Hypothesis's per-example deadline. On CI the examples are derandomized, so a run is
 # reproducible; locally they keep exploring new ones.

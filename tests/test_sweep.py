@@ -284,7 +284,7 @@ def test_the_ray_backend_gives_the_local_results(local_sweep, tmp_path):
 
 @pytest.mark.slow
 def test_bench_sweep_reports_a_speed_up():
-    from ssrl.experiments.sweep import bench_sweep
+    from ssrl.bench import bench_sweep
 
     row = bench_sweep(n_seeds=2, trials_per_phase=1, rounds=1)
     assert row.unit == "seeds/min" and row.measured > 0 and row.baseline > 0

@@ -374,7 +374,9 @@ def test_unavailable_backend_is_a_clear_error(run_dir, tmp_path, forced):
 
 
 def test_bench_video_pipeline_reports_a_ratio():
-    row = video.bench_video_pipeline(frames=4, width=W, height=H, rounds=1)
+    from ssrl.bench import bench_video_pipeline
+
+    row = bench_video_pipeline(frames=4, width=W, height=H, rounds=1)
     assert row.unit == "fps" and row.target == ">= 0.8"
     assert row.measured > 0 and row.baseline > 0
     assert row.ratio == pytest.approx(row.measured / row.baseline)

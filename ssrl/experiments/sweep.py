@@ -43,15 +43,12 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
-
-if TYPE_CHECKING:
-    from ssrl.bench import BenchRow  # imports MuJoCo: only for `ssrl bench`
 
 SEED_MAX = 2**32 - 1  # Exp1Config.seed's range
 MAX_SEEDS = 100_000  # a typo guard: "0-1000000" is not a sweep anyone means
@@ -239,9 +236,6 @@ def run_seed(experiment: str, config: Mapping[str, Any], run_dir: str) -> dict:
     The summary and success curves travel back in the result, so aggregation needs no shared
     file system between a Ray cluster's nodes and the driver.
     """
-    from ssrl._mujoco_gl import default_headless_backend
-
-    default_headless_backend()  # a Ray worker has not been through the CLI's setup
     exp = get_experiment(experiment)
     cfg = exp.load_config(config)
     path = Path(run_dir)
@@ -844,7 +838,7 @@ def _sigterm_interrupts() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-# -- the CLI and the bench -------------------------------------------------------------------
+# -- the CLI -------------------------------------------------------------------------------
 
 
 def format_sweep(sweep: Mapping) -> str:
@@ -916,41 +910,3 @@ def exit_code(sweep: Mapping) -> int:
     if not sweep["completed_seeds"]:
         return EXIT_ALL_FAILED
     return EXIT_SOME_FAILED if sweep["failed_seeds"] else EXIT_OK
-
-
-def bench_sweep(n_seeds: int = 4, trials_per_phase: int = 10, rounds: int = 2) -> BenchRow:
-    """Sweep throughput in seeds per minute, 2 local workers against 1, at a small fixed scale.
-
-    All three followers, figures off (drawn once, in the driver, after the parallel part). The
-    times include starting the worker processes, as a user's sweep does.
-    """
-    import statistics
-    import tempfile
-
-    from ssrl.bench import BenchRow, _interleaved
-
-    def sweep(workers: int) -> None:
-        with tempfile.TemporaryDirectory() as d:
-            run_sweep(
-                "exp1",
-                f"0-{n_seeds - 1}",
-                d,
-                workers=workers,
-                trials_per_phase=trials_per_phase,
-                followers=("ssrl", "single", "oracle"),
-                figures=False,
-                quiet=True,
-            )
-
-    t1, t2 = _interleaved(lambda: sweep(1), lambda: sweep(2), rounds)
-    one = n_seeds / (statistics.median(t1) / 60)
-    two = n_seeds / (statistics.median(t2) / 60)
-    return BenchRow(
-        name=f"sweep exp1 ({n_seeds} seeds, {trials_per_phase} trials/phase, 3 followers): "
-        "2 workers vs 1",
-        unit="seeds/min",
-        measured=two,
-        baseline=one,
-        ratio=two / one,
-        target=">= 1.8 on 2 cores",
-    )

@@ -1,0 +1,45 @@
+"""Timing two pieces of work side by side: the bottom layer of `ssrl bench` (imports no ssrl).
+
+Interleaving round by round makes both see the same machine load, so their ratio means
+something on a shared machine where each alone would not.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass
+class BenchRow:
+    """One row of `ssrl bench`: a piece's median cost against the baseline it wraps."""
+
+    name: str
+    unit: str
+    measured: float  # median cost of the piece
+    baseline: float  # median cost of the raw physics it wraps
+    ratio: float  # measured / baseline
+    target: str  # our target, in words
+
+    def line(self) -> str:
+        return (
+            f"| {self.name} | {self.measured:.1f} {self.unit} | {self.baseline:.1f} {self.unit} "
+            f"| {self.ratio:.2f} | {self.target} |"
+        )
+
+
+def interleaved(
+    a: Callable[[], None], b: Callable[[], None], rounds: int
+) -> tuple[list[float], list[float]]:
+    """Wall-clock seconds of `a` and of `b`, each run once per round, alternating."""
+    ta, tb = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        a()
+        t1 = time.perf_counter()
+        b()
+        t2 = time.perf_counter()
+        ta.append(t1 - t0)
+        tb.append(t2 - t1)
+    return ta, tb
