@@ -73,7 +73,8 @@ def test_registered_ids_make_working_envs():
 
 
 def test_follower_env_is_run_trial_with_the_pd_leader():
-    """An episode of the Follower's seat equals the experiments' trial loop, bit for bit."""
+    """An episode of the Follower's seat equals the experiments' trial loop, bit for bit (up to
+    the observation's float32)."""
     _gym()
     from ssrl.adapters.gymnasium_env import TruckFollowerEnv
 
@@ -96,7 +97,9 @@ def test_follower_env_is_run_trial_with_the_pd_leader():
         "upper_right",
         record=True,
     )
-    np.testing.assert_array_equal(np.array(positions), rec.path)
+    # The physics runs in float64; only the observation is rounded to the space's float32.
+    assert np.array(positions).dtype == np.float32
+    np.testing.assert_array_equal(np.array(positions), rec.path.astype(np.float32))
     assert total == pytest.approx(rec.team_return, abs=1e-9)
     assert info["status"] == rec.status and len(positions) - 1 == rec.steps
 
@@ -155,13 +158,82 @@ def test_gym_env_renders_the_cart():
 
     env = TruckFollowerEnv(render_mode="rgb_array")
     env.reset(seed=0)
-    try:
-        frame = env.render()
-    except Exception as e:  # no OpenGL on this machine: nothing to check here
-        pytest.skip(f"off-screen rendering unavailable: {e}")
-    assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
-    assert frame.std() > 0  # not a blank image
+    first = env.render()  # off-screen, with nothing set by hand (EGL on a headless machine)
+    assert first.shape == (480, 640, 3) and first.dtype == np.uint8
+    assert first.std() > 0  # not a blank image
+    for _ in range(20):
+        env.step([0.0, 3.0])
+    assert not np.array_equal(env.render(), first)  # the cart has moved
+    env.close()
+    assert env._renderer is None
     assert TruckFollowerEnv().render() is None
+
+
+def _all_spaces_and_observations():
+    from ssrl.adapters.gymnasium_env import TruckFollowerEnv, TruckJointEnv
+
+    follower, joint = TruckFollowerEnv(), TruckJointEnv()
+    yield "follower action", follower.action_space, None
+    yield "follower observation", follower.observation_space, follower.reset(seed=0)[0]
+    yield "joint action", joint.action_space, None
+    obs = joint.reset(seed=0)[0]
+    for key, box in joint.observation_space.items():
+        yield f"joint observation {key}", box, obs[key]
+    if pytest.importorskip("pettingzoo"):
+        from ssrl.adapters.pettingzoo_env import TruckParallelEnv
+
+        par = TruckParallelEnv()
+        obs = par.reset(seed=0)[0]
+        for agent in par.possible_agents:
+            yield f"{agent} action", par.action_space(agent), None
+            yield f"{agent} observation", par.observation_space(agent), obs[agent]
+        yield "state", par.state_space, par.state()
+
+
+def test_every_space_is_float32_and_holds_its_observations():
+    _gym()
+    for name, space, value in _all_spaces_and_observations():
+        assert space.dtype == np.float32, name
+        assert space.low.dtype == space.high.dtype == np.float32, name
+        if value is not None:
+            assert value.dtype == np.float32 and space.contains(value), name
+
+
+def test_normalized_actions_are_the_task_units_scaled():
+    """normalize_actions=True: the action space is [-1, 1] and u drives the cart exactly as
+    u * high does without it, in all three adapters."""
+    _gym()
+    from ssrl.adapters.gymnasium_env import TruckFollowerEnv, TruckJointEnv
+
+    high = np.array([truck.MAX_STEER, truck.MAX_WHEEL_SPEED])
+    rng = np.random.default_rng(0)
+    units = rng.uniform(-1.0, 1.0, size=(30, 2))
+    for cls, width in ((TruckFollowerEnv, 1), (TruckJointEnv, 2)):
+        raw, unit = cls(goal="up"), cls(goal="up", normalize_actions=True)
+        assert np.all(unit.action_space.low == -1) and np.all(unit.action_space.high == 1)
+        assert unit.action_space.shape == raw.action_space.shape
+        np.testing.assert_allclose(raw.action_space.high, np.tile(high, width), rtol=1e-7)
+        raw.reset(seed=4), unit.reset(seed=4)
+        for u in units:
+            u = np.tile(u, width)
+            o_raw = raw.step(u * np.tile(high, width))[0]
+            o_unit = unit.step(u)[0]
+            for k in o_raw if isinstance(o_raw, dict) else [slice(None)]:
+                np.testing.assert_array_equal(o_raw[k], o_unit[k])
+    with pytest.raises(ValueError, match="normalize_actions must be True or False"):
+        TruckFollowerEnv(normalize_actions="yes")
+    with pytest.raises(ValueError, match=r"action must have shape \(2,\)"):
+        TruckFollowerEnv(normalize_actions=True).step([0.0])
+    if pytest.importorskip("pettingzoo"):
+        from ssrl.adapters.pettingzoo_env import TruckParallelEnv
+
+        raw, unit = TruckParallelEnv(goal="up"), TruckParallelEnv(goal="up", normalize_actions=True)
+        assert np.all(unit.action_space("leader").high == 1)
+        raw.reset(seed=4), unit.reset(seed=4)
+        for u in units:
+            o_raw = raw.step({"leader": u * high, "follower": -u * high})[0]
+            o_unit = unit.step({"leader": u, "follower": -u})[0]
+            np.testing.assert_array_equal(o_raw["leader"], o_unit["leader"])
 
 
 def test_shimmy_carries_the_raw_task():
@@ -230,6 +302,18 @@ def test_pd_leader_and_a_copying_follower_reach_the_goal_together():
     assert steps < 160
     with pytest.raises(RuntimeError, match="call reset"):
         env.step({"leader": a, "follower": a})
+
+
+def test_parallel_env_renders_the_cart():
+    _pz()
+    from ssrl.adapters.pettingzoo_env import TruckParallelEnv
+
+    env = TruckParallelEnv(render_mode="rgb_array", camera="overview")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    env.close()
+    assert TruckParallelEnv().render() is None
 
 
 # -- the README snippets ----------------------------------------------------------------------

@@ -25,8 +25,19 @@ a learner that reads ``leader_goal`` is being told the answer.
 
 Observation bounds are the cart's physical envelope with margins (measured maxima over 30,000
 random-action steps: |yaw rate| 0.71 rad/s, |steering| 1.03 rad, |wheel speed| 3.9 rad/s), and
-positions one metre past the arena, which ends the episode. Actions are in the task's own units
-(rad, rad/s), not rescaled to [-1, 1]; out-of-range values are clipped by MuJoCo as in the task.
+positions one metre past the arena, which ends the episode.
+
+Spaces are float32 Boxes (what Stable-Baselines3 and most deep-RL code expect); the physics
+runs in float64. Actions are in the task's own units (rad, rad/s) by default;
+``normalize_actions=True`` gives an action space of [-1, 1] per dimension instead, scaled
+linearly onto the task's ranges (``-1`` full left / full reverse, ``+1`` the other end), which
+is what PPO's Gaussian policy and SAC's tanh squashing assume. Gymnasium's
+``gymnasium.wrappers.RescaleAction(env, -1.0, 1.0)`` does the same from outside. Either way,
+out-of-range values are clipped by MuJoCo as in the task.
+
+Rendering (``render_mode="rgb_array"``) opens an off-screen renderer at the first `render()`
+(`ssrl.video.gl`: EGL on a machine without a display unless ``MUJOCO_GL`` says otherwise);
+building and stepping an environment loads no OpenGL library.
 """
 
 from __future__ import annotations
@@ -59,14 +70,32 @@ RENDER_SIZE = (480, 640)  # height, width
 
 
 def agent_box(low: Sequence[float], high: Sequence[float]) -> spaces.Box:
-    return spaces.Box(np.array(low, np.float64), np.array(high, np.float64), dtype=np.float64)
+    """A float32 Box with these bounds."""
+    return spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
+
+
+def unit_box(n: int) -> spaces.Box:
+    """[-1, 1]^n, the action space with ``normalize_actions=True``."""
+    return spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
+
+
+def to_task_units(action: Any, high: np.ndarray, normalized: bool) -> np.ndarray:
+    """An agent's action as float64 in the task's units; a normalized one is scaled by `high`
+    (every action range here is symmetric, ``[-high, high]``)."""
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.shape != high.shape:
+        raise ValueError(f"action must have shape {high.shape}, got shape {np.shape(action)}")
+    return a * high if normalized else a
+
+
+# One agent's action range is [-high, high]; in float64, as the physics gets it.
+STEER_DRIVE_HIGH = np.array([truck.MAX_STEER, truck.MAX_WHEEL_SPEED])
+STEER_DRIVE_HIGH.setflags(write=False)
 
 
 def steer_drive_space() -> spaces.Box:
     """One agent's action: steering target (rad) and wheel-speed target (rad/s)."""
-    return agent_box(
-        (-truck.MAX_STEER, -truck.MAX_WHEEL_SPEED), (truck.MAX_STEER, truck.MAX_WHEEL_SPEED)
-    )
+    return agent_box(-STEER_DRIVE_HIGH, STEER_DRIVE_HIGH)
 
 
 def sensor_space(arena_half_size: float) -> spaces.Box:
@@ -80,7 +109,7 @@ def sensor_vector(observation: Mapping[str, np.ndarray]) -> np.ndarray:
     o = observation
     return np.array(
         [o["position"][0], o["position"][1], o["heading"][0], o["heading"][1], o["yaw_rate"][0]],
-        dtype=np.float64,
+        dtype=np.float32,
     )
 
 
@@ -124,9 +153,10 @@ def open_seat(
     render_mode: str | None,
     camera: str,
     task_kwargs: Mapping[str, Any],
+    normalize_actions: bool = False,
 ) -> None:
     """What every adapter holds, Gymnasium's and PettingZoo's: the task, its goals, the fixed
-    goal if any, and how to render."""
+    goal if any, the action scaling and how to render."""
     modes = seat.metadata["render_modes"]
     if render_mode is not None and render_mode not in modes:
         raise ValueError(f"render_mode must be one of {modes}")
@@ -136,10 +166,38 @@ def open_seat(
     if goal is not None and goal not in seat.goal_names:
         raise ValueError(f"unknown goal {goal!r}; this arena has {list(seat.goal_names)}")
     seat.fixed_goal = goal
+    if not isinstance(normalize_actions, bool):
+        raise ValueError(f"normalize_actions must be True or False, got {normalize_actions!r}")
+    seat.normalize_actions = normalize_actions
     seat.render_mode = render_mode
     seat.camera = camera
     seat.leader_goal = None
     seat._timestep = None
+    seat._renderer = None
+
+
+def render_frame(seat: Any) -> np.ndarray | None:
+    """The current state as a (height, width, 3) uint8 frame from the seat's camera, or None
+    when the seat was made without ``render_mode="rgb_array"``. The off-screen renderer (and
+    so the OpenGL library) is opened here, on the first call, and reused."""
+    if seat.render_mode != "rgb_array":
+        return None
+    if seat._renderer is None:
+        from ssrl.video.gl import OffscreenRenderer
+
+        h, w = RENDER_SIZE
+        seat._renderer = OffscreenRenderer(seat._env.physics.model, w, h)
+    physics = seat._env.physics
+    seat._renderer.update_scene(physics.data, camera=seat.camera)
+    return seat._renderer.render()
+
+
+def close_seat(seat: Any) -> None:
+    """Frees the renderer, if one was opened, and the task."""
+    if seat._renderer is not None:
+        seat._renderer.close()
+        seat._renderer = None
+    seat._env.close()
 
 
 def choose_goal(
@@ -165,9 +223,10 @@ class _TruckEnv(gym.Env):
         time_limit: float = truck.DEFAULT_TIME_LIMIT,
         render_mode: str | None = None,
         camera: str = "top_down",
+        normalize_actions: bool = False,
         **task_kwargs: Any,
     ) -> None:
-        open_seat(self, goal, time_limit, render_mode, camera, task_kwargs)
+        open_seat(self, goal, time_limit, render_mode, camera, task_kwargs, normalize_actions)
         self._done = True
 
     def _begin(self, seed: int | None, options: Mapping | None):
@@ -199,13 +258,10 @@ class _TruckEnv(gym.Env):
         return {"leader_goal": self.leader_goal, "status": status}
 
     def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array":
-            return None
-        h, w = RENDER_SIZE
-        return self._env.physics.render(height=h, width=w, camera_id=self.camera)
+        return render_frame(self)
 
     def close(self) -> None:
-        self._env.close()
+        close_seat(self)
 
     @property
     def dm_env(self):
@@ -221,6 +277,7 @@ class TruckFollowerEnv(_TruckEnv):
       time_limit: seconds per episode (160 decisions at the default 16 s).
       leader_gains: the PD Leader's gains (`ssrl.leader.PDGains`).
       render_mode: None or "rgb_array" (camera `camera`: "top_down", "overview", "chase").
+      normalize_actions: actions in [-1, 1], scaled onto the task's ranges (module docstring).
       **task_kwargs: the task's arena arguments (goals, kappa, start pose, noise, arena size).
     """
 
@@ -231,13 +288,15 @@ class TruckFollowerEnv(_TruckEnv):
         leader_gains: PDGains | None = None,
         render_mode: str | None = None,
         camera: str = "top_down",
+        normalize_actions: bool = False,
         **task_kwargs: Any,
     ) -> None:
-        super().__init__(goal, time_limit, render_mode, camera, **task_kwargs)
+        super().__init__(goal, time_limit, render_mode, camera, normalize_actions, **task_kwargs)
         self.leader = PDLeader(
             self.task.goals, leader_gains, control_timestep=self._env.control_timestep()
         )
-        self.action_space = steer_drive_space()
+        self._high = STEER_DRIVE_HIGH
+        self.action_space = unit_box(2) if normalize_actions else steer_drive_space()
         self.observation_space = sensor_space(self.task.arena_half_size)
 
     def reset(
@@ -248,9 +307,7 @@ class TruckFollowerEnv(_TruckEnv):
         return sensor_vector(ts.observation), self._info()
 
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        follower = np.asarray(action, dtype=np.float64).reshape(-1)
-        if follower.shape != (2,):
-            raise ValueError(f"action must be (theta_F, omega_F), got shape {np.shape(action)}")
+        follower = to_task_units(action, self._high, self.normalize_actions)  # (theta_F, omega_F)
         self._check_running()
         o = self._timestep.observation
         c, s = o["heading"]
@@ -274,11 +331,12 @@ class TruckJointEnv(_TruckEnv):
         time_limit: float = truck.DEFAULT_TIME_LIMIT,
         render_mode: str | None = None,
         camera: str = "top_down",
+        normalize_actions: bool = False,
         **task_kwargs: Any,
     ) -> None:
-        super().__init__(goal, time_limit, render_mode, camera, **task_kwargs)
-        lo = np.array([-truck.MAX_STEER, -truck.MAX_WHEEL_SPEED] * 2)
-        self.action_space = spaces.Box(lo, -lo, dtype=np.float64)
+        super().__init__(goal, time_limit, render_mode, camera, normalize_actions, **task_kwargs)
+        self._high = np.tile(STEER_DRIVE_HIGH, 2)
+        self.action_space = unit_box(4) if normalize_actions else agent_box(-self._high, self._high)
         self.observation_space = spaces.Dict(task_observation_boxes(self.task))
 
     def reset(
@@ -288,11 +346,12 @@ class TruckJointEnv(_TruckEnv):
         return self._observation(ts), self._info()
 
     def step(self, action) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        ts, reward, terminated, truncated = self._advance(np.asarray(action, dtype=np.float64))
+        joint = to_task_units(action, self._high, self.normalize_actions)
+        ts, reward, terminated, truncated = self._advance(joint)
         return self._observation(ts), reward, terminated, truncated, self._info(truncated)
 
     def _observation(self, ts) -> dict[str, np.ndarray]:
-        return {k: np.asarray(ts.observation[k], dtype=np.float64) for k in self.observation_space}
+        return {k: np.asarray(ts.observation[k], dtype=np.float32) for k in self.observation_space}
 
 
 def register_envs() -> None:

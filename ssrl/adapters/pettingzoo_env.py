@@ -13,6 +13,10 @@ or ``reset(options={"goal": ...})``) and only the Leader is told it:
 Both agents end together: ``terminations`` when the goal is reached or the cart leaves the
 arena, ``truncations`` at the time limit; after that step `agents` is empty. ``infos`` hold the
 episode's ``status``; only the leader's also holds ``leader_goal``.
+
+Spaces are float32 Boxes; ``normalize_actions=True`` gives both agents actions in [-1, 1],
+scaled onto the task's ranges as in `ssrl.adapters.gymnasium_env`. Rendering opens its
+off-screen renderer at the first `render()`.
 """
 
 from __future__ import annotations
@@ -32,15 +36,19 @@ except ImportError as e:  # the optional extra
 from gymnasium import spaces  # PettingZoo depends on Gymnasium
 
 from ssrl.adapters.gymnasium_env import (
-    RENDER_SIZE,
+    STEER_DRIVE_HIGH,
     agent_box,
     choose_goal,
+    close_seat,
     goal_distance_bound,
     open_seat,
+    render_frame,
     sensor_space,
     sensor_vector,
     steer_drive_space,
     task_observation_boxes,
+    to_task_units,
+    unit_box,
 )
 from tasks import truck
 
@@ -54,6 +62,7 @@ class TruckParallelEnv(ParallelEnv):
       goal: the Leader's goal every episode; None draws one per episode.
       time_limit: seconds per episode (160 steps at the default 16 s).
       render_mode: None or "rgb_array" (camera `camera`).
+      normalize_actions: both agents' actions in [-1, 1], scaled onto the task's ranges.
       **task_kwargs: the task's arena arguments (goals, kappa, start pose, noise, arena size).
     """
 
@@ -70,9 +79,10 @@ class TruckParallelEnv(ParallelEnv):
         time_limit: float = truck.DEFAULT_TIME_LIMIT,
         render_mode: str | None = None,
         camera: str = "top_down",
+        normalize_actions: bool = False,
         **task_kwargs: Any,
     ) -> None:
-        open_seat(self, goal, time_limit, render_mode, camera, task_kwargs)
+        open_seat(self, goal, time_limit, render_mode, camera, task_kwargs, normalize_actions)
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
         self._rng = np.random.default_rng()
@@ -86,7 +96,10 @@ class TruckParallelEnv(ParallelEnv):
                 (*sensors.high, far, math.pi, *([1.0] * k)),
             ),
         }
-        self.action_spaces = {a: steer_drive_space() for a in AGENTS}
+        self._high = STEER_DRIVE_HIGH
+        self.action_spaces = {
+            a: unit_box(2) if normalize_actions else steer_drive_space() for a in AGENTS
+        }
         boxes = list(task_observation_boxes(self.task).values())
         self.state_space = agent_box(
             np.concatenate([b.low for b in boxes]), np.concatenate([b.high for b in boxes])
@@ -119,10 +132,12 @@ class TruckParallelEnv(ParallelEnv):
         missing = [a for a in AGENTS if a not in actions]
         if missing:
             raise ValueError(f"no action for {missing}; both agents act every step")
-        lead = np.asarray(actions["leader"], dtype=np.float64).reshape(-1)
-        follow = np.asarray(actions["follower"], dtype=np.float64).reshape(-1)
-        if lead.shape != (2,) or follow.shape != (2,):
-            raise ValueError("each agent's action is (steering, wheel speed), shape (2,)")
+        try:
+            lead, follow = (
+                to_task_units(actions[a], self._high, self.normalize_actions) for a in AGENTS
+            )
+        except ValueError:
+            raise ValueError("each agent's action is (steering, wheel speed), shape (2,)") from None
         ts = self._env.step(np.concatenate([lead, follow]))
         self._timestep = ts
         terminated = bool(ts.last() and ts.discount == 0.0)
@@ -145,7 +160,7 @@ class TruckParallelEnv(ParallelEnv):
         one_hot[g] = 1.0
         leader = np.concatenate(
             [sensors, [o["goal_distance"][g], o["goal_bearing"][g]], one_hot]
-        ).astype(np.float64)
+        ).astype(np.float32)
         return {"leader": leader, "follower": sensors}
 
     def _infos(self, status: str) -> dict[str, dict]:
@@ -157,16 +172,13 @@ class TruckParallelEnv(ParallelEnv):
     def state(self) -> np.ndarray:
         """The whole task observation, flattened in the task's key order (`state_space`)."""
         o = self._timestep.observation
-        return np.concatenate([np.ravel(v) for v in o.values()]).astype(np.float64)
+        return np.concatenate([np.ravel(v) for v in o.values()]).astype(np.float32)
 
     def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array":
-            return None
-        h, w = RENDER_SIZE
-        return self._env.physics.render(height=h, width=w, camera_id=self.camera)
+        return render_frame(self)
 
     def close(self) -> None:
-        self._env.close()
+        close_seat(self)
 
 
 def parallel_env(**kwargs: Any) -> TruckParallelEnv:
