@@ -333,14 +333,34 @@ def _doc_blocks() -> list[tuple[str, str]]:
 
 def test_every_section_of_the_doc_has_a_runnable_snippet():
     sections = {s for s, _ in _doc_blocks()}
-    assert sections >= {"Sweeps", "Gymnasium", "PettingZoo", "Bring your own follower"}
+    assert sections >= {
+        "Sweeps",
+        "Gymnasium",
+        "Training with Stable-Baselines3",
+        "PettingZoo",
+        "Bring your own follower",
+    }
 
 
-@pytest.mark.parametrize(
-    "section, code", _doc_blocks(), ids=[f"{s}-{i}" for i, (s, _) in enumerate(_doc_blocks())]
-)
+_SB3_MODULES = ("stable_baselines3", "sb3_contrib")
+
+
+def _doc_params() -> list:
+    """Every snippet; those that train with Stable-Baselines3 under the sb3 marker."""
+    return [
+        pytest.param(
+            section,
+            code,
+            id=f"{section}-{i}",
+            marks=[pytest.mark.sb3] if any(m in code for m in _SB3_MODULES) else [],
+        )
+        for i, (section, code) in enumerate(_doc_blocks())
+    ]
+
+
+@pytest.mark.parametrize("section, code", _doc_params())
 def test_doc_snippet_runs(section, code, tmp_path, monkeypatch, capsys):
-    for module in ("gymnasium", "pettingzoo"):
+    for module in ("gymnasium", "pettingzoo", *_SB3_MODULES):
         if re.search(rf"\b{module}\b", code):
             pytest.importorskip(module, reason=f"this snippet needs {module}")
     monkeypatch.chdir(tmp_path)  # snippets write to runs/...
