@@ -18,8 +18,10 @@
   <compiler angle="radian" autolimits="true"/>
 
   <!-- implicitfast: velocity servos and joint damping are integrated implicitly, which keeps
-       the stiff steering servo stable at a 5 ms step. -->
-  <option timestep="0.005" integrator="implicitfast" cone="pyramidal"/>
+       the stiff steering servo stable at a 10 ms step. 10 ms and the elliptic friction cone are
+       the cheapest set-up that passes every fidelity test (ssrl/experiments/physics_study.py,
+       BENCHMARKS.md); 20 ms changes the servos' step responses. -->
+  <option timestep="0.01" integrator="implicitfast" cone="elliptic"/>
 
   <size memory="2M"/>
 
@@ -47,10 +49,12 @@
 
   <default>
     <default class="truck">
-      <!-- Collision groups: the ground (1) touches everything; wheels (2) touch only the
-           ground; the chassis (4) touches the ground (it lands on it in a pit) but never the
-           wheels, which would otherwise collide with it from their grandchild bodies. -->
-      <geom contype="4" conaffinity="1" friction="1.0 0.005 0.0001" solref="0.01 1"/>
+      <!-- Collision groups: the ground (1) touches everything that collides; the wheels (2)
+           touch only the ground. On flat ground the body (deck, axle beams) never touches
+           anything (0 contacts in 100,000 random control steps), so it does not collide and
+           costs no collision work. Experiment 2's arena (tasks/checkpoints.py) gives it group 4,
+           which touches the ground but never the wheels, so a cart in a pit rests on the edge. -->
+      <geom contype="0" conaffinity="0" friction="1.0 0.005 0.0001" solref="0.01 1"/>
       <default class="visual">
         <geom contype="0" conaffinity="0" group="2" density="0"/>
       </default>

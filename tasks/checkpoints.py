@@ -70,6 +70,7 @@ ARENA = ((-3.0, 17.0), (-3.0, 13.0))  # leaving this rectangle ends the episode
 SEGMENT_TIME_LIMIT = 20.0  # s per sub-goal: a segment starts up to 8 m from its sub-goal
 MAX_MOVES = 3  # no path in the lattice is longer
 GOAL_RADIUS = truck.GOAL_RADIUS
+BODY_GEOMS = ("deck", "rear_axle_beam", "front_axle_beam")  # the cart's geoms that are no tyre
 _NODE_DECIMALS = 6
 
 SUITE = containers.TaggedTasks()
@@ -184,6 +185,13 @@ def get_model_and_assets(
     lattice = lattice or build_lattice()
     root = ET.parse(model_path("truck.xml")).getroot()
     worldbody = root.find("worldbody")
+    # The body collides here (it never can on flat ground, so truck.xml leaves it out): a cart
+    # in a pit rests on the pit's edge with its deck or axle instead of sinking through it.
+    # Group 4 touches the ground (1) but never the wheels (2).
+    for name in BODY_GEOMS:
+        geom = worldbody.find(f".//geom[@name='{name}']")
+        geom.set("contype", "4")
+        geom.set("conaffinity", "1")
     plane = worldbody.find("geom[@name='ground']")
     friction = plane.get("friction")
     worldbody.remove(plane)

@@ -2,6 +2,7 @@
 
 import itertools
 import math
+import xml.etree.ElementTree as ET
 
 import mujoco
 import numpy as np
@@ -127,3 +128,49 @@ def test_long_random_run_is_finite_and_warning_free():
     assert warnings.sum() == 0, {
         mujoco.mjtWarning(i).name: int(n) for i, n in enumerate(warnings) if n
     }
+
+
+def _servo_responses(physics, seconds=2.0):
+    """From rest, both agents step their targets at once (steering 0 -> pi/8; separately,
+    wheel speed 0 -> 3 rad/s); the responses at every control step, as fractions of the step."""
+    n_sub = round(truck.CONTROL_TIMESTEP / physics.timestep())
+    out = {}
+    for name, action, read, size in (
+        ("steer", (math.pi / 8, 0.0, math.pi / 8, 0.0), physics.steering_angle, math.pi / 8),
+        ("drive", (0.0, 3.0, 0.0, 3.0), physics.wheel_speed, 3.0),
+    ):
+        physics.set_pose(0.0, 0.0, 0.0)
+        physics.step(round(1.0 / physics.timestep()))  # settle onto the tyres
+        physics.set_control(np.asarray(action))
+        samples = []
+        for _ in range(round(seconds / truck.CONTROL_TIMESTEP)):
+            physics.step(n_sub)
+            samples.append(read() / size)
+        out[name] = np.array(samples)
+    return out
+
+
+def _settling_step(response, band=0.02):
+    """How many control steps after the step the response is within `band` of 1 for good."""
+    outside = np.flatnonzero(np.abs(response - 1.0) > band)
+    return 1 if outside.size == 0 else int(outside[-1]) + 2
+
+
+def test_servo_step_responses_match_the_converged_simulation(physics):
+    """The servos' step responses, seen at every control step, against the same model at a
+    1 ms physics step (converged: 0.5 ms differs from it by < 0.1 % of the step).
+
+    Tolerances: within 5 % of the step at every control step, and settling into the 2 % band at
+    the same control step. The servos do not settle within one control interval (they never
+    did): the steering overshoots about 25 % and settles in 0.8 s, the wheel speed in 0.4 s,
+    the gains' doing, not the timestep's.
+    """
+    root = ET.fromstring(truck.get_model_and_assets()[0])
+    root.find("option").set("timestep", "0.001")
+    converged = _servo_responses(truck.Physics.from_xml_string(ET.tostring(root, "unicode")))
+    got = _servo_responses(physics)
+    for name in ("steer", "drive"):
+        np.testing.assert_allclose(got[name], converged[name], rtol=0, atol=0.05, err_msg=name)
+        assert _settling_step(got[name]) == _settling_step(converged[name]), name
+    assert 0.2 < got["steer"].max() - 1 < 0.3  # the documented overshoot
+    assert _settling_step(got["steer"]) == 8 and _settling_step(got["drive"]) == 4
