@@ -20,9 +20,10 @@ MuJoCo. Finite values outside the bounds are clipped to the bounds by MuJoCo's c
 (`ctrlrange`), the dm_control convention: an out-of-range action behaves exactly like its
 clipped value.
 
-Timesteps: physics 5 ms (`models/truck.xml`: stiff steering servos stay stable with
-`implicitfast` there), control 0.1 s (20 physics steps), the paper's decision interval for the
-Follower's Q-learning. Default time limit 16 s, so 160 decisions per trial.
+Timesteps: physics 10 ms (`models/truck.xml`: stiff steering servos stay stable with
+`implicitfast` there; the cheapest step that passes every fidelity test, see
+ssrl/experiments/physics_study.py), control 0.1 s (10 physics steps), the paper's decision
+interval for the Follower's Q-learning. Default time limit 16 s, so 160 decisions per trial.
 
 Termination: the episode ends (discount 0) when the cart is within `GOAL_RADIUS` of the active
 goal or leaves the arena square; at the time limit it is truncated (discount 1).
@@ -35,8 +36,11 @@ import math
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 
+import mujoco as mj
 import numpy as np
+from absl import logging
 from dm_control import mujoco
+from dm_control.mujoco import engine
 from dm_control.rl import control
 from dm_control.suite import base
 from dm_control.utils import containers
@@ -157,6 +161,46 @@ class Physics(mujoco.Physics):
             for i in range(m.nsensor)
         }
         self._raw_data = data.ptr  # the bare mujoco.MjData: its arrays are plain numpy views
+        self._raw_model = m.ptr
+        self._opt = m.ptr.opt
+        # Start indices into sensordata, read by the observations every control step.
+        self._i_position = self._slices["position"][0]
+        self._i_forward = self._slices["forward"][0]
+        self._i_yaw = self._slices["gyro"][0] + 2
+        self._i_steer = self._slices["steering_angle"][0]
+        self._i_wheel = self._slices["wheel_speed"][0]
+
+    def step(self, nstep: int = 1) -> None:
+        """dm_control's `Physics.step` (legacy stepping: sensors and positions are up to date
+        with the state it ends in), with its warning check done in place: one comparison of
+        MuJoCo's warning counters before and after, instead of a context manager's
+        copy-and-compare on every call. It raises the same `PhysicsError` (or logs, inside
+        `suppress_physics_errors`) when a counter grew."""
+        if not self.legacy_step or self._opt.integrator == mj.mjtIntegrator.mjINT_RK4:
+            super().step(nstep)
+            return
+        m, d = self._raw_model, self._raw_data
+        before = self._warnings.tobytes()
+        mj.mj_step2(m, d)
+        if nstep > 1:
+            mj.mj_step(m, d, nstep - 1)
+        mj.mj_step1(m, d)
+        if self._warnings.tobytes() != before:  # a counter changed: did one grow?
+            self._report_new_warnings(np.frombuffer(before, dtype=self._warnings.dtype))
+
+    def _report_new_warnings(self, before: np.ndarray) -> None:
+        new = self._warnings > before
+        if not new.any():
+            return
+        names = np.compress(new, list(mj.mjtWarning.__members__))
+        message = engine._INVALID_PHYSICS_STATE.format(warning_names=", ".join(names))
+        if self._warnings_cause_exception:
+            raise control.PhysicsError(message)
+        logging.warning(message)
+
+    def set_control(self, control: np.ndarray) -> None:
+        """Sets the actuators' controls (dm_control's `set_control`, on the bare MjData)."""
+        np.copyto(self._raw_data.ctrl, control)
 
     def _sensor(self, name: str) -> np.ndarray:
         a, b = self._slices[name]
@@ -249,6 +293,7 @@ class Push(base.Task):
         self.goals = validate_goals(DEFAULT_GOALS if goals is None else goals)
         self._goal_names = tuple(self.goals)
         self._goal_xy = np.array([self.goals[n] for n in self._goal_names])
+        self._goal_tuples = tuple(tuple(float(v) for v in xy) for xy in self._goal_xy)
         _check_positive("kappa", kappa)
         _check_nonnegative("position_noise", position_noise)
         _check_nonnegative("heading_noise", heading_noise)
@@ -308,32 +353,47 @@ class Push(base.Task):
 
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
         """Cart state only: what a sensor on the cart reads. Nothing says which goal is active."""
-        sd = physics._raw_data.sensordata
-        sl = physics._slices
-        p = sd[sl["position"][0] : sl["position"][0] + 2]
-        fx, fy = sd[sl["forward"][0] : sl["forward"][0] + 2]
-        h = math.atan2(fy, fx)
+        # One copy of the sensors; the entries are views of it (read every control step, so
+        # the fewest numpy calls).
+        sd = physics._raw_data.sensordata.copy()
+        i = physics._i_position
+        j = physics._i_forward
+        p = sd[i : i + 2]
+        h = math.atan2(sd[j + 1], sd[j])
         rel = self._goal_xy - p
-        bearings = np.arctan2(rel[:, 1], rel[:, 0]) - h
-        obs = collections.OrderedDict()
-        obs["position"] = p.copy()
-        obs["heading"] = np.array([math.cos(h), math.sin(h)])
-        obs["yaw_rate"] = sd[sl["gyro"][0] + 2 : sl["gyro"][0] + 3].copy()
-        obs["steering_angle"] = sd[slice(*sl["steering_angle"])].copy()
-        obs["wheel_speed"] = sd[slice(*sl["wheel_speed"])].copy()
-        obs["goal_distance"] = np.hypot(rel[:, 0], rel[:, 1])
-        obs["goal_bearing"] = (bearings + np.pi) % (2 * np.pi) - np.pi
-        return obs
+        rx, ry = rel[:, 0], rel[:, 1]
+        bearings = np.arctan2(ry, rx)
+        bearings -= h  # in place: the same values as out of place, fewer allocations
+        bearings += np.pi
+        bearings %= 2 * np.pi
+        bearings -= np.pi
+        k, s, w = physics._i_yaw, physics._i_steer, physics._i_wheel
+        return collections.OrderedDict(
+            (
+                ("position", p),
+                ("heading", np.array([math.cos(h), math.sin(h)])),
+                ("yaw_rate", sd[k : k + 1]),
+                ("steering_angle", sd[s : s + 1]),
+                ("wheel_speed", sd[w : w + 1]),
+                ("goal_distance", np.hypot(rx, ry)),
+                ("goal_bearing", bearings),
+            )
+        )
 
     def _active_distance(self, physics: Physics) -> float:
-        return physics.distance_to(self._goal_xy[self._goal_index])
+        # physics.distance_to(goal), without its lookups: read every control step, twice.
+        sd = physics._raw_data.sensordata
+        i = physics._i_position
+        gx, gy = self._goal_tuples[self._goal_index]
+        return math.hypot(gx - sd[i], gy - sd[i + 1])
 
     def get_reward(self, physics: Physics) -> float:
         """Paper eq. 19 for the active goal: 5 inside the goal radius, kappa (1 - d) outside."""
         return goal_reward(self._active_distance(physics), self.kappa)
 
     def get_termination(self, physics: Physics) -> float | None:
-        p = physics._sensor("position")
+        i = physics._i_position
+        p = physics._raw_data.sensordata[i : i + 2]
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
             self.status = "unstable"
             return 0.0
@@ -358,6 +418,10 @@ def check_action(action: np.ndarray) -> np.ndarray:
         raise ValueError(
             f"action must have shape (4,) = {ACTION_NAMES}, got shape {np.shape(action)}"
         )
+    # Fast path, every step: a NaN or inf entry makes the sum non-finite (so may huge finite
+    # entries, which the full check below then lets through).
+    if math.isfinite(sum(a.tolist())):
+        return a
     if not np.isfinite(a).all():
         bad = [f"{ACTION_NAMES[i]}={float(a[i])!r}" for i in np.flatnonzero(~np.isfinite(a))]
         raise ValueError(f"action has non-finite entries: {', '.join(bad)}")

@@ -1,10 +1,13 @@
 """The dm_control task: conformance, observations, rewards, termination and bad input."""
 
+import collections
 import math
 import unittest
 
 import numpy as np
 import pytest
+from dm_control.mujoco import engine as mujoco_engine
+from dm_control.rl import control
 from dm_env import test_utils
 
 from tasks import truck
@@ -175,3 +178,124 @@ def test_bad_task_names_and_arguments():
         truck.load("push", task_kwargs={"goals": {"a": 3}})
     with pytest.raises(ValueError, match="start_position"):
         truck.load("push", task_kwargs={"start_position": (50, 0)})
+
+
+class _ReferencePhysics(truck.Physics):
+    """dm_control's own stepping and controls, as the task used before its fast paths."""
+
+    step = mujoco_engine.Physics.step
+    set_control = mujoco_engine.Physics.set_control
+
+
+class _ReferencePush(truck.Push):
+    """The observation, reward and termination as written before their fast paths."""
+
+    def before_step(self, action, physics):
+        a = np.asarray(action, dtype=np.float64)
+        assert a.shape == (4,) and np.isfinite(a).all()
+        physics.set_control(a)
+
+    def get_observation(self, physics):
+        sd = physics._raw_data.sensordata
+        sl = physics._slices
+        p = sd[sl["position"][0] : sl["position"][0] + 2]
+        fx, fy = sd[sl["forward"][0] : sl["forward"][0] + 2]
+        h = math.atan2(fy, fx)
+        rel = self._goal_xy - p
+        bearings = np.arctan2(rel[:, 1], rel[:, 0]) - h
+        obs = collections.OrderedDict()
+        obs["position"] = p.copy()
+        obs["heading"] = np.array([math.cos(h), math.sin(h)])
+        obs["yaw_rate"] = sd[sl["gyro"][0] + 2 : sl["gyro"][0] + 3].copy()
+        obs["steering_angle"] = sd[slice(*sl["steering_angle"])].copy()
+        obs["wheel_speed"] = sd[slice(*sl["wheel_speed"])].copy()
+        obs["goal_distance"] = np.hypot(rel[:, 0], rel[:, 1])
+        obs["goal_bearing"] = (bearings + np.pi) % (2 * np.pi) - np.pi
+        return obs
+
+    def get_reward(self, physics):
+        return truck.goal_reward(physics.distance_to(self._goal_xy[self._goal_index]), self.kappa)
+
+    def get_termination(self, physics):
+        p = physics._sensor("position")
+        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+            self.status = "unstable"
+            return 0.0
+        if physics.distance_to(self._goal_xy[self._goal_index]) < truck.GOAL_RADIUS:
+            self.status = "goal_reached"
+            return 0.0
+        if max(abs(p[0]), abs(p[1])) >= self.arena_half_size:
+            self.status = "left_arena"
+            return 0.0
+        return None
+
+
+def _reference_env(**task_kwargs):
+    task = _ReferencePush(**task_kwargs)
+    physics = _ReferencePhysics.from_xml_string(
+        *truck.get_model_and_assets(task.goals, task.arena_half_size)
+    )
+    return control.Environment(
+        physics,
+        task,
+        time_limit=truck.DEFAULT_TIME_LIMIT,
+        control_timestep=truck.CONTROL_TIMESTEP,
+    )
+
+
+@pytest.mark.parametrize(
+    "kwargs, ending",
+    [
+        ({}, "time_limit"),
+        ({"goal": "right", "arena_half_size": 3.0}, "left_arena"),
+        ({"goals": {"near": (0.0, 1.8), "far": (-4.0, 5.0)}}, "goal_reached"),
+    ],
+)
+def test_fast_step_is_bit_identical_to_dm_controls(kwargs, ending):
+    """The task's fast paths (stepping, observation, reward, termination) change no bit:
+    2,000 steps of random actions, through episode ends (`ending` among them) and resets."""
+    kwargs = {"random": 5, **kwargs}
+    fast, ref = truck.load("push", task_kwargs=kwargs), _reference_env(**kwargs)
+    rng = np.random.default_rng(1)
+    spec = fast.action_spec()
+    steers = rng.uniform(spec.minimum, spec.maximum, size=(2000, 4))
+    steers[:, 1] = steers[:, 3] = 3.0  # full speed: the episodes end in every way
+    statuses = set()
+    for a, b in zip(fast.reset(), ref.reset(), strict=True):
+        assert _same(a, b)
+    for action in steers:
+        a, b = fast.step(action), ref.step(action)
+        assert a.step_type == b.step_type and _same(a.reward, b.reward)
+        assert _same(a.discount, b.discount)
+        assert a.observation.keys() == b.observation.keys()
+        for key in a.observation:
+            assert a.observation[key].tobytes() == b.observation[key].tobytes(), key
+        assert fast.physics.get_state().tobytes() == ref.physics.get_state().tobytes()
+        if a.last():
+            statuses.add(fast.task.status if a.discount == 0 else "time_limit")
+            assert fast.task.status == ref.task.status
+    assert ending in statuses, statuses
+
+
+def _same(x, y) -> bool:
+    if x is None or y is None:
+        return x is y
+    if isinstance(x, dict):
+        return all(np.asarray(x[k]).tobytes() == np.asarray(y[k]).tobytes() for k in x)
+    return np.asarray(x, dtype=np.float64).tobytes() == np.asarray(y, dtype=np.float64).tobytes()
+
+
+def test_fast_step_reports_physics_warnings_like_dm_control():
+    """A MuJoCo warning raised during a step surfaces as dm_control's PhysicsError, with the
+    same message; inside `suppress_physics_errors` it does not raise."""
+    messages = []
+    for env in (truck.load("push", task_kwargs={"random": 0}), _reference_env(random=0)):
+        env.reset()
+        env.physics.named.data.qvel["root"][:3] = 1e12  # a blow-up: MuJoCo warns and resets
+        with pytest.raises(control.PhysicsError, match="Physics state is invalid") as e:
+            env.physics.step(3)
+        messages.append(str(e.value))
+        env.physics.named.data.qvel["root"][:3] = 1e12
+        with env.physics.suppress_physics_errors():
+            env.physics.step(3)
+    assert messages[0] == messages[1]
