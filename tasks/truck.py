@@ -75,6 +75,8 @@ ACTION_NAMES = ("leader_steer", "leader_drive", "follower_steer", "follower_driv
 _GOAL_COLORS = ((0.95, 0.75, 0.1), (0.3, 0.75, 0.35), (0.6, 0.35, 0.85), (0.2, 0.7, 0.8))
 _CHASSIS_HEIGHT = 0.15  # m, chassis origin above the ground at rest (= wheel radius).
 
+_TWO_PI = 2 * math.pi
+
 SUITE = containers.TaggedTasks()
 
 
@@ -294,6 +296,8 @@ class Push(base.Task):
         self._goal_names = tuple(self.goals)
         self._goal_xy = np.array([self.goals[n] for n in self._goal_names])
         self._goal_tuples = tuple(tuple(float(v) for v in xy) for xy in self._goal_xy)
+        self._goal_x = self._goal_xy[:, 0].copy()
+        self._goal_y = self._goal_xy[:, 1].copy()
         _check_positive("kappa", kappa)
         _check_nonnegative("position_noise", position_noise)
         _check_nonnegative("heading_noise", heading_noise)
@@ -353,30 +357,27 @@ class Push(base.Task):
 
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
         """Cart state only: what a sensor on the cart reads. Nothing says which goal is active."""
-        # One copy of the sensors; the entries are views of it (read every control step, so
-        # the fewest numpy calls).
+        # One copy of the sensors; the entries are views of it. Read every control step, so
+        # the fewest numpy calls; every value is computed by the same floating-point
+        # operations, in the same order, as the plain numpy expression in the comments.
         sd = physics._raw_data.sensordata.copy()
-        i = physics._i_position
-        j = physics._i_forward
-        p = sd[i : i + 2]
+        i, j = physics._i_position, physics._i_forward
         h = math.atan2(sd[j + 1], sd[j])
-        rel = self._goal_xy - p
-        rx, ry = rel[:, 0], rel[:, 1]
-        bearings = np.arctan2(ry, rx)
-        bearings -= h  # in place: the same values as out of place, fewer allocations
-        bearings += np.pi
-        bearings %= 2 * np.pi
-        bearings -= np.pi
+        rx = self._goal_x - sd[i]  # rel = goal_xy - position
+        ry = self._goal_y - sd[i + 1]
+        # (arctan2(rel_y, rel_x) - h + pi) % (2 pi) - pi, elementwise in Python floats (its
+        # % is numpy's remainder: fmod, then the divisor's sign).
+        bearings = [(b - h + math.pi) % _TWO_PI - math.pi for b in np.arctan2(ry, rx).tolist()]
         k, s, w = physics._i_yaw, physics._i_steer, physics._i_wheel
         return collections.OrderedDict(
             (
-                ("position", p),
+                ("position", sd[i : i + 2]),
                 ("heading", np.array([math.cos(h), math.sin(h)])),
                 ("yaw_rate", sd[k : k + 1]),
                 ("steering_angle", sd[s : s + 1]),
                 ("wheel_speed", sd[w : w + 1]),
                 ("goal_distance", np.hypot(rx, ry)),
-                ("goal_bearing", bearings),
+                ("goal_bearing", np.array(bearings)),
             )
         )
 

@@ -299,3 +299,13 @@ def test_fast_step_reports_physics_warnings_like_dm_control():
         with env.physics.suppress_physics_errors():
             env.physics.step(3)
     assert messages[0] == messages[1]
+
+
+def test_bearing_wrap_in_python_floats_is_numpys():
+    """The observation wraps bearings in Python floats; numpy's expression gives every bit."""
+    rng = np.random.default_rng(0)
+    b = np.concatenate([rng.uniform(-math.pi, math.pi, 20000), [math.pi, -math.pi, 0.0, -0.0]])
+    h = np.concatenate([rng.uniform(-math.pi, math.pi, 20000), [math.pi, -math.pi, math.pi, 0.0]])
+    expected = (b - h + np.pi) % (2 * np.pi) - np.pi
+    got = np.array([(x - y + math.pi) % truck._TWO_PI - math.pi for x, y in zip(b, h.tolist())])
+    assert got.tobytes() == expected.tobytes()
