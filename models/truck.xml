@@ -53,7 +53,9 @@
            touch only the ground. On flat ground the body (deck, axle beams) never touches
            anything (0 contacts in 100,000 random control steps), so it does not collide and
            costs no collision work. Experiment 2's arena (tasks/checkpoints.py) gives it group 4,
-           which touches the ground but never the wheels, so a cart in a pit rests on the edge. -->
+           which touches the ground but never the wheels, so a cart in a pit rests on the edge.
+           solref: contact time constant 0.01 s; at the 10 ms step MuJoCo's refsafe raises it
+           to 2 x timestep = 0.02 s (the tyres sink 0.39 mm at rest instead of 0.26 mm). -->
       <geom contype="0" conaffinity="0" friction="1.0 0.005 0.0001" solref="0.01 1"/>
       <default class="visual">
         <geom contype="0" conaffinity="0" group="2" density="0"/>

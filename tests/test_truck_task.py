@@ -307,5 +307,6 @@ def test_bearing_wrap_in_python_floats_is_numpys():
     b = np.concatenate([rng.uniform(-math.pi, math.pi, 20000), [math.pi, -math.pi, 0.0, -0.0]])
     h = np.concatenate([rng.uniform(-math.pi, math.pi, 20000), [math.pi, -math.pi, math.pi, 0.0]])
     expected = (b - h + np.pi) % (2 * np.pi) - np.pi
-    got = np.array([(x - y + math.pi) % truck._TWO_PI - math.pi for x, y in zip(b, h.tolist())])
+    pairs = zip(b.tolist(), h.tolist(), strict=True)
+    got = np.array([(x - y + math.pi) % truck._TWO_PI - math.pi for x, y in pairs])
     assert got.tobytes() == expected.tobytes()

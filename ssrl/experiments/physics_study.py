@@ -656,7 +656,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--only", nargs="+", metavar="INDEX", type=int, help="run only these set-ups (indices)"
     )
+    parser.add_argument(
+        "--rounds", type=int, default=15, help="timing rounds (medians over rounds; default 15)"
+    )
     args = parser.parse_args(argv)
+    if args.rounds < 1:
+        parser.error(f"--rounds must be >= 1, got {args.rounds}")
     setups = list(SETUPS)
     if args.only:
         bad = [i for i in args.only if not 0 <= i < len(SETUPS)]
@@ -667,7 +672,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     for i, s in enumerate(SETUPS):
         if s in setups:
             print(f"[{i}] {s}")
-    rows = run_study(setups, long_steps=2_000 if args.quick else 100_000)
+    rows = run_study(setups, long_steps=2_000 if args.quick else 100_000, rounds=args.rounds)
+    old = rows[0] if rows[0].setup == OLD else None
+    print("\n| set-up | ms per simulated second (Exp1) | vs old | Exp2 arena | vs old | all pass |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        vs = f"{r.cost_ms / old.cost_ms:.2f}" if old else "-"
+        vs_arena = f"{r.arena_cost_ms / old.arena_cost_ms:.2f}" if old else "-"
+        failed = ", ".join(c.name for c in r.checks if not c.passed)
+        print(
+            f"| {r.setup.name} | {r.cost_ms:.3f} | {vs} | {r.arena_cost_ms:.3f} | {vs_arena} "
+            f"| {'no: ' + failed if failed else 'yes'} |"
+        )
     passing = [r for r in rows if r.passed]
     if passing:
         best = min(passing, key=lambda r: r.cost_ms)
