@@ -76,6 +76,7 @@ _GOAL_COLORS = ((0.95, 0.75, 0.1), (0.3, 0.75, 0.35), (0.6, 0.35, 0.85), (0.2, 0
 _CHASSIS_HEIGHT = 0.15  # m, chassis origin above the ground at rest (= wheel radius).
 
 _TWO_PI = 2 * math.pi
+_RK4 = int(mj.mjtIntegrator.mjINT_RK4)  # a plain int: comparing with the enum costs more
 
 SUITE = containers.TaggedTasks()
 
@@ -178,7 +179,7 @@ class Physics(mujoco.Physics):
         MuJoCo's warning counters before and after, instead of a context manager's
         copy-and-compare on every call. It raises the same `PhysicsError` (or logs, inside
         `suppress_physics_errors`) when a counter grew."""
-        if not self.legacy_step or self._opt.integrator == mj.mjtIntegrator.mjINT_RK4:
+        if not self.legacy_step or self._opt.integrator == _RK4:
             super().step(nstep)
             return
         m, d = self._raw_model, self._raw_data

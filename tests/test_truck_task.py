@@ -310,3 +310,19 @@ def test_bearing_wrap_in_python_floats_is_numpys():
     pairs = zip(b.tolist(), h.tolist(), strict=True)
     got = np.array([(x - y + math.pi) % truck._TWO_PI - math.pi for x, y in pairs])
     assert got.tobytes() == expected.tobytes()
+
+
+@pytest.mark.parametrize("integrator", ["RK4", "Euler"])
+def test_fast_step_matches_dm_control_with_other_integrators(integrator):
+    xml = truck.get_model_and_assets()[0].replace(
+        'integrator="implicitfast"', f'integrator="{integrator}"'
+    )
+    assert f'integrator="{integrator}"' in xml
+    fast, ref = truck.Physics.from_xml_string(xml), _ReferencePhysics.from_xml_string(xml)
+    for physics in (fast, ref):
+        physics.set_pose(0.0, 0.0, 0.3)
+        physics.set_control(np.array([0.3, 2.0, 0.1, 3.0]))
+        for _ in range(20):
+            physics.step(10)
+    assert fast.get_state().tobytes() == ref.get_state().tobytes()
+    assert fast.data.sensordata.tobytes() == ref.data.sensordata.tobytes()
