@@ -657,7 +657,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--only", nargs="+", metavar="INDEX", type=int, help="run only these set-ups (indices)"
     )
     parser.add_argument(
-        "--rounds", type=int, default=15, help="timing rounds (medians over rounds; default 15)"
+        "--rounds", type=int, default=9, help="timing rounds (medians over rounds; default 9)"
     )
     args = parser.parse_args(argv)
     if args.rounds < 1:
