@@ -166,6 +166,9 @@ class Physics(mujoco.Physics):
         self._raw_data = data.ptr  # the bare mujoco.MjData: its arrays are plain numpy views
         self._raw_model = m.ptr
         self._opt = m.ptr.opt
+        # MjData's buffers never move, so this view of the sensors stays valid; fetching it
+        # from MjData builds a new view on every call.
+        self._sd = data.ptr.sensordata
         # Start indices into sensordata, read by the observations every control step.
         self._i_position = self._slices["position"][0]
         self._i_forward = self._slices["forward"][0]
@@ -207,7 +210,7 @@ class Physics(mujoco.Physics):
 
     def _sensor(self, name: str) -> np.ndarray:
         a, b = self._slices[name]
-        return self._raw_data.sensordata[a:b]
+        return self._sd[a:b]
 
     def position(self) -> np.ndarray:
         """Cart position C = (x, y): the ground point midway between the axles."""
@@ -361,11 +364,12 @@ class Push(base.Task):
         # One copy of the sensors; the entries are views of it. Read every control step, so
         # the fewest numpy calls; every value is computed by the same floating-point
         # operations, in the same order, as the plain numpy expression in the comments.
-        sd = physics._raw_data.sensordata.copy()
+        sd = physics._sd.copy()
+        v = sd.tolist()
         i, j = physics._i_position, physics._i_forward
-        h = math.atan2(sd[j + 1], sd[j])
-        rx = self._goal_x - sd[i]  # rel = goal_xy - position
-        ry = self._goal_y - sd[i + 1]
+        h = math.atan2(v[j + 1], v[j])
+        rx = self._goal_x - v[i]  # rel = goal_xy - position
+        ry = self._goal_y - v[i + 1]
         # (arctan2(rel_y, rel_x) - h + pi) % (2 pi) - pi, elementwise in Python floats (its
         # % is numpy's remainder: fmod, then the divisor's sign).
         bearings = [(b - h + math.pi) % _TWO_PI - math.pi for b in np.arctan2(ry, rx).tolist()]
@@ -382,27 +386,27 @@ class Push(base.Task):
             )
         )
 
-    def _active_distance(self, physics: Physics) -> float:
-        # physics.distance_to(goal), without its lookups: read every control step, twice.
-        sd = physics._raw_data.sensordata
-        i = physics._i_position
+    def _active_distance(self, x: float, y: float) -> float:
+        """physics.distance_to(active goal) for the cart at (x, y), without its lookups."""
         gx, gy = self._goal_tuples[self._goal_index]
-        return math.hypot(gx - sd[i], gy - sd[i + 1])
+        return math.hypot(gx - x, gy - y)
 
     def get_reward(self, physics: Physics) -> float:
         """Paper eq. 19 for the active goal: 5 inside the goal radius, kappa (1 - d) outside."""
-        return goal_reward(self._active_distance(physics), self.kappa)
+        i = physics._i_position
+        x, y = physics._sd[i : i + 2].tolist()
+        return goal_reward(self._active_distance(x, y), self.kappa)
 
     def get_termination(self, physics: Physics) -> float | None:
         i = physics._i_position
-        p = physics._raw_data.sensordata[i : i + 2]
-        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+        x, y = physics._sd[i : i + 2].tolist()
+        if not (math.isfinite(x) and math.isfinite(y)):
             self.status = "unstable"
             return 0.0
-        if self._active_distance(physics) < GOAL_RADIUS:
+        if self._active_distance(x, y) < GOAL_RADIUS:
             self.status = "goal_reached"
             return 0.0
-        if max(abs(p[0]), abs(p[1])) >= self.arena_half_size:
+        if max(abs(x), abs(y)) >= self.arena_half_size:
             self.status = "left_arena"
             return 0.0
         return None
