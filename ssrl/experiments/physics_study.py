@@ -12,10 +12,12 @@ round by round with `OLD`, medians) and each fidelity test's measured error, wit
 inputs and the same tolerances as the tests in tests/test_truck_physics.py,
 tests/test_truck_task.py and tests/test_checkpoints_task.py:
 
-    python -m ssrl.experiments.physics_study            # the whole study (a few minutes)
+    python -m ssrl.experiments.physics_study            # the whole study (~5-10 min, 2 cores)
     python -m ssrl.experiments.physics_study --quick    # 2,000 instead of 100,000 random steps
 
-The control interval is fixed at `truck.CONTROL_TIMESTEP` (0.1 s) throughout.
+The control interval is fixed at `truck.CONTROL_TIMESTEP` (0.1 s) throughout. `CHOSEN` is the
+set-up `models/truck.xml` now has (a test checks that they compile to the same model), and
+`bench_physics_per_second()` is its `ssrl bench` row against `OLD`.
 """
 
 from __future__ import annotations
