@@ -285,12 +285,20 @@ def bench_sweep(n_seeds: int = 4, trials_per_phase: int = 10, rounds: int = 2) -
     )
 
 
+def bench_physics() -> BenchRow:
+    """One simulated second of bare mj_step: the chosen set-up against the old 5 ms one."""
+    from ssrl.experiments.physics_study import bench_physics_per_second
+
+    return bench_physics_per_second()
+
+
 BENCHES: dict[str, Callable[[], BenchRow]] = {
     "env_step": bench_env_step,
     "follower_decision": bench_follower_decision,
     "exp1": bench_exp1,
     "video": bench_video_pipeline,
     "sweep": bench_sweep,
+    "physics": bench_physics,
 }
 
 

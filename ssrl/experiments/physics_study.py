@@ -631,11 +631,11 @@ def machine() -> str:
 def bench_physics_per_second(seconds: float = 20.0, rounds: int = 9):
     """`ssrl bench` row: one simulated second of bare mj_step, chosen set-up against `OLD`,
     interleaved round by round (the ratio is the speed-up the set-up buys)."""
-    from ssrl.bench import BenchRow, _interleaved
+    from ssrl.timing import BenchRow, interleaved
 
     new, old = _physics_runner(CHOSEN, seconds), _physics_runner(OLD, seconds)
     new(), old()
-    t_new, t_old = _interleaved(new, old, rounds)
+    t_new, t_old = interleaved(new, old, rounds)
     m_new = statistics.median(t_new) / seconds * 1e3
     m_old = statistics.median(t_old) / seconds * 1e3
     return BenchRow(
