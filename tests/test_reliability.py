@@ -13,6 +13,7 @@ import json
 import math
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -35,6 +36,7 @@ from ssrl.experiments.exp1 import (
     run_exp1,
     run_follower,
 )
+from ssrl.experiments.records import read_steps
 from ssrl.experiments.rollout import run_trial
 from ssrl.experiments.runlock import RunLockedError, follower_lock, run_lock
 from ssrl.followers.modular import FORMAT_VERSION, load_follower, make_follower, save_follower
@@ -452,7 +454,7 @@ def test_cli_follower_config_file_errors_name_the_file(content, message, tmp_pat
         (lambda d: d["config"].update(trials=3), r"unknown key\(s\) \['trials'\] for Exp1Config"),
         (lambda d: d["config"]["follower"].update(sigma=-1.0), r"FollowerConfig.sigma = -1.0"),
         (lambda d: d["config"].update(schedule=["up", "left"]), "unknown goal 'left'"),
-        (lambda d: d.update(format_version=99), "run folder format version 99; .* version 1"),
+        (lambda d: d.update(format_version=99), "run folder format version 99; .* version 2"),
         (lambda d: d.update(experiment="exp2"), "holds a 'exp2' run, not exp1"),
         (lambda d: d.pop("config"), "no 'config' entry"),
     ],
@@ -495,7 +497,13 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
 def _copy_run(src: Path, dst: Path) -> Path:
     for name in ("config.json", "checkpoint_ssrl.npz"):
         (dst / name).write_bytes((src / name).read_bytes())
+    shutil.copytree(src / "steps_ssrl", dst / "steps_ssrl")
     return dst / "checkpoint_ssrl.npz"
+
+
+def _chunk(checkpoint: Path) -> Path:
+    (chunk,) = (checkpoint.parent / "steps_ssrl").glob("chunk-*.npz")
+    return chunk
 
 
 def _rewrite(path: Path, change) -> None:
@@ -526,7 +534,7 @@ CHECKPOINT_DAMAGE = {
     "not an npz": (lambda p: p.write_text("hello"), "truncated or corrupted"),
     "wrong version": (
         lambda p: _rewrite(p, lambda d: _set_header(d, format_version=99)),
-        "checkpoint format version 99; this version of ssrl reads version 1",
+        "checkpoint format version 99; this version of ssrl reads version 2",
     ),
     "another follower": (
         lambda p: _rewrite(p, lambda d: _set_header(d, follower="single")),
@@ -544,13 +552,21 @@ CHECKPOINT_DAMAGE = {
         lambda p: _rewrite(p, lambda d: d.update({"follower.q0.values": np.zeros((80, 3))})),
         r"Q-table 'q0.values' has shape \(80, 3\)",
     ),
+    "missing step records": (
+        lambda p: _chunk(p).unlink(),
+        "the step records hold 0 trials but the checkpoint 2",
+    ),
     "missing rows": (
-        lambda p: _rewrite(p, lambda d: d.update(rows=np.array("[]"))),
-        "2 trials done but 0 rows saved",
+        lambda p: _rewrite(_chunk(p), lambda d: d.update(rows=np.array("[]"))),
+        "holds 0 rows for trials 0..1",
     ),
     "bad step log": (
-        lambda p: _rewrite(p, lambda d: d.update({"log.action": np.zeros((3, 2))})),
-        "per-step array 'action' has shape",
+        lambda p: _rewrite(_chunk(p), lambda d: d.update({"step.action": np.zeros((3, 2))})),
+        "per-step array 'action' has 3 rows, expected",
+    ),
+    "old layout": (
+        lambda p: _rewrite(p, lambda d: _set_header(d, format_version=1)),
+        "checkpoint format version 1 .step records inside the checkpoint",
     ),
     "follower version": (
         lambda p: _rewrite(
@@ -582,7 +598,6 @@ def test_a_damaged_checkpoint_is_refused_naming_the_file(damage, tiny_checkpoint
 
 
 def test_random_byte_damage_never_escapes_as_a_numpy_traceback(tiny_checkpoint, tmp_path):
-    from tasks import truck
 
     path = _copy_run(tiny_checkpoint, tmp_path)
     good = path.read_bytes()
@@ -595,9 +610,8 @@ def test_random_byte_damage_never_escapes_as_a_numpy_traceback(tiny_checkpoint, 
         if rng.random() < 0.3:
             data = data[: rng.randrange(len(data))]
         path.write_bytes(bytes(data))
-        follower = make_follower("ssrl", truck.DEFAULT_GOALS)
         try:
-            exp1._load_checkpoint(tmp_path, "ssrl", follower, 9, TINY)
+            exp1.load_checkpoint(tmp_path, "ssrl", TINY)
         except CheckpointError as e:
             assert str(e).startswith(str(path))
             n_refused += 1
@@ -713,7 +727,7 @@ def test_a_physics_fault_ends_the_trial_as_unstable_and_the_run_goes_on(tmp_path
         status = [(r["status"], r["steps"]) for r in rows[name]]
         assert status[1:5] == [("unstable", 5), ("unstable", 7), ("unstable", 0), ("unstable", 0)]
         assert status[0][0] != "unstable" and status[5][0] != "unstable" and status[5][1] > 0
-        steps = load_npz(tmp_path / f"steps_{name}.npz")
+        steps = read_steps(tmp_path, name)
         np.testing.assert_array_equal(
             np.diff(steps["step_offsets"]), [r["steps"] for r in rows[name]]
         )

@@ -6,9 +6,10 @@ Follower per process, and writes a run folder:
   config.json            the Exp1Config that produced the run
   trials.csv             one row per (follower, trial)
   summary.json           per follower and phase: success, recovery, purity, goal match
-  steps_<follower>.npz   per control step: cart path, Follower action, situation, goal, P(j)
+  steps_<follower>/      per control step: cart path, Follower action, situation, goal, P(j),
+                         one chunk per checkpoint interval (`records.read_steps` reads them)
   follower_<follower>.npz  the trained Follower (loads without pickle; Experiment 2 reuses it)
-  checkpoint_<follower>.npz  resumable state, every `checkpoint_every` trials
+  checkpoint_<follower>.npz  the Follower's resumable state, every `checkpoint_every` trials
   *.png                  figures after the paper's Figs. 10-14
 
 Each trial's start-pose noise is seeded by (seed, trial), the same for every Follower (common
@@ -18,51 +19,54 @@ reproducible bit for bit and a resumed run equals an uninterrupted one.
 Runs survive (README, "Reliability"): every file is written atomically; running the same command
 on the same folder resumes from the last checkpoints; SIGINT/SIGTERM stop at the next trial
 boundary after a checkpoint (`RunInterrupted`); one process at a time writes a run folder
-(`runlock`); a physics fault ends one trial as "unstable", not the run.
+(`runlock`); a physics fault ends one trial as "unstable", not the run. The machinery is the
+engine's (`runs`, `parallel`, `progress`, `stepper`, `records`); this module holds what is
+Experiment 1's own: its config, its plan of trials, one trial's row and the summary.
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 import os
-import signal
-import sys
-import threading
-import time
 import zlib
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ssrl import __version__
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
-from ssrl.experiments.rollout import UNSTABLE, TrialRecord, run_trial
+from ssrl.experiments import records, runs
+from ssrl.experiments.parallel import StopRequest, WorkerDied, run_members
+from ssrl.experiments.progress import Progress
+from ssrl.experiments.rollout import UNSTABLE, play_trial, record_columns
 from ssrl.experiments.runlock import follower_lock, run_lock
+from ssrl.experiments.runs import (
+    CHECKPOINT_FORMAT_VERSION,
+    FOLLOWER_LOCK_WAIT,
+    RUN_FORMAT_VERSION,
+    CheckpointError,
+    RunInterrupted,
+    json_ready,
+)
+from ssrl.experiments.stepper import StepBuffer, Stepper
 from ssrl.followers.registry import build_follower, check_follower_spec, file_label
 from ssrl.leader import GoalSchedule, PDLeader
-from ssrl.storage import (
-    WriteError,
-    atomic_savez,
-    atomic_write_json,
-    atomic_write_text,
-    check_format_version,
-    load_npz,
-    read_json,
-    remove_stale_temporaries,
-)
+from ssrl.storage import atomic_savez, atomic_write_json, remove_stale_temporaries
 
-RUN_FORMAT_VERSION = 1  # config.json of a run folder: {"experiment", "format_version", ...}
-CHECKPOINT_FORMAT_VERSION = 1
-# A worker orphaned by a killed main process stops at its next trial boundary; a restarted run
-# waits this long (s) for it to let go of its Follower before refusing.
-FOLLOWER_LOCK_WAIT = 30.0
+__all__ = [
+    "CHECKPOINT_FORMAT_VERSION",
+    "RUN_FORMAT_VERSION",
+    "CheckpointError",
+    "Exp1Config",
+    "RunInterrupted",
+    "WorkerDied",
+    "finish_exp1",
+    "load_config",
+    "plan_trials",
+    "read_trials",
+    "run_exp1",
+    "run_follower",
+]
 
 GOAL_ORDER = ("up", "upper_right", "right")  # goal 1, 2, 3 of `--schedule`
 TRIAL_COLUMNS = (
@@ -228,252 +232,88 @@ def make_env(config: Exp1Config):
 
 # -- one Follower's run --------------------------------------------------------------------
 
-
-class _Log:
-    """Per-trial rows and per-step arrays of one Follower, growing trial by trial."""
-
-    def __init__(self, n_posterior: int) -> None:
-        self.rows: list[dict] = []
-        self.n_posterior = n_posterior
-        self.steps: dict[str, list[np.ndarray]] = {
-            k: [] for k in ("path", "action", "situation", "goal", "posterior", "leader_goal")
-        }
-
-    def add(
-        self, trial: int, plan: TrialPlan, rec: TrialRecord, goal_index: dict[str, int]
-    ) -> None:
-        n = rec.steps
-        end_info = rec.infos[-1] if rec.infos else {}
-        self.rows.append(
-            {
-                "trial": trial,
-                "phase": plan.phase,
-                "block": plan.block,
-                "leader_goal": rec.leader_goal,
-                "follower_goal": end_info.get("goal", ""),
-                "situation": end_info.get("situation", -1),
-                "n_situations": end_info.get("n_situations", 1),
-                "success": int(rec.success),
-                "steps": n,
-                "return": round(rec.team_return, 6),
-                "status": rec.status,
-                "final_x": float(rec.final_position[0]),
-                "final_y": float(rec.final_position[1]),
-            }
-        )
-        s = self.steps
-        s["path"].append(rec.path.astype(np.float32))
-        s["action"].append(rec.actions)
-        s["situation"].append(np.array([i.get("situation", -1) for i in rec.infos], np.int16))
-        s["goal"].append(np.array([goal_index.get(i.get("goal"), -1) for i in rec.infos], np.int16))
-        s["leader_goal"].append(np.array([goal_index[g] for g in rec.leader_goals], np.int8))
-        post = np.zeros((n, self.n_posterior), np.float32)
-        for t, p in enumerate(rec.posteriors):
-            k = min(len(p), self.n_posterior)
-            post[t, :k] = p[:k]
-        s["posterior"].append(post)
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        s = self.steps
-        steps = np.array([len(a) for a in s["action"]], np.int64)
-        out = {
-            "step_offsets": np.concatenate([[0], np.cumsum(steps)]),
-            "path_offsets": np.concatenate([[0], np.cumsum(steps + 1)]),
-        }
-        for k, v in s.items():
-            if k == "path":
-                out[k] = np.concatenate(v) if v else np.zeros((0, 2), np.float32)
-            elif k == "action":
-                out[k] = np.concatenate(v) if v else np.zeros((0, 2))
-            elif k == "posterior":
-                out[k] = np.concatenate(v) if v else np.zeros((0, self.n_posterior), np.float32)
-            else:
-                out[k] = np.concatenate(v) if v else np.zeros(0, np.int16)
-        return out
-
-    @classmethod
-    def from_arrays(cls, rows: list[dict], a: dict[str, np.ndarray], n_posterior: int) -> _Log:
-        log = cls(n_posterior)
-        log.rows = rows
-        so, po = a["step_offsets"], a["path_offsets"]
-        for i in range(len(so) - 1):
-            for k in ("action", "situation", "goal", "posterior", "leader_goal"):
-                log.steps[k].append(a[k][so[i] : so[i + 1]])
-            log.steps["path"].append(a["path"][po[i] : po[i + 1]])
-        return log
+FIGURES = ("trajectories", "success", "switching", "goal_probabilities")
+FIGURES += ("situation_probabilities", "reward_functions")
+# What an Experiment 1 run writes into its folder: all that --fresh may delete.
+RUN_KIND = runs.RunKind(
+    "exp1",
+    files=(
+        r"config\.json",
+        r"trials\.csv",
+        r"summary\.json",
+        r"trials_.+\.csv",
+        r"steps_.+\.npz",  # the single-file step records of run folder version 1
+        r"follower_.+\.npz",
+        r"checkpoint_.+\.npz",
+        *(rf"{f}\.png" for f in FIGURES),
+    ),
+    folders=(r"steps_.+",),
+)
 
 
-def _rows_csv(rows: list[dict], follower: str) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=TRIAL_COLUMNS, lineterminator="\n")
-    for r in rows:
-        w.writerow({"follower": follower, **r})
-    return buf.getvalue()
+class Exp1Member:
+    """One Follower's Experiment 1, trial by trial (`runs.Member`)."""
 
+    def __init__(self, config: Exp1Config, name: str) -> None:
+        self.config, self.name = config, name
+        self.env = make_env(config)
+        goals = self.env.task.goals
+        self.goal_index = {g: i for i, g in enumerate(goals)}
+        leader = PDLeader(goals, control_timestep=self.env.control_timestep())
+        seed = follower_seed(config.seed, name)
+        self.follower = build_follower(name, goals, config.follower, seed)
+        self.plans = plan_trials(config)
+        n_post = config.follower.max_predictors + 1
+        capacity = round(config.time_limit / self.env.control_timestep()) + 1
+        self.buffer = StepBuffer(record_columns(n_post), capacity)
+        self.stepper = Stepper(self.env, leader, self.buffer)
 
-def _checkpoint_path(run_dir: Path, name: str) -> Path:
-    return run_dir / f"checkpoint_{file_label(name)}.npz"
+    def state_dict(self) -> dict[str, np.ndarray] | None:
+        if not hasattr(self.follower, "state_dict"):
+            return None  # a user's Follower without state_dict(): it restarts instead
+        return {f"follower.{k}": v for k, v in self.follower.state_dict().items()}
 
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be resumed from: damaged, another version, another run."""
-
-
-class WorkerDied(RuntimeError):
-    """A pool worker process was killed (out of memory, a signal); the checkpoints are intact."""
-
-
-class RunInterrupted(KeyboardInterrupt):
-    """A run stopped by SIGINT/SIGTERM at a trial boundary, after saving its checkpoints.
-
-    A KeyboardInterrupt, so that Ctrl-C still reads as one to callers; `signum` is the signal
-    and `saved` maps each Follower to (trials saved, trials planned).
-    """
-
-    def __init__(
-        self, message: str, signum: int = signal.SIGINT, saved: dict | None = None
-    ) -> None:
-        super().__init__(message)
-        self.signum = int(signum)
-        self.saved: dict[str, tuple[int, int]] = dict(saved or {})
-
-    def __str__(self) -> str:
-        return str(self.args[0])
-
-
-def _signal_name(signum: int) -> str:
-    try:
-        name = signal.Signals(signum).name
-    except ValueError:
-        return f"signal {signum}"
-    return f"{name} (Ctrl-C)" if signum == signal.SIGINT else name
-
-
-def _save_checkpoint(
-    run_dir: Path,
-    name: str,
-    next_trial: int,
-    follower,
-    log: _Log,
-    config: Exp1Config | None = None,
-) -> None:
-    if not hasattr(follower, "state_dict"):
-        return  # a user's Follower without state_dict(): it restarts instead of resuming
-    arrays = {f"follower.{k}": v for k, v in follower.state_dict().items()}
-    arrays.update({f"log.{k}": v for k, v in log.arrays().items()})
-    arrays["next_trial"] = np.array(next_trial)
-    arrays["rows"] = np.array(json.dumps(log.rows))
-    meta = {
-        "format_version": CHECKPOINT_FORMAT_VERSION,
-        "follower": name,
-        "ssrl_version": __version__,
-    }
-    if config is not None:
-        meta["n_trials"] = config.n_trials
-        meta["config"] = _json_ready(to_dict(config))
-    arrays["checkpoint"] = np.array(json.dumps(meta))
-    atomic_savez(_checkpoint_path(run_dir, name), arrays)
-
-
-def _json_ready(data):
-    return json.loads(json.dumps(data))  # tuples -> lists, as read back
-
-
-_LOG_KEYS = ("step_offsets", "path_offsets", "path", "action", "situation", "goal")
-_LOG_KEYS += ("posterior", "leader_goal")
-_ROW_KEYS = set(TRIAL_COLUMNS) - {"follower"}
-
-
-def _check_log(rows, log: dict[str, np.ndarray], next_trial: int, n_posterior: int) -> None:
-    """Raises ValueError unless the checkpoint's rows and per-step arrays fit together."""
-    if not isinstance(rows, list) or len(rows) != next_trial:
-        raise ValueError(f"{next_trial} trials done but {len(rows)} rows saved")
-    for i, r in enumerate(rows):
-        if not isinstance(r, dict) or set(r) != _ROW_KEYS or r["trial"] != i:
-            raise ValueError(f"row {i} is malformed: {r!r}"[:200])
-    missing = [k for k in _LOG_KEYS if k not in log]
-    if missing:
-        raise ValueError(f"missing per-step arrays {missing}")
-    so, po = log["step_offsets"], log["path_offsets"]
-    steps = np.array([r["steps"] for r in rows], dtype=np.int64)
-    if (
-        so.shape != (next_trial + 1,)
-        or po.shape != (next_trial + 1,)
-        or not np.array_equal(np.diff(so), steps)
-        or not np.array_equal(np.diff(po), steps + 1)
-        or so[0] != 0
-        or po[0] != 0
-    ):
-        raise ValueError("per-step offsets do not match the trials' step counts")
-    n, n_path = int(so[-1]), int(po[-1])
-    shapes = {
-        "path": (n_path, 2),
-        "action": (n, 2),
-        "situation": (n,),
-        "goal": (n,),
-        "leader_goal": (n,),
-        "posterior": (n, n_posterior),
-    }
-    for k, shape in shapes.items():
-        if log[k].shape != shape:
-            raise ValueError(f"per-step array {k!r} has shape {log[k].shape}, expected {shape}")
-
-
-def _load_checkpoint(
-    run_dir: Path, name: str, follower, n_posterior: int, config: Exp1Config | None = None
-):
-    path = _checkpoint_path(run_dir, name)
-    try:
-        d = load_npz(path)  # truncated or corrupted: a ValueError naming the file
-        if "checkpoint" in d:  # checkpoints before format versions have no header
-            meta = json.loads(str(d["checkpoint"]))
-            if not isinstance(meta, dict):
-                raise ValueError("the header is not a JSON object")
-            check_format_version(
-                path, meta.get("format_version"), CHECKPOINT_FORMAT_VERSION, "checkpoint"
-            )
-            if meta.get("follower") != name:
-                raise ValueError(f"it belongs to follower {meta.get('follower')!r}, not {name!r}")
-            if config is not None and "config" in meta:
-                if meta["config"] != _json_ready(to_dict(config)):
-                    raise ValueError("it was written by a run with another config")
-        next_trial = int(d["next_trial"])
-        n_trials = None if config is None else config.n_trials
-        if next_trial < 0 or (n_trials is not None and next_trial > n_trials):
-            raise ValueError(f"next_trial = {next_trial} is outside [0, {n_trials}]")
-        rows = json.loads(str(d["rows"]))
-        log_arrays = {k[len("log.") :]: v for k, v in d.items() if k.startswith("log.")}
-        _check_log(rows, log_arrays, next_trial, n_posterior)
-        state = {k[len("follower.") :]: v for k, v in d.items() if k.startswith("follower.")}
+    def load_state_dict(self, state) -> None:
         from ssrl.followers.modular import FOLLOWERS, check_saved_state
 
-        if type(follower) is FOLLOWERS.get(name):
-            check_saved_state(follower.state_dict(), state)
-        follower.load_state_dict(state)
-        log = _Log.from_arrays(rows, log_arrays, n_posterior)
-    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
-        # ValueError includes load_npz's (truncated, corrupted) and JSONDecodeError.
-        raise _damaged(path, name, e) from None
-    return next_trial, log
+        state = {k[len("follower.") :]: v for k, v in state.items() if k.startswith("follower.")}
+        if type(self.follower) is FOLLOWERS.get(self.name):
+            check_saved_state(self.follower.state_dict(), state)
+        self.follower.load_state_dict(state)
+
+    def run_trial(self, trial: int) -> tuple[dict, dict[str, np.ndarray]]:
+        plan = self.plans[trial]
+        self.env.task.random.seed(trial_seed(self.config.seed, trial))
+        r = play_trial(self.stepper, self.follower, plan.goal, trial, plan.switch, self.goal_index)
+        end = r.end_info
+        row = {
+            "trial": trial,
+            "phase": plan.phase,
+            "block": plan.block,
+            "leader_goal": r.leader_goal,
+            "follower_goal": end.get("goal", ""),
+            "situation": end.get("situation", -1),
+            "n_situations": end.get("n_situations", 1),
+            "success": int(r.success),
+            "steps": r.steps,
+            "return": round(r.team_return, 6),
+            "status": r.status,
+            "final_x": float(r.final_position[0]),
+            "final_y": float(r.final_position[1]),
+        }
+        arrays = self.buffer.view()
+        arrays["path"] = arrays["path"].astype(np.float32)
+        return row, arrays
+
+    def finish(self, run_dir: Path, label: str) -> None:
+        if hasattr(self.follower, "state_dict"):
+            atomic_savez(run_dir / f"follower_{label}.npz", self.follower.state_dict())
 
 
-def _damaged(path: Path, name: str, e: Exception) -> CheckpointError:
-    what = str(e).removeprefix(f"{path}: ")
-    if not isinstance(e, ValueError):
-        what = f"{type(e).__name__}: {what}"
-    return CheckpointError(
-        f"{path}: cannot resume from this checkpoint: {what}. Delete it to train {name!r} "
-        "again from trial 0, or start the whole run over with --fresh"
-    )
-
-
-def _checkpoint_trials(run_dir: Path, name: str) -> int:
-    """Trials a Follower's checkpoint holds (0 if none or unreadable), reading only that."""
-    try:
-        with np.load(_checkpoint_path(run_dir, name), allow_pickle=False) as z:
-            return int(z["next_trial"])
-    except Exception:
-        return 0
+def checkpoint_meta(config: Exp1Config) -> dict:
+    """What a checkpoint must agree with to be resumed in this run."""
+    config_json = json_ready(to_dict(config))
+    return {"experiment": "exp1", "n_trials": config.n_trials, "config": config_json}
 
 
 def run_follower(
@@ -483,296 +323,81 @@ def run_follower(
     progress: Callable[[str, int, int, float], None] | None = None,
     stop_after: int | None = None,
     stop: Callable[[], int | bool | None] | None = None,
-) -> dict[str, np.ndarray]:
+) -> None:
     """Trains one Follower over the schedule, checkpointing; resumes from a checkpoint.
 
     `stop` is polled at every trial boundary; once it returns a true value (a signal number,
     or True for SIGINT) the Follower's state is checkpointed there and `RunInterrupted` raised.
     Holds the Follower's lock (`runlock`) while it runs: one writer per Follower's files.
     """
-    run_dir = Path(run_dir)
-    with follower_lock(run_dir, file_label(name)).acquire(wait=FOLLOWER_LOCK_WAIT):
-        return _run_follower(config, name, run_dir, progress, stop_after, stop)
+    runs.run_member(
+        Exp1Member(config, name),
+        name,
+        file_label(name),
+        Path(run_dir),
+        config.n_trials,
+        config.checkpoint_every,
+        checkpoint_meta(config),
+        TRIAL_COLUMNS,
+        progress,
+        stop_after,
+        stop,
+    )
 
 
-def _run_follower(config, name, run_dir, progress, stop_after, stop) -> dict[str, np.ndarray]:
-    env = make_env(config)
-    goals = env.task.goals
-    goal_index = {g: i for i, g in enumerate(goals)}
-    leader = PDLeader(goals, control_timestep=env.control_timestep())
-    follower = build_follower(name, goals, config.follower, follower_seed(config.seed, name))
-    plans = plan_trials(config)
-    n_post = config.follower.max_predictors + 1
-    start, log = 0, _Log(n_post)
-    if _checkpoint_path(run_dir, name).exists():
-        start, log = _load_checkpoint(run_dir, name, follower, n_post, config)
-    saved = start  # the trials the checkpoint on disk holds
+def load_checkpoint(run_dir: str | os.PathLike, name: str, config: Exp1Config):
+    """(next trial, Follower) of a Follower's checkpoint; CheckpointError naming the file."""
+    path = runs.checkpoint_path(Path(run_dir), file_label(name))
+    member = Exp1Member(config, name)
+    try:
+        meta = checkpoint_meta(config)
+        next_trial, state = runs.load_checkpoint(path, name, meta, config.n_trials)
+        member.load_state_dict(state)
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
+        raise runs.damaged(path, name, e) from None
+    return next_trial, member.follower
 
-    def checkpoint(done: int) -> None:
-        nonlocal saved
-        try:
-            _save_checkpoint(run_dir, name, done, follower, log, config)
-        except WriteError as e:
-            kept = f"trial {saved}" if saved else "none yet"
-            raise WriteError(
-                e.errno,
-                f"{e} (follower {name!r}: its last good checkpoint, {kept}, is intact; "
-                "make room and run the same command again to resume)",
-            ) from None
-        if hasattr(follower, "state_dict"):  # else nothing was written: it restarts
-            saved = done
 
-    successes = [r["success"] for r in log.rows]
-    for trial in range(start, len(plans)):
-        signum = stop() if stop is not None else None
-        if signum:
-            if trial != saved:
-                checkpoint(trial)
-            signum = signal.SIGINT if signum is True else signum
-            raise RunInterrupted(
-                f"{name}: stopped by {_signal_name(signum)} after trial {trial}/{len(plans)}",
-                signum,
-                {name: (saved, len(plans))},
-            )
-        plan = plans[trial]
-        env.task.random.seed(trial_seed(config.seed, trial))
-        rec = run_trial(
-            env, leader, follower, plan.goal, trial=trial, switch=plan.switch, record=True
-        )
-        log.add(trial, plan, rec, goal_index)
-        successes.append(int(rec.success))
-        done = trial + 1
-        if progress is not None:
-            progress(name, done, len(plans), float(np.mean(successes[-50:])))
-        if done % config.checkpoint_every == 0 or done == len(plans):
-            checkpoint(done)
-        if stop_after is not None and done >= stop_after:
-            break
-    arrays = log.arrays()
-    if len(log.rows) == len(plans):
-        label = file_label(name)
-        atomic_savez(run_dir / f"steps_{label}.npz", arrays)
-        if hasattr(follower, "state_dict"):
-            atomic_savez(run_dir / f"follower_{label}.npz", follower.state_dict())
-        atomic_write_text(run_dir / f"trials_{label}.csv", _rows_csv(log.rows, name))
-    return arrays
+def _checkpoint_trials(run_dir: Path, name: str) -> int:
+    return runs.checkpoint_trials(Path(run_dir), file_label(name))
+
+
+def _member_job(config_dict: dict, name: str, run_dir: str, report, stop) -> None:
+    """One Follower's run, as `parallel.run_members` starts it (here or in a worker)."""
+    run_follower(from_dict(Exp1Config, config_dict), name, run_dir, report, stop=stop)
 
 
 # -- the whole experiment ------------------------------------------------------------------
 
 
-class _WorkerState:
-    """What a pool worker shares with its parent: set once by `_init_worker`."""
-
-    queue = None
-    stop_event = None
-    parent_pid: int | None = None
-    terminated = 0
-    busy = False  # inside run_follower: files may be being written
-    lock = threading.Lock()  # guards `busy` against the watchdog's exit
+def _finished(run_dir: Path, config_json: dict) -> bool:
+    names = config_json.get("followers", ())
+    return (run_dir / "summary.json").exists() and all(
+        (run_dir / f"trials_{file_label(n)}.csv").exists() for n in names
+    )
 
 
-def _init_worker(queue, stop_event, parent_pid: int) -> None:
-    # Ctrl-C in a terminal reaches the whole process group; the parent decides when workers
-    # stop (through stop_event), so a worker never dies mid-trial of it. SIGTERM sent to a
-    # worker alone stops it the same way, at its next trial boundary.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _WorkerState.queue, _WorkerState.stop_event = queue, stop_event
-    _WorkerState.parent_pid = parent_pid
-
-    def on_term(signum, frame) -> None:
-        if not _WorkerState.busy:  # idle between tasks: nothing is being written
-            os._exit(128 + signum)
-        _WorkerState.terminated = signum
-
-    signal.signal(signal.SIGTERM, on_term)
-    if os.name == "posix":
-        threading.Thread(target=_watch_parent, name="ssrl-watch-parent", daemon=True).start()
-
-
-def _watch_parent() -> None:
-    # A worker whose parent was SIGKILLed would otherwise wait forever for its next task (the
-    # pool's queues never see end-of-file while sibling workers hold them open). It finishes
-    # the Follower it is training up to the next trial boundary (see _worker_stop), then exits.
-    w = _WorkerState
-    while True:
-        time.sleep(0.5)
-        if os.getppid() != w.parent_pid:
-            w.terminated = w.terminated or signal.SIGTERM
-            with w.lock:
-                if not w.busy:
-                    os._exit(1)
-
-
-def _worker_stop() -> int | None:
-    w = _WorkerState
-    if w.terminated:
-        return w.terminated
-    if w.stop_event is not None and w.stop_event.is_set():
-        return signal.SIGINT
-    # The parent was killed (SIGKILL leaves no time to tell us): stop, so that a run restarted
-    # in its place does not wait long for this Follower's lock.
-    if w.parent_pid is not None and os.getppid() != w.parent_pid:
-        return signal.SIGTERM
-    return None
-
-
-def _worker(args) -> tuple[str, int, int, int | None]:
-    """Runs one Follower in a pool worker: (name, trials saved, trials planned, signal)."""
-    config_dict, name, run_dir = args[:3]
-    config = from_dict(Exp1Config, config_dict)
-    queue = _WorkerState.queue
-
-    def report(name, done, total, rate):
-        if queue is not None and (done % 10 == 0 or done == total):
-            queue.put((name, done, total, rate))
-
-    with _WorkerState.lock:
-        _WorkerState.busy = True
+def _check_config(data: dict, path: Path) -> None:
     try:
-        run_follower(config, name, run_dir, report, stop=_worker_stop)
-    except RunInterrupted as e:
-        done, total = e.saved[name]
-        return name, done, total, e.signum
-    finally:
-        with _WorkerState.lock:
-            _WorkerState.busy = False
-    return name, config.n_trials, config.n_trials, None
+        from_dict(Exp1Config, data)  # unknown keys and bad values, named
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
 
 
-class _StopRequest:
-    """SIGINT/SIGTERM handlers that ask for a stop at the next trial boundary.
+def prepare_run_dir(run_dir: Path, config_json: dict, fresh: bool) -> bool:
+    """Creates or reopens a run folder; True if it already holds this config's finished run.
 
-    The handler only records the signal (printing from a handler could re-enter a stream
-    that the interrupted code was writing); the first poll that sees it announces it. The
-    previous handler is put back at once, so a second Ctrl-C interrupts immediately (files
-    stay intact: every write is atomic). A signal whose handler is SIG_IGN is left ignored: the
-    process running us chose so.
-    """
-
-    def __init__(self, announce: bool) -> None:
-        self.signum: int | None = None
-        self._announced = not announce
-        self._previous: dict[int, object] = {}
-
-    def _handle(self, signum, frame) -> None:
-        self.signum = signum
-        self._restore(signum)
-
-    def _restore(self, signum: int) -> None:
-        previous = self._previous.pop(signum, None)
-        if previous is not None:
-            signal.signal(signum, previous)
-
-    def __call__(self) -> int | None:
-        if self.signum is not None and not self._announced:
-            self._announced = True
-            print(
-                f"\nssrl: {_signal_name(self.signum)}: stopping after the current trial and "
-                "saving checkpoints (Ctrl-C again stops at once, losing only the trials since "
-                "the last checkpoint)",
-                file=sys.stderr,
-                flush=True,
-            )
-        return self.signum
-
-    @contextmanager
-    def installed(self) -> Iterator[_StopRequest]:
-        if threading.current_thread() is threading.main_thread():
-            for signum in (signal.SIGINT, signal.SIGTERM):
-                current = signal.getsignal(signum)
-                if current is signal.SIG_IGN:
-                    continue
-                self._previous[signum] = signal.SIG_DFL if current is None else current
-                signal.signal(signum, self._handle)
-        try:
-            yield self
-        finally:
-            for signum in list(self._previous):
-                self._restore(signum)
-
-
-class _Progress:
-    """One status line per Follower: trials done and the live 50-trial success rate."""
-
-    def __init__(self, names: Sequence[str], stream=None) -> None:
-        self.state = {n: (0, 1, 0.0) for n in names}
-        self.stream = stream or sys.stderr  # looked up now: pytest and Jupyter swap it
-        self.tty = self.stream.isatty()
-        self.t0 = time.time()
-        self._last_print = 0.0
-
-    def update(self, name: str, done: int, total: int, rate: float) -> None:
-        self.state[name] = (done, total, rate)
-        now = time.time()
-        if self.tty or now - self._last_print > 15 or done == total:
-            self._last_print = now
-            parts = []
-            for n, (d, t, r) in self.state.items():
-                bar = "#" * int(20 * d / t)
-                parts.append(f"{n} [{bar:<20}] {d}/{t} success50={r:.2f}")
-            line = f"{now - self.t0:6.0f}s  " + "  ".join(parts)
-            end = "\r" if self.tty and done != total else "\n"
-            print(line, end=end, file=self.stream, flush=True)
-
-
-def _ensure_writable(run_dir: Path) -> None:
-    """Creates the run folder; an error naming it if it cannot be created or written."""
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        # Named per process and thread, so that a refused second run never deletes the probe
-        # of the run holding the folder; a probe left by a kill is a stale temporary (.tmp).
-        probe = run_dir / f".write-test-{os.getpid()}-{threading.get_ident()}.tmp"
-        probe.write_text("ok")
-        probe.unlink(missing_ok=True)
-    except OSError as e:
-        raise ValueError(
-            f"run folder {run_dir} is not writable: {e.strerror or e} "
-            f"({type(e).__name__}); choose another --out"
-        ) from None
-
-
-def _read_run_json(path: Path) -> dict:
-    """A run folder's config.json, checked: an exp1 run of this format version."""
-    data = read_json(path)
-    if not isinstance(data, dict) or "config" not in data:
-        raise ValueError(f"{path}: not an ssrl run's config.json (no 'config' entry)")
-    if data.get("experiment", "exp1") != "exp1":
-        raise ValueError(f"{path}: holds a {data.get('experiment')!r} run, not exp1")
-    # Folders written before format versions existed have the same layout: version 1.
-    check_format_version(path, data.get("format_version", 1), RUN_FORMAT_VERSION, "run folder")
-    return data
-
-
-def prepare_run_dir(run_dir: Path, config_json: dict, fresh: bool) -> None:
-    """Creates or reopens a run folder; a different config in an existing folder is refused."""
+    A different config in an existing folder is refused, and so is --fresh on a folder that is
+    not an Experiment 1 run (`runs.fresh_delete`)."""
     run_dir = Path(run_dir)
-    _ensure_writable(run_dir)
-    existing = run_dir / "config.json"
-    config_json = _json_ready(config_json)
-    if fresh:
-        for p in run_dir.iterdir():
-            if p.is_file() and (p.suffix in {".npz", ".csv", ".json", ".png"}):
-                p.unlink()
-    elif existing.exists():
-        old = _read_run_json(existing)
-        try:
-            from_dict(Exp1Config, old["config"])  # unknown keys and bad values, named
-        except ConfigError as e:
-            raise ConfigError(f"{existing}: {e}") from None
-        if old.get("config") != config_json:
-            raise ValueError(
-                f"{run_dir} holds a run with a different config; use --fresh to start over "
-                "or another --out"
-            )
-    atomic_write_json(
-        existing,
-        {
-            "experiment": "exp1",
-            "format_version": RUN_FORMAT_VERSION,
-            "ssrl_version": __version__,
-            "config": config_json,
-        },
+    return runs.prepare_run_dir(
+        run_dir,
+        "exp1",
+        config_json,
+        fresh,
+        lambda data: _check_config(data, run_dir / "config.json"),
+        RUN_KIND,
+        lambda d: _finished(d, config_json),
     )
 
 
@@ -795,7 +420,7 @@ def run_exp1(
     if workers is not None:
         check_range("run_exp1", "workers", workers, 1, None, integer=True)
     run_dir = Path(out)
-    _ensure_writable(run_dir)
+    runs.ensure_writable(run_dir)
     with run_lock(run_dir).acquire():
         names = list(config.followers)
         # Workers of an earlier, killed run may still hold a Follower: they stop at their next
@@ -805,12 +430,19 @@ def run_exp1(
         prepare_run_dir(run_dir, to_dict(config), fresh)
         remove_stale_temporaries(run_dir)  # safe: no one else writes here now
         workers = max(1, min(workers or os.cpu_count() or 1, len(names)))
-        progress = None if quiet else _Progress(names)
-        with _StopRequest(announce=not quiet).installed() as stop:
-            if workers == 1:
-                _run_sequential(config, names, run_dir, progress, stop)
-            else:
-                _run_parallel(config, names, run_dir, progress, stop, workers)
+        progress = None if quiet else Progress(names)
+        with StopRequest(announce=not quiet).installed() as stop:
+            run_members(
+                _member_job,
+                to_dict(config),
+                names,
+                run_dir,
+                config.n_trials,
+                workers,
+                progress.update if progress else None,
+                stop,
+                lambda signum, saved: _interrupted(run_dir, config, signum, saved),
+            )
         return finish_exp1(run_dir, config, figures)
 
 
@@ -824,87 +456,11 @@ def _interrupted(
         state = "finished" if done == total else f"{done}/{total} trials saved"
         parts.append(f"{name} {state}")
     return RunInterrupted(
-        f"stopped by {_signal_name(signum)}: {', '.join(parts)}. Run the same command on "
+        f"stopped by {runs.signal_name(signum)}: {', '.join(parts)}. Run the same command on "
         f"{run_dir} again to resume from there (--fresh starts over)",
         signum,
         saved,
     )
-
-
-def _run_sequential(config, names, run_dir: Path, progress, stop: _StopRequest) -> None:
-    saved: dict[str, tuple[int, int]] = {}
-    for name in names:
-        if stop():
-            raise _interrupted(run_dir, config, stop.signum, saved)
-        try:
-            run_follower(config, name, run_dir, progress.update if progress else None, stop=stop)
-        except RunInterrupted as e:
-            saved.update(e.saved)
-            raise _interrupted(run_dir, config, e.signum, saved) from None
-        saved[name] = (config.n_trials, config.n_trials)
-
-
-def _run_parallel(config, names, run_dir: Path, progress, stop: _StopRequest, workers) -> None:
-    import multiprocessing as mp
-    import queue as queue_module
-
-    ctx = mp.get_context("spawn")  # a fresh interpreter: no inherited MuJoCo/GL state
-    # Plain multiprocessing objects handed over at worker start: a Manager would be one more
-    # process, and one that dies on the Ctrl-C meant for us.
-    messages = ctx.Queue()
-    stop_event = ctx.Event()
-
-    def drain() -> None:
-        while True:
-            try:
-                msg = messages.get_nowait()
-            except queue_module.Empty:
-                return
-            if progress:
-                progress.update(*msg)
-
-    saved: dict[str, tuple[int, int]] = {}
-    failure: BaseException | None = None
-    signum: int | None = None
-    with ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=ctx,
-        initializer=_init_worker,
-        initargs=(messages, stop_event, os.getpid()),
-    ) as pool:
-        futures = {pool.submit(_worker, (to_dict(config), n, str(run_dir))): n for n in names}
-        pending = set(futures)
-        while pending:
-            drain()
-            if (stop() or failure is not None) and not stop_event.is_set():
-                # Running workers stop at their next trial boundary; the rest never start.
-                stop_event.set()
-                for f in pending:
-                    f.cancel()
-            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            for f in done:
-                if f.cancelled():
-                    continue
-                e = f.exception()
-                if e is not None:
-                    failure = failure or e
-                    continue
-                name, n_saved, total, sig = f.result()
-                saved[name] = (n_saved, total)
-                signum = signum or sig
-        drain()
-    messages.close()
-    if failure is not None:
-        if isinstance(failure, BrokenProcessPool):
-            raise WorkerDied(
-                f"a worker process died unexpectedly ({failure}); the checkpoints in {run_dir} "
-                "are intact: run the same command again to resume"
-            ) from None
-        raise failure
-    # A stop that came after every Follower had finished stops nothing: go on to the summary.
-    finished = all(saved.get(n, (0, 1))[0] == config.n_trials for n in names)
-    if (stop() or signum) and not finished:
-        raise _interrupted(run_dir, config, stop() or signum, saved)
 
 
 def finish_exp1(run_dir: Path, config: Exp1Config, figures: bool = True) -> dict:
@@ -922,16 +478,14 @@ def finish_exp1(run_dir: Path, config: Exp1Config, figures: bool = True) -> dict
                 f"{run_dir}: the run is not finished (trials saved: {states}); run `ssrl exp1` "
                 "with the same options and --out again to resume it"
             )
-        header = ",".join(TRIAL_COLUMNS) + "\n"
-        body = "".join((run_dir / f"trials_{lb}.csv").read_text() for lb in labels.values())
-        atomic_write_text(run_dir / "trials.csv", header + body)
-        steps = {n: load_npz(run_dir / f"steps_{lb}.npz") for n, lb in labels.items()}
+        runs.write_trials_csv(run_dir, labels.values(), TRIAL_COLUMNS)
+        steps = {n: records.read_steps(run_dir, lb) for n, lb in labels.items()}
         rows = read_trials(run_dir / "trials.csv")
         from tasks import truck
 
         summary = summarize_exp1(config, list(truck.DEFAULT_GOALS), rows, steps)
         for name, f in summary["followers"].items():
-            # Episodes a physics fault ended (rollout.UNSTABLE): counted, never hidden.
+            # Trials a physics fault ended (stepper.UNSTABLE): counted, never hidden.
             f["unstable_trials"] = sum(r["status"] == UNSTABLE for r in rows[name])
         atomic_write_json(run_dir / "summary.json", summary)
         if figures:
@@ -941,34 +495,28 @@ def finish_exp1(run_dir: Path, config: Exp1Config, figures: bool = True) -> dict
         return summary
 
 
+_ROW_TYPES = {
+    "trial": int,
+    "phase": int,
+    "situation": int,
+    "n_situations": int,
+    "success": int,
+    "steps": int,
+    "return": float,
+    "final_x": float,
+    "final_y": float,
+}
+
+
 def read_trials(path: Path) -> dict[str, list[dict]]:
     """trials.csv as {follower: [row, ...]} with typed values."""
-    out: dict[str, list[dict]] = {}
-    with open(path, newline="") as f:
-        for r in csv.DictReader(f):
-            row = {
-                "trial": int(r["trial"]),
-                "phase": int(r["phase"]),
-                "block": r["block"],
-                "leader_goal": r["leader_goal"],
-                "follower_goal": r["follower_goal"],
-                "situation": int(r["situation"]),
-                "n_situations": int(r["n_situations"]),
-                "success": int(r["success"]),
-                "steps": int(r["steps"]),
-                "return": float(r["return"]),
-                "status": r["status"],
-                "final_x": float(r["final_x"]),
-                "final_y": float(r["final_y"]),
-            }
-            out.setdefault(r["follower"], []).append(row)
-    return out
+    return runs.read_csv_rows(Path(path), _ROW_TYPES)
 
 
 def load_config(run_dir: str | os.PathLike) -> Exp1Config:
     """The Exp1Config of a run folder, checked field by field (errors name the file)."""
     path = Path(run_dir) / "config.json"
-    data = _read_run_json(path)
+    data = runs.read_run_json(path, "exp1")
     try:
         return from_dict(Exp1Config, data["config"])
     except ConfigError as e:

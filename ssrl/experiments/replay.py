@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from ssrl.experiments.exp1 import load_config, make_env, read_trials, trial_seed
-from ssrl.experiments.rollout import follower_observation
+from ssrl.experiments.records import read_steps
+from ssrl.experiments.stepper import StepBuffer, Stepper
 from ssrl.followers.registry import file_label
 from ssrl.leader import PDLeader
-from ssrl.storage import load_npz
 
 
 @dataclass(frozen=True)
@@ -59,8 +59,7 @@ class RunData:
         if follower not in self.rows:
             raise ValueError(f"no follower {follower!r} in {self.run_dir}; has {list(self.rows)}")
         if follower not in self._steps:
-            path = self.run_dir / f"steps_{file_label(follower)}.npz"
-            self._steps[follower] = load_npz(path)
+            self._steps[follower] = read_steps(self.run_dir, file_label(follower))
         return self._steps[follower]
 
     def row(self, follower: str, trial: int) -> dict:
@@ -92,12 +91,12 @@ def replay_trial(
     actions = st["action"][a:b]
     leader_goals = [goal_names[i] for i in st["leader_goal"][a:b]]
     leader = PDLeader(env.task.goals, control_timestep=env.control_timestep())
+    stepper = Stepper(env, leader, StepBuffer({}, capacity=max(1, b - a)))
 
     env.task.random.seed(trial_seed(config.seed, trial))
     env.task.set_goal(leader_goals[0] if leader_goals else row["leader_goal"])
-    ts = env.reset()
-    leader.reset()
-    path = [np.array(ts.observation["position"])]
+    if not stepper.reset():
+        raise RuntimeError(f"replay of {follower} trial {trial}: {stepper.fault}")
 
     def view(t: int) -> StepView:
         i = a + min(t, b - a - 1)
@@ -115,17 +114,16 @@ def replay_trial(
             env.task.set_goal(goal)
         if on_step is not None:
             on_step(env.physics, view(t))
-        obs = follower_observation(ts, t, None)
-        theta_l, omega_l = leader.act(obs.position, obs.heading, goal)
-        ts = env.step(np.array([theta_l, omega_l, actions[t, 0], actions[t, 1]]))
-        path.append(np.array(ts.observation["position"]))
+        if not stepper.step(stepper.observe(t), goal, actions[t]):
+            break  # the recorded trial ended on a fault here too: its steps are all replayed
     if on_step is not None and b > a:
-        on_step(env.physics, view(b - a))
+        on_step(env.physics, view(stepper.steps))
     recorded = st["path"][pa:pb].astype(np.float64)
+    path = stepper.buffer.view()["path"].copy()
     return Replay(
         follower=follower,
         trial=trial,
-        path=np.array(path),
+        path=path,
         recorded_path=recorded,
         final_position=path[-1],
         recorded_final_position=np.array([row["final_x"], row["final_y"]]),

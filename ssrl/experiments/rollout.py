@@ -1,24 +1,164 @@
-"""One trial: the Leader and a Follower push the cart in a dm_control environment.
+"""One trial of Experiment 1: the Leader and a Follower push the cart toward the Leader's goal.
 
-A physics fault ends the trial instead of the run: dm_control's `PhysicsError` (MuJoCo warned
-that the state blew up), `mujoco.FatalError`, or a non-finite observation or reward. The trial
-then gets status "unstable", keeps only the steps completed before the fault, and the Follower's
-`end_trial` sees the last finite observation, so no NaN ever reaches a learner.
+`play_trial` is the trial on the one stepper (`stepper.Stepper`): a physics fault ends the trial
+with status "unstable", keeps only the steps completed before it, and the Follower's
+`end_trial` sees the last finite observation. With a `StepBuffer` on the stepper it records,
+per control step, the Follower's action, its situation, its selected goal, P(situation) and the
+Leader's goal. `run_trial` is the same trial for callers outside a run (tests, benchmarks,
+demos), with the records as a `TrialRecord`.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-import dm_env
-import mujoco
 import numpy as np
-from dm_control.rl.control import PhysicsError
 
-from ssrl.followers.base import Follower, FollowerObservation, TrialOutcome
+from ssrl.experiments.stepper import (
+    PHYSICS_FAULTS,
+    UNSTABLE,
+    StepBuffer,
+    Stepper,
+    follower_observation,
+    non_finite,
+)
+from ssrl.followers.base import Follower, TrialOutcome
 from ssrl.leader import PDLeader
+
+__all__ = [
+    "PHYSICS_FAULTS",
+    "UNSTABLE",
+    "TrialRecord",
+    "TrialResult",
+    "follower_observation",
+    "non_finite",
+    "play_trial",
+    "record_columns",
+    "run_trial",
+]
+
+
+def record_columns(n_posterior: int) -> dict[str, tuple[str, int]]:
+    """The StepBuffer columns of an Experiment 1 trial (dtypes as stored in the run folder)."""
+    return {
+        "action": ("f8", 2),  # the Follower's (theta_F, omega_F)
+        "situation": ("i2", 0),
+        "goal": ("i2", 0),  # the Follower's selected goal, index into the task's goals
+        "posterior": ("f4", n_posterior),  # P(situation j), zero-padded
+        "leader_goal": ("i1", 0),
+    }
+
+
+@dataclass
+class TrialResult:
+    """How one trial ended; the per-step records are in the stepper's buffer."""
+
+    leader_goal: str  # the Leader's goal at the end of the trial
+    success: bool
+    steps: int
+    status: str
+    team_return: float  # sum of the task's reward (eq. 19 for the Leader's goal)
+    final_position: np.ndarray
+    end_info: Mapping[str, float | int | str]  # the Follower's info() at its last step
+    switch_step: int | None = None
+    fault: str | None = None  # what went wrong when status is "unstable"
+
+
+Decision = Callable[[int, Mapping, tuple[float, float], str], None]
+
+
+def play_trial(
+    stepper: Stepper,
+    follower: Follower,
+    goal: str,
+    trial: int = 0,
+    switch: tuple[int, str] | None = None,
+    goal_index: Mapping[str, int] | None = None,
+    on_decision: Decision | None = None,
+) -> TrialResult:
+    """Runs one trial to its end on `stepper` (its task's active goal is set here).
+
+    Args:
+      goal: the Leader's goal at the start.
+      switch: optional (step, new_goal): the Leader changes its mind at that control step.
+      goal_index: goal name -> index; given, the Follower's decisions are recorded in the
+        stepper's buffer (`record_columns`), else only the path is.
+      on_decision: called as (step, info, action, leader goal) after each Follower decision.
+    """
+    task = stepper.env.task
+    task.set_goal(goal)
+    switch_step = None if switch is None else switch[0]
+    if not stepper.reset():
+        # No valid first observation: the Follower is not involved in this trial at all.
+        if stepper.buffer is not None:
+            stepper.buffer.start(task.start_position)
+        return TrialResult(
+            goal,
+            False,
+            0,
+            UNSTABLE,
+            0.0,
+            np.array(task.start_position, dtype=np.float64),
+            {},
+            switch_step,
+            stepper.fault,
+        )
+    follower.begin_trial(trial)
+    listens = bool(getattr(follower, "listens", False))
+    buf = stepper.buffer if goal_index is not None else None
+    posterior_of = getattr(follower, "situation_posterior", None) if buf is not None else None
+    current = goal
+    info: Mapping = {}
+    end_info: Mapping = {}
+    step = 0
+    while True:
+        if switch is not None and step == switch[0]:
+            current = switch[1]
+            task.set_goal(current)
+        obs = follower_observation(stepper.timestep, step, current if listens else None)
+        if stepper.last():
+            break
+        action = follower.act(obs)
+        info = follower.info()
+        if buf is not None:
+            buf.reserve(step)
+            c = buf.col
+            c["action"][step] = action
+            c["situation"][step] = info.get("situation", -1)
+            c["goal"][step] = goal_index.get(info.get("goal"), -1)
+            c["leader_goal"][step] = goal_index[current]
+            post = c["posterior"][step]
+            if posterior_of is not None:
+                p = posterior_of()
+                k = min(len(p), len(post))
+                post[:k] = p[:k]
+                post[k:] = 0.0
+            else:
+                post[:] = 0.0
+        if on_decision is not None:
+            on_decision(step, info, action, current)
+        if not stepper.step(obs, current, action):
+            break  # the step never completed: it is not recorded, and the trial ends here
+        end_info = info
+        step += 1
+    if stepper.fault is not None:
+        status = UNSTABLE
+    else:
+        status = task.status if task.status != "running" else "time_limit"
+    outcome = TrialOutcome(success=status == "goal_reached", steps=step, status=status)
+    follower.end_trial(obs, outcome)
+    return TrialResult(
+        current,
+        outcome.success,
+        step,
+        status,
+        stepper.team_return,
+        obs.position.copy(),
+        end_info,
+        switch_step,
+        stepper.fault,
+    )
 
 
 @dataclass
@@ -40,48 +180,6 @@ class TrialRecord:
     fault: str | None = None  # what went wrong when status is "unstable"
 
 
-UNSTABLE = "unstable"
-PHYSICS_FAULTS = (PhysicsError, mujoco.FatalError)
-
-
-def _non_finite(timestep: dm_env.TimeStep) -> str | None:
-    """Names the first non-finite observation entry (or reward) of a timestep, else None."""
-    o = timestep.observation
-    r = 0.0 if timestep.reward is None else timestep.reward
-    # Fast path, every step: NaN or inf in what the agents read poisons this sum (a blown-up
-    # state reaches the sensors at once); a full scan runs only to describe the fault.
-    if math.isfinite(
-        o["position"][0]
-        + o["position"][1]
-        + o["heading"][0]
-        + o["heading"][1]
-        + o["yaw_rate"][0]
-        + r
-    ):
-        return None
-    for key, value in o.items():
-        if not np.all(np.isfinite(value)):
-            return f"non-finite {key} {np.asarray(value).tolist()}"
-    if not math.isfinite(float(r)):
-        return f"non-finite reward {r!r}"
-    return "non-finite state (values too large to add up)"
-
-
-def follower_observation(
-    timestep: dm_env.TimeStep, step: int, message: str | None
-) -> FollowerObservation:
-    """The Follower's view of a task observation: the cart's sensors and nothing else."""
-    o = timestep.observation
-    c, s = o["heading"]
-    return FollowerObservation(
-        position=np.array(o["position"], dtype=np.float64),
-        heading=math.atan2(s, c),
-        yaw_rate=float(o["yaw_rate"][0]),
-        step=step,
-        message=message,
-    )
-
-
 def run_trial(
     env,
     leader: PDLeader,
@@ -91,96 +189,39 @@ def run_trial(
     switch: tuple[int, str] | None = None,
     record: bool = False,
 ) -> TrialRecord:
-    """Runs one trial to its end.
-
-    Args:
-      env: a truck `Push` environment (its task's active goal is set here).
-      goal: the Leader's goal at the start.
-      switch: optional (step, new_goal): the Leader changes its mind at that control step.
-      record: keep the path and the Follower's per-step `info()`.
-    """
-    task = env.task
-    task.set_goal(goal)
-    try:
-        timestep = env.reset()
-        fault = _non_finite(timestep)
-    except PHYSICS_FAULTS as e:
-        fault = f"{type(e).__name__} at reset: {e}"
-    if fault is not None:
-        # No valid first observation: the Follower is not involved in this trial at all.
-        return TrialRecord(
-            leader_goal=goal,
-            success=False,
-            steps=0,
-            status=UNSTABLE,
-            team_return=0.0,
-            final_position=np.array(task.start_position, dtype=np.float64),
-            switch_step=None if switch is None else switch[0],
-            path=np.array([task.start_position], dtype=np.float64) if record else None,
-            actions=np.zeros((0, 2)) if record else None,
-            fault=fault,
-        )
-    leader.reset()
-    follower.begin_trial(trial)
-    listens = bool(getattr(follower, "listens", False))
-    path = [np.array(timestep.observation["position"])] if record else None
-    infos: list[Mapping[str, float | int | str]] = []
+    """Runs one trial to its end (`play_trial`); `record` keeps the path and the Follower's
+    per-step `info()`, actions and P(situation)."""
+    buffer = StepBuffer({}) if record else None
+    stepper = Stepper(env, leader, buffer)
+    infos: list[Mapping] = []
     goals: list[str] = []
     actions: list[tuple[float, float]] = []
     posteriors: list[np.ndarray] = []
-    posterior_of = getattr(follower, "situation_posterior", None) if record else None
-    current = goal
-    team_return = 0.0
-    step = 0
-    while True:
-        if switch is not None and step == switch[0]:
-            current = switch[1]
-            task.set_goal(current)
-        obs = follower_observation(timestep, step, current if listens else None)
-        if timestep.last():
-            break
-        theta_f, omega_f = follower.act(obs)
-        if record:
-            infos.append(dict(follower.info()))
-            goals.append(current)
-            actions.append((theta_f, omega_f))
-            if posterior_of is not None:
-                posteriors.append(np.array(posterior_of(), dtype=np.float64))
-        theta_l, omega_l = leader.act(obs.position, obs.heading, current)
-        try:
-            timestep = env.step(np.array([theta_l, omega_l, theta_f, omega_f]))
-            fault = _non_finite(timestep)
-        except PHYSICS_FAULTS as e:
-            fault = f"{type(e).__name__} at step {step}: {e}"
-        if fault is not None:
-            # The step never completed: drop what was recorded for it, and end the trial on the
-            # last finite observation (the physics is reset by the next trial's env.reset()).
-            if record:
-                for kept in (infos, goals, actions, posteriors):
-                    del kept[step:]
-            break
-        team_return += float(timestep.reward)
-        step += 1
-        if record:
-            path.append(np.array(timestep.observation["position"]))
-    if fault is not None:
-        status = UNSTABLE
-    else:
-        status = task.status if task.status != "running" else "time_limit"
-    outcome = TrialOutcome(success=status == "goal_reached", steps=step, status=status)
-    follower.end_trial(obs, outcome)
+    posterior_of = getattr(follower, "situation_posterior", None)
+
+    def on_decision(step, info, action, current) -> None:
+        infos.append(dict(info))
+        goals.append(current)
+        actions.append(tuple(action))
+        if posterior_of is not None:
+            posteriors.append(np.array(posterior_of(), dtype=np.float64))
+
+    r = play_trial(stepper, follower, goal, trial, switch, None, on_decision if record else None)
+    if record:
+        for kept in (infos, goals, actions, posteriors):
+            del kept[r.steps :]  # a faulted step's decision is not part of the trial
     return TrialRecord(
-        leader_goal=current,
-        success=outcome.success,
-        steps=step,
-        status=status,
-        team_return=team_return,
-        final_position=obs.position.copy(),
-        switch_step=None if switch is None else switch[0],
-        path=np.array(path) if record else None,
+        leader_goal=r.leader_goal,
+        success=r.success,
+        steps=r.steps,
+        status=r.status,
+        team_return=r.team_return,
+        final_position=r.final_position,
+        switch_step=r.switch_step,
+        path=buffer.view()["path"].copy() if record else None,
         infos=infos,
         leader_goals=goals,
         actions=np.array(actions, dtype=np.float64).reshape(-1, 2) if record else None,
         posteriors=posteriors,
-        fault=fault,
+        fault=r.fault,
     )

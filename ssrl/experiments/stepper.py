@@ -1,0 +1,179 @@
+"""The one trial stepper: every control step of every experiment and replay goes through here.
+
+`Stepper` owns an environment and the Leader's PD controller. It resets the physics, shows the
+Follower its view of the cart (`follower_observation`), advances one control step with both
+agents' commands, and turns a physics fault into a status instead of a crash: dm_control's
+`PhysicsError` (MuJoCo warned that the state blew up), `mujoco.FatalError`, or a non-finite
+observation or reward. After a fault the stepper keeps the last finite observation, so no NaN
+ever reaches a learner, and the step that failed is not recorded.
+
+`StepBuffer` records a trial's steps into preallocated arrays (one column per quantity, grown by
+doubling), so recording costs a few array stores per step: no per-step dicts or lists of arrays.
+Experiment 1's trials (`rollout.run_trial`, `exp1`), Experiment 2's episodes (`exp2`) and exact
+replays (`replay`) are all written on these two classes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import dm_env
+import mujoco
+import numpy as np
+from dm_control.rl.control import PhysicsError
+
+from ssrl.followers.base import FollowerObservation
+from ssrl.leader import PDLeader
+
+UNSTABLE = "unstable"  # the status of a trial a physics fault ended
+PHYSICS_FAULTS = (PhysicsError, mujoco.FatalError)
+
+
+def non_finite(timestep: dm_env.TimeStep) -> str | None:
+    """Names the first non-finite observation entry (or reward) of a timestep, else None."""
+    o = timestep.observation
+    r = 0.0 if timestep.reward is None else timestep.reward
+    # Fast path, every step: NaN or inf in what the agents read poisons this sum (a blown-up
+    # state reaches the sensors at once); a full scan runs only to describe the fault.
+    if math.isfinite(
+        o["position"][0]
+        + o["position"][1]
+        + o["heading"][0]
+        + o["heading"][1]
+        + o["yaw_rate"][0]
+        + r
+    ):
+        return None
+    for key, value in o.items():
+        if not np.all(np.isfinite(value)):
+            return f"non-finite {key} {np.asarray(value).tolist()}"
+    if not math.isfinite(float(r)):
+        return f"non-finite reward {r!r}"
+    return "non-finite state (values too large to add up)"
+
+
+def follower_observation(
+    timestep: dm_env.TimeStep, step: int, message: str | None
+) -> FollowerObservation:
+    """The Follower's view of a task observation: the cart's sensors and nothing else."""
+    o = timestep.observation
+    c, s = o["heading"]
+    return FollowerObservation(
+        position=np.array(o["position"], dtype=np.float64),
+        heading=math.atan2(s, c),
+        yaw_rate=float(o["yaw_rate"][0]),
+        step=step,
+        message=message,
+    )
+
+
+class StepBuffer:
+    """One trial's per-step records in preallocated, growing arrays.
+
+    `columns` maps a name to (dtype, width): width 0 is one value per step, else a row of that
+    many values. `path` holds the cart's position before the first step and after each step
+    (steps + 1 rows). Write step t's values with `buf.col[name][t] = ...` after `reserve(t)`.
+    """
+
+    def __init__(self, columns: Mapping[str, tuple[type | str, int]], capacity: int = 256) -> None:
+        self.columns = dict(columns)
+        self.capacity = 0
+        self.col: dict[str, np.ndarray] = {}
+        self.path = np.zeros((0, 2))
+        self._grow(max(1, capacity))
+        self.steps = 0
+
+    def _grow(self, capacity: int) -> None:
+        old, n = self.col, self.capacity
+        self.col = {}
+        for name, (dtype, width) in self.columns.items():
+            shape = (capacity,) if width == 0 else (capacity, width)
+            a = np.zeros(shape, dtype)
+            if n:
+                a[:n] = old[name]
+            self.col[name] = a
+        path = np.zeros((capacity + 1, 2))
+        path[: len(self.path)] = self.path
+        self.path = path
+        self.capacity = capacity
+
+    def start(self, position) -> None:
+        """A new trial starting at `position`."""
+        self.steps = 0
+        self.path[0] = position
+
+    def reserve(self, t: int) -> None:
+        """Makes room for step t (and the path row after it)."""
+        if t >= self.capacity:
+            self._grow(2 * self.capacity)
+
+    def view(self) -> dict[str, np.ndarray]:
+        """The trial's records so far (views: copy or consume before the next `start`)."""
+        n = self.steps
+        out = {name: a[:n] for name, a in self.col.items()}
+        out["path"] = self.path[: n + 1]
+        return out
+
+
+class Stepper:
+    """An environment and the Leader, stepped one control interval at a time.
+
+    After `reset()` or `step()`, `fault` is None or says what went wrong; `timestep` is always
+    the last finite one. With a `buffer`, each completed step's cart position is recorded.
+    """
+
+    def __init__(self, env, leader: PDLeader, buffer: StepBuffer | None = None) -> None:
+        self.env = env
+        self.leader = leader
+        self.buffer = buffer
+        self.timestep: dm_env.TimeStep | None = None
+        self.fault: str | None = None
+        self.steps = 0  # control steps completed since reset
+        self.team_return = 0.0
+
+    def reset(self) -> bool:
+        """Resets the physics and the Leader; False if the physics faulted at reset."""
+        self.steps, self.team_return, self.fault = 0, 0.0, None
+        try:
+            timestep = self.env.reset()
+            self.fault = non_finite(timestep)
+        except PHYSICS_FAULTS as e:
+            self.fault = f"{type(e).__name__} at reset: {e}"
+        if self.fault is not None:
+            return False
+        self.timestep = timestep
+        self.leader.reset()
+        if self.buffer is not None:
+            self.buffer.start(timestep.observation["position"])
+        return True
+
+    def observe(self, step: int, message: str | None = None) -> FollowerObservation:
+        return follower_observation(self.timestep, step, message)
+
+    def last(self) -> bool:
+        return self.timestep.last()
+
+    def step(
+        self, obs: FollowerObservation, leader_goal: str, follower_action: Sequence[float]
+    ) -> bool:
+        """One control step: the Leader's PD command toward `leader_goal` from `obs`, with the
+        Follower's (theta_F, omega_F). False on a physics fault (the step is not counted)."""
+        theta_l, omega_l = self.leader.act(obs.position, obs.heading, leader_goal)
+        theta_f, omega_f = follower_action
+        if self.buffer is not None:
+            self.buffer.reserve(self.steps)  # room for the path row after this step
+        try:
+            timestep = self.env.step(np.array([theta_l, omega_l, theta_f, omega_f]))
+            self.fault = non_finite(timestep)
+        except PHYSICS_FAULTS as e:
+            self.fault = f"{type(e).__name__} at step {self.steps}: {e}"
+        if self.fault is not None:
+            return False
+        self.timestep = timestep
+        self.team_return += float(timestep.reward)
+        self.steps += 1
+        if self.buffer is not None:
+            self.buffer.path[self.steps] = timestep.observation["position"]
+            self.buffer.steps = self.steps
+        return True
