@@ -17,7 +17,7 @@ from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import SSRLFollower
 from ssrl.learners.predictors import LinearPredictor
 from ssrl.planner import PlannerConfig, QPlanner, simulate_perfect
-from ssrl.storage import atomic_savez
+from ssrl.storage import atomic_savez, read_json
 from tasks import checkpoints as cp
 
 GOALS = dict(cp.MOVES)
@@ -193,7 +193,7 @@ def test_exp2_runs_end_to_end(tmp_path):
     with open(out / "trials.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2 * len(exp2.ALL_FOLLOWERS)
-    summary = exp2.read_json(out / "summary.json")
+    summary = read_json(out / "summary.json")
     for name in exp2.ALL_FOLLOWERS:
         f = summary["followers"][name]
         for key in (

@@ -11,58 +11,75 @@ episode: common random numbers), one process per Follower, and writes a run fold
   config.json            the Exp2Config that produced the run
   trials.csv             one row per (follower, episode)
   summary.json           per follower: success, learning curve, detection delay, false switches
-  steps_<follower>.npz   per control step: cart path, situation, selected goal, Leader's move
+  steps_<follower>/      per control step: cart path, situation, selected goal, Leader's move,
+                         one chunk per checkpoint interval (`records.read_steps` reads them)
+  checkpoint_<follower>.npz  the Follower's and its Leader's state, every `checkpoint_every`
+                         episodes
   follower_<follower>.npz, planner_<follower>.npz   the Follower and the Leader at the end
   trajectories.png       cart paths over the lattice and the cliffs per Follower (Figs. 16-17)
   success.png            success over the Leader's learning episodes, all Followers (Fig. 18)
+  exp1/                  the Experiment 1 run that trained the Followers, when no --from is given
+
+The run engine is Experiment 1's (`runs`, `parallel`, `progress`, `stepper`, `records`): a run
+lock, a versioned config.json checked on resume, checkpoints, resume to identical files, a
+clean stop at an episode boundary on SIGINT/SIGTERM, and a physics fault ending the episode
+with status "unstable" (counted in the summary as `unstable_episodes`).
 
 Segments. Each sub-goal is one Follower trial: the runner calls `begin_trial` when the Leader
 picks a sub-goal (episode start or a checkpoint reached, the cart still moving) and `end_trial`
 when the sub-goal is reached or the episode ends, so the Follower's eq. 11 credit and its
 trial-relative predictor features refer to one sub-goal, as in Exp1. The Follower works in the
-frame of the checkpoint it starts the segment at (the nearest lattice node: it knows where the
-checkpoints are, never which move the Leader picked), so its three Exp1 goals are that
-checkpoint + U, UR and R.
+frame of the checkpoint it starts the segment at (`followers.lattice.LatticeFollower`), so its
+three Exp1 goals are that checkpoint + U, UR and R.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import os
-import sys
-import time
 import zlib
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ssrl import __version__
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
+from ssrl.experiments import records, runs
 from ssrl.experiments.exp1 import trial_seed
 from ssrl.experiments.metrics import delay_stats, detection_delays, situation_map
-from ssrl.experiments.rollout import follower_observation
-from ssrl.followers.base import FollowerObservation, TrialOutcome
+from ssrl.experiments.parallel import StopRequest, run_members
+from ssrl.experiments.progress import Progress
+from ssrl.experiments.runlock import follower_lock, run_lock
+from ssrl.experiments.runs import FOLLOWER_LOCK_WAIT, RunInterrupted, json_ready
+from ssrl.experiments.stepper import UNSTABLE, StepBuffer, Stepper, follower_observation
+from ssrl.followers.base import TrialOutcome
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
+from ssrl.followers.lattice import LatticeFollower
 from ssrl.followers.mmrl import MMRLConfig, MMRLFollower
-from ssrl.followers.modular import FOLLOWERS, FORMAT_VERSION
+from ssrl.followers.modular import FORMAT_VERSION
+from ssrl.followers.registry import FOLLOWERS, build_follower, check_follower_spec, file_label
 from ssrl.leader import PDLeader
 from ssrl.planner import PlannerConfig, QPlanner
-from ssrl.storage import atomic_savez, atomic_write_json, atomic_write_text, load_npz, read_json
+from ssrl.storage import (
+    atomic_savez,
+    atomic_write_json,
+    load_npz,
+    remove_stale_temporaries,
+)
+
+__all__ = ["Exp2Config", "LatticeFollower", "finish_exp2", "run_exp2", "summarize_exp2"]
 
 ALL_FOLLOWERS = ("single", "ssrl", "ssrl-cusum", "mmrl", "oracle")
-BASE_FILE = {  # the Exp1 file each Exp2 Follower starts from
+BASE_FILE = {  # the Exp1 file each of our Exp2 Followers starts from
     "single": "single",
     "ssrl": "ssrl",
     "oracle": "oracle",
     "ssrl-cusum": "ssrl",
     "mmrl": "ssrl",
 }
+RECOGNIZERS = ("ssrl", "ssrl-cusum", "mmrl")  # ours that recognise situations
 MOVE_LETTERS = ("U", "UR", "R")
 TRIAL_COLUMNS = (
     "follower",
@@ -78,10 +95,16 @@ TRIAL_COLUMNS = (
 )
 
 
+def base_file(name: str) -> str:
+    """The Exp1 Follower an Exp2 Follower starts from: ours by BASE_FILE, a user's its own."""
+    return BASE_FILE.get(name, file_label(name))
+
+
 @dataclass(frozen=True)
 class Exp2Config:
     """Experiment 2. `from_dir`: an Exp1 run folder holding follower_<name>.npz; None trains
-    the Followers first with an Exp1 of `exp1_trials_per_phase` trials per goal."""
+    the Followers first with an Exp1 of `exp1_trials_per_phase` trials per goal.
+    `followers`: ours (ALL_FOLLOWERS) or a user's as "package.module:factory"."""
 
     seed: int = 0
     episodes: int = 300
@@ -90,6 +113,7 @@ class Exp2Config:
     exp1_trials_per_phase: int = 500
     segment_time_limit: float = 20.0
     block: int = 50  # episodes per point of the learning curve
+    checkpoint_every: int = 20  # episodes between resumable checkpoints
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     cusum: CusumConfig = field(default_factory=CusumConfig)
     mmrl: MMRLConfig = field(default_factory=MMRLConfig)
@@ -101,32 +125,37 @@ class Exp2Config:
         check_range(o, "exp1_trials_per_phase", self.exp1_trials_per_phase, 1, None, integer=True)
         check_range(o, "segment_time_limit", self.segment_time_limit, 0, None, low_open=True)
         check_range(o, "block", self.block, 1, None, integer=True)
+        check_range(o, "checkpoint_every", self.checkpoint_every, 1, None, integer=True)
+        if isinstance(self.followers, str) or not isinstance(self.followers, Sequence):
+            raise ConfigError(
+                f"{o}.followers must be a sequence of follower names, got {self.followers!r}"
+            )
         object.__setattr__(self, "followers", tuple(self.followers))
         if not self.followers:
             raise ConfigError(f"{o}.followers is empty")
         for name in self.followers:
-            if name not in ALL_FOLLOWERS:
-                raise ConfigError(f"{o}.followers: unknown {name!r}; choose from {ALL_FOLLOWERS}")
+            try:
+                check_follower_spec(name)
+            except ConfigError as e:
+                raise ConfigError(f"{o}.followers: {e}") from None
         if len(set(self.followers)) != len(self.followers):
-            raise ConfigError(f"{o}.followers lists a follower twice")
+            raise ConfigError(f"{o}.followers lists a follower twice: {list(self.followers)}")
+        if self.from_dir is not None and not isinstance(self.from_dir, str):
+            raise ConfigError(f"{o}.from_dir must be a folder name, got {self.from_dir!r}")
 
 
 # -- Followers --------------------------------------------------------------------------------
 
 
 def make_exp2_follower(kind: str, goals, config: FollowerConfig, seed=0):
-    """Any Exp2 Follower by kind, untrained."""
-    if kind == "ssrl-cusum":
-        return CusumSSRLFollower(goals, config, seed)
-    if kind == "mmrl":
-        return MMRLFollower(goals, config, seed)
-    if kind in FOLLOWERS:
-        return FOLLOWERS[kind](goals, config, seed)
-    raise ValueError(f"unknown follower kind {kind!r}")
+    """Any of our Followers by kind, untrained."""
+    if kind not in FOLLOWERS:
+        raise ValueError(f"unknown follower kind {kind!r}; ours are {sorted(FOLLOWERS)}")
+    return FOLLOWERS[kind](goals, config, seed)
 
 
 def load_exp2_follower(path):
-    """Reads any Follower written with `state_dict()` (ours, ssrl-cusum and mmrl included)."""
+    """Reads any of our Followers written with `state_dict()` (ssrl-cusum and mmrl included)."""
     d = load_npz(path)
     try:
         meta = json.loads(str(d["meta"]))
@@ -140,13 +169,36 @@ def load_exp2_follower(path):
     return follower
 
 
+def _exp1_follower_config(exp1_dir: Path) -> FollowerConfig:
+    """The FollowerConfig the Exp1 run used (the default where the folder has no config)."""
+    if not (exp1_dir / "config.json").exists():
+        return FollowerConfig()
+    from ssrl.experiments.exp1 import load_config
+
+    return load_config(exp1_dir).follower
+
+
 def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Config):
     """The Exp2 Follower `name`, built from an Exp1 run's trained Followers.
 
     ssrl-cusum and mmrl start from the trained ssrl (its predictors, Q-tables and switching
-    network), so they differ from it only in how situations are recognised.
+    network), so they differ from it only in how situations are recognised. A user's Follower
+    ("package.module:factory", resolved by `followers.registry`) is built by its factory with
+    the Exp1 goals and loads its Exp1 state with `load_state_dict`, where it has one.
     """
-    path = Path(exp1_dir) / f"follower_{BASE_FILE[name]}.npz"
+    exp1_dir = Path(exp1_dir)
+    path = exp1_dir / f"follower_{base_file(name)}.npz"
+    rng = np.random.default_rng(
+        np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
+    )
+    if name not in FOLLOWERS:
+        from tasks import truck
+
+        seed = np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
+        follower = build_follower(name, truck.DEFAULT_GOALS, _exp1_follower_config(exp1_dir), seed)
+        if hasattr(follower, "load_state_dict"):
+            follower.load_state_dict(load_npz(path))
+        return follower
     base = load_exp2_follower(path)
     if name == "ssrl-cusum":
         follower = CusumSSRLFollower.from_ssrl(base, config.cusum)
@@ -155,109 +207,87 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
     else:
         follower = base
     # Exp2's seed, not the saved stream: seeds must differ in the Follower's exploration too.
-    follower.rng = np.random.default_rng(
-        np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
-    )
+    follower.rng = rng
     return follower
-
-
-class LatticeFollower:
-    """Puts a Follower in the frame of the checkpoint each segment starts at.
-
-    Exp1 Followers know goals at (0, 7), (4.95, 4.95) and (7, 0) from their start; shifting the
-    cart's position by the segment's checkpoint makes those the checkpoint + U, UR, R.
-    """
-
-    def __init__(self, inner, nodes: Sequence[Sequence[float]]) -> None:
-        self.inner = inner
-        self.name = inner.name
-        self.listens = bool(getattr(inner, "listens", False))
-        self.nodes = np.asarray(nodes, dtype=np.float64)
-        self._offset: np.ndarray | None = None
-
-    def _shift(self, obs: FollowerObservation) -> FollowerObservation:
-        if self._offset is None:
-            d = np.hypot(*(self.nodes - obs.position).T)
-            self._offset = self.nodes[int(np.argmin(d))].copy()
-        return FollowerObservation(
-            obs.position - self._offset, obs.heading, obs.yaw_rate, obs.step, obs.message
-        )
-
-    def begin_trial(self, trial: int) -> None:
-        self._offset = None
-        self.inner.begin_trial(trial)
-
-    def act(self, obs: FollowerObservation) -> tuple[float, float]:
-        return self.inner.act(self._shift(obs))
-
-    def end_trial(self, obs: FollowerObservation, outcome: TrialOutcome) -> None:
-        self.inner.end_trial(self._shift(obs), outcome)
-
-    def info(self):
-        return self.inner.info()
 
 
 # -- one episode ------------------------------------------------------------------------------
 
+STEP_COLUMNS = {
+    "situation": ("i2", 0),
+    "goal": ("i1", 0),  # the Follower's selected goal (index into MOVES)
+    "situation_goal": ("i1", 0),  # the switching network's greedy goal of the situation
+    "leader_move": ("i1", 0),
+    "segment": ("i1", 0),  # segment number inside the episode
+}
+
 
 @dataclass
-class EpisodeRecord:
+class EpisodeResult:
     success: bool
     status: str
     nodes: list[int]
     moves: list[int]
-    path: np.ndarray  # (steps + 1, 2)
-    situation: np.ndarray  # (steps,)
-    goal: np.ndarray  # (steps,) the Follower's selected goal (index into MOVES)
-    situation_goal: np.ndarray  # (steps,) the switching network's greedy goal of the situation
-    leader_move: np.ndarray  # (steps,)
-    segment: np.ndarray  # (steps,) segment number inside the episode
+    steps: int
+    final_position: np.ndarray
+    fault: str | None = None
 
 
-def run_episode(
-    env, leader: PDLeader, follower: LatticeFollower, planner: QPlanner
-) -> EpisodeRecord:
-    """One episode: the Leader picks sub-goals until the final goal, a cliff or a failure."""
+def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) -> EpisodeResult:
+    """One episode: the Leader picks sub-goals until the final goal, a cliff or a failure.
+
+    The per-step records go to the stepper's buffer (`STEP_COLUMNS`). A physics fault ends the
+    episode as "unstable"; the Leader's planner learns nothing from that segment.
+    """
     from tasks.checkpoints import MOVE_NAMES
 
-    task = env.task
+    task = stepper.env.task
     lattice = task.lattice
     goal_index = {g: i for i, g in enumerate(MOVE_NAMES)}
-    timestep = env.reset()
     node = 0
+    if not stepper.reset():
+        # No valid first observation: neither agent is involved in this episode.
+        planner.end_episode()
+        start = np.array(lattice.nodes[node], np.float64)
+        if stepper.buffer is not None:
+            stepper.buffer.start(start)
+        return EpisodeResult(False, UNSTABLE, [node], [], 0, start, stepper.fault)
     move = planner.choose(node)
     target = lattice.successors[node][move]
     task.set_subgoal(target)
-    leader.reset()
-    follower.begin_trial(0)
     nodes, moves = [node], [move]
-    path = [np.array(timestep.observation["position"])]
-    sit, goal, sgoal, lmove, seg = [], [], [], [], []
+    buf = stepper.buffer
+    if buf is None:
+        raise ValueError("run_episode records into the stepper's buffer: give it one")
+    follower.begin_trial(0)
     network = getattr(getattr(follower, "inner", follower), "switching", None)
-    step = 0
+    step = 0  # control steps inside the segment
     status = None
     while True:
         message = MOVE_NAMES[move] if follower.listens else None
-        obs = follower_observation(timestep, step, message)
-        if timestep.last():
+        obs = follower_observation(stepper.timestep, step, message)
+        if stepper.last():
             break
-        theta_f, omega_f = follower.act(obs)
+        action = follower.act(obs)
         info = follower.info()
+        t = stepper.steps
+        buf.reserve(t)
+        c = buf.col
         j = int(info.get("situation", -1))
-        sit.append(j)
-        sgoal.append(
+        c["situation"][t] = j
+        c["situation_goal"][t] = (
             network.greedy(j) if network is not None and 0 <= j < network.n_situations else -1
         )
-        goal.append(goal_index.get(info.get("goal"), -1))
-        lmove.append(move)
-        seg.append(len(moves) - 1)
-        theta_l, omega_l = leader.act(obs.position, obs.heading, str(target))
-        timestep = env.step(np.array([theta_l, omega_l, theta_f, omega_f]))
+        c["goal"][t] = goal_index.get(info.get("goal"), -1)
+        c["leader_move"][t] = move
+        c["segment"][t] = len(moves) - 1
+        if not stepper.step(obs, str(target), action):
+            status = UNSTABLE
+            break
         step += 1
-        path.append(np.array(timestep.observation["position"]))
-        if task.reached is not None and not timestep.last():
+        if task.reached is not None and not stepper.last():
             # A checkpoint: the Follower's trial ends, the Leader picks the next sub-goal.
-            obs = follower_observation(timestep, step, message)
+            obs = follower_observation(stepper.timestep, step, message)
             follower.end_trial(obs, TrialOutcome(True, step, "checkpoint"))
             node = target
             nodes.append(node)
@@ -270,10 +300,13 @@ def run_episode(
             target = lattice.successors[node][move]
             moves.append(move)
             task.set_subgoal(target)
-            leader.reset()
+            stepper.leader.reset()
             follower.begin_trial(0)
             step = 0
-    if status is None:
+    if status == UNSTABLE:
+        # The fault says nothing about the Leader's move: no update of its plan from it.
+        follower.end_trial(obs, TrialOutcome(False, step, UNSTABLE))
+    elif status is None:
         status = task.status if task.status != "running" else "time_limit"
         if status == "final_reached":
             nodes.append(target)
@@ -281,17 +314,15 @@ def run_episode(
         planner.update(node, move, outcome)
         follower.end_trial(obs, TrialOutcome(status == "final_reached", step, status))
     planner.end_episode()
-    return EpisodeRecord(
+    buf.steps = stepper.steps
+    return EpisodeResult(
         success=status == "final_reached",
         status=status,
         nodes=nodes,
         moves=moves,
-        path=np.array(path, dtype=np.float32),
-        situation=np.array(sit, dtype=np.int16),
-        goal=np.array(goal, dtype=np.int8),
-        situation_goal=np.array(sgoal, dtype=np.int8),
-        leader_move=np.array(lmove, dtype=np.int8),
-        segment=np.array(seg, dtype=np.int8),
+        steps=stepper.steps,
+        final_position=np.asarray(stepper.timestep.observation["position"], np.float64),
+        fault=stepper.fault,
     )
 
 
@@ -308,75 +339,102 @@ def planner_seed(seed: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([seed, zlib.crc32(b"planner")])
 
 
-def run_follower(
-    config: Exp2Config, name: str, exp1_dir: str | os.PathLike, run_dir: str | os.PathLike
-) -> None:
-    """Runs all episodes with one Follower and writes its trials, steps and end state."""
-    run_dir = Path(run_dir)
-    env = make_env(config)
-    lattice = env.task.lattice
-    inner = follower_from_exp1(name, exp1_dir, config)
-    follower = LatticeFollower(inner, lattice.nodes)
-    leader = PDLeader(
-        {str(i): xy for i, xy in enumerate(lattice.nodes)}, control_timestep=env.control_timestep()
-    )
-    planner = QPlanner(lattice.successors, lattice.final, config.planner, planner_seed(config.seed))
-    rows = []
-    keys = ("path", "situation", "goal", "situation_goal", "leader_move", "segment")
-    steps: dict[str, list[np.ndarray]] = {k: [] for k in keys}
-    for ep in range(config.episodes):
-        env.task.random.seed(trial_seed(config.seed, ep))
-        epsilon = planner.epsilon
-        rec = run_episode(env, leader, follower, planner)
-        rows.append(
-            {
-                "follower": name,
-                "episode": ep,
-                "success": int(rec.success),
-                "status": rec.status,
-                "steps": len(rec.situation),
-                "moves": "-".join(MOVE_LETTERS[m] for m in rec.moves),
-                "nodes": "-".join(str(n) for n in rec.nodes),
-                "final_x": float(rec.path[-1, 0]),
-                "final_y": float(rec.path[-1, 1]),
-                "epsilon": round(epsilon, 6),
-            }
+# -- one Follower's run -----------------------------------------------------------------------
+
+
+class Exp2Member:
+    """One Follower and its Leader over all episodes (`runs.Member`)."""
+
+    def __init__(self, config: Exp2Config, name: str, exp1_dir: str | os.PathLike) -> None:
+        self.config, self.name = config, name
+        self.env = make_env(config)
+        lattice = self.env.task.lattice
+        self.inner = follower_from_exp1(name, exp1_dir, config)
+        self.follower = LatticeFollower(self.inner, lattice.nodes)
+        leader = PDLeader(
+            {str(i): xy for i, xy in enumerate(lattice.nodes)},
+            control_timestep=self.env.control_timestep(),
         )
-        for k in keys:
-            steps[k].append(getattr(rec, k))
-    n = np.array([len(s) for s in steps["situation"]], np.int64)
-    arrays = {
-        "step_offsets": np.concatenate([[0], np.cumsum(n)]),
-        "path_offsets": np.concatenate([[0], np.cumsum(n + 1)]),
-    }
-    arrays.update({k: np.concatenate(v) for k, v in steps.items()})
-    label = name
-    atomic_savez(run_dir / f"steps_{label}.npz", arrays)
-    atomic_savez(run_dir / f"follower_{label}.npz", inner.state_dict())
-    atomic_savez(run_dir / f"planner_{label}.npz", planner.state_dict())
-    atomic_write_text(run_dir / f"trials_{label}.csv", _rows_csv(rows))
+        self.planner = QPlanner(
+            lattice.successors, lattice.final, config.planner, planner_seed(config.seed)
+        )
+        self.buffer = StepBuffer(STEP_COLUMNS, capacity=1024)
+        self.stepper = Stepper(self.env, leader, self.buffer)
+
+    def state_dict(self) -> dict[str, np.ndarray] | None:
+        if not hasattr(self.inner, "state_dict"):
+            return None
+        out = {f"follower.{k}": v for k, v in self.inner.state_dict().items()}
+        out.update({f"planner.{k}": v for k, v in self.planner.state_dict().items()})
+        return out
+
+    def load_state_dict(self, state) -> None:
+        def part(prefix: str) -> dict:
+            return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
+
+        self.inner.load_state_dict(part("follower."))
+        self.planner = QPlanner.from_state_dict(part("planner."))
+
+    def run_trial(self, episode: int) -> tuple[dict, dict[str, np.ndarray]]:
+        self.env.task.random.seed(trial_seed(self.config.seed, episode))
+        epsilon = self.planner.epsilon
+        rec = run_episode(self.stepper, self.follower, self.planner)
+        arrays = self.buffer.view()
+        arrays["path"] = arrays["path"].astype(np.float32)
+        final = arrays["path"][-1]
+        row = {
+            "episode": episode,
+            "success": int(rec.success),
+            "status": rec.status,
+            "steps": rec.steps,
+            "moves": "-".join(MOVE_LETTERS[m] for m in rec.moves),
+            "nodes": "-".join(str(n) for n in rec.nodes),
+            "final_x": float(final[0]),
+            "final_y": float(final[1]),
+            "epsilon": round(epsilon, 6),
+        }
+        return row, arrays
+
+    def finish(self, run_dir: Path, label: str) -> None:
+        if hasattr(self.inner, "state_dict"):
+            atomic_savez(run_dir / f"follower_{label}.npz", self.inner.state_dict())
+        atomic_savez(run_dir / f"planner_{label}.npz", self.planner.state_dict())
 
 
-def _rows_csv(rows: list[dict]) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=TRIAL_COLUMNS, lineterminator="\n")
-    for r in rows:
-        w.writerow(r)
-    return buf.getvalue()
+def checkpoint_meta(config: Exp2Config) -> dict:
+    config_json = json_ready(to_dict(config))
+    return {"experiment": "exp2", "n_trials": config.episodes, "config": config_json}
+
+
+def run_follower(
+    config: Exp2Config,
+    name: str,
+    exp1_dir: str | os.PathLike,
+    run_dir: str | os.PathLike,
+    progress=None,
+    stop_after: int | None = None,
+    stop=None,
+) -> None:
+    """Runs all episodes with one Follower, checkpointing every `checkpoint_every` episodes
+    and resuming from the last checkpoint; writes its trials, steps and end state."""
+    runs.run_member(
+        Exp2Member(config, name, exp1_dir),
+        name,
+        file_label(name),
+        Path(run_dir),
+        config.episodes,
+        config.checkpoint_every,
+        checkpoint_meta(config),
+        TRIAL_COLUMNS,
+        progress,
+        stop_after,
+        stop,
+        unit="episode",
+    )
 
 
 def read_trials(path: Path) -> dict[str, list[dict]]:
-    out: dict[str, list[dict]] = {}
-    with open(path, newline="") as f:
-        for r in csv.DictReader(f):
-            row = dict(r)
-            row["episode"], row["success"], row["steps"] = (
-                int(r["episode"]),
-                int(r["success"]),
-                int(r["steps"]),
-            )
-            out.setdefault(r["follower"], []).append(row)
-    return out
+    return runs.read_csv_rows(Path(path), {"episode": int, "success": int, "steps": int})
 
 
 # -- metrics ----------------------------------------------------------------------------------
@@ -467,12 +525,14 @@ def summarize_exp2(
         paths: dict[str, int] = {}
         for x in last:
             paths[x["moves"]] = paths.get(x["moves"], 0) + 1
-        recognizes = name in ("ssrl", "ssrl-cusum", "mmrl")
+        recognizes = name in RECOGNIZERS
         f = {
             "success_rate": float(succ.mean()),
             "success_last100": float(succ[-100:].mean()),
             "learning_curve": blocks,
             "status_counts": statuses,
+            # Episodes a physics fault ended (stepper.UNSTABLE): counted, never hidden.
+            "unstable_episodes": statuses.get(UNSTABLE, 0),
             "paths_last100": dict(sorted(paths.items(), key=lambda kv: -kv[1])),
             "belief": "situation" if recognizes else "selected goal",
         }
@@ -545,83 +605,175 @@ def exp2_figures(run_dir: Path, config: Exp2Config, rows, steps, summary, last: 
 # -- the whole experiment ---------------------------------------------------------------------
 
 
-def prepare_run_dir(run_dir: Path, config_json: dict, fresh: bool) -> bool:
-    """Creates or reopens a run folder; True if it already holds this config's finished run."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    existing = run_dir / "config.json"
-    config_json = json.loads(json.dumps(config_json))
-    if fresh:
-        for p in run_dir.iterdir():
-            if p.is_file() and p.suffix in {".npz", ".csv", ".json", ".png"}:
-                p.unlink()
-    elif existing.exists():
-        old = read_json(existing)
-        if old.get("config") != config_json:
-            raise ValueError(
-                f"{run_dir} holds a run with a different config; use --fresh or another --out"
-            )
-    atomic_write_json(
-        existing, {"experiment": "exp2", "ssrl_version": __version__, "config": config_json}
+def run_kind() -> runs.RunKind:
+    """What an Experiment 2 run writes into its folder: all that --fresh may delete."""
+    from ssrl.experiments.exp1 import RUN_KIND as EXP1
+
+    return runs.RunKind(
+        "exp2",
+        files=(
+            r"config\.json",
+            r"trials\.csv",
+            r"summary\.json",
+            r"trials_.+\.csv",
+            r"follower_.+\.npz",
+            r"planner_.+\.npz",
+            r"checkpoint_.+\.npz",
+            r"trajectories\.png",
+            r"success\.png",
+        ),
+        folders=(r"steps_.+",),
+        subruns={"exp1": EXP1},  # the Exp1 run that trained the Followers (no --from)
     )
-    return False
 
 
-def _worker(args) -> str:
-    config_dict, name, exp1_dir, run_dir = args
-    run_follower(from_dict(Exp2Config, config_dict), name, exp1_dir, run_dir)
-    return name
+def _finished(run_dir: Path, config: Exp2Config) -> bool:
+    return (run_dir / "summary.json").exists() and all(
+        (run_dir / f"trials_{file_label(n)}.csv").exists() for n in config.followers
+    )
 
 
-def train_exp1(config: Exp2Config, run_dir: Path, workers: int | None) -> Path:
+def _check_config(data: dict, path: Path) -> None:
+    try:
+        from_dict(Exp2Config, data)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+
+
+def prepare_run_dir(run_dir: Path, config: Exp2Config, fresh: bool) -> bool:
+    """Creates or reopens a run folder; True if it already holds this config's finished run."""
+    run_dir = Path(run_dir)
+    return runs.prepare_run_dir(
+        run_dir,
+        "exp2",
+        to_dict(config),
+        fresh,
+        lambda data: _check_config(data, run_dir / "config.json"),
+        run_kind(),
+        lambda d: _finished(d, config),
+    )
+
+
+def _member_job(config_dict: dict, name: str, run_dir: str, report, stop) -> None:
+    config = from_dict(Exp2Config, config_dict)
+    run_follower(config, name, _exp1_dir(config, Path(run_dir)), run_dir, report, stop=stop)
+
+
+def _exp1_dir(config: Exp2Config, run_dir: Path) -> Path:
+    return Path(config.from_dir) if config.from_dir else run_dir / "exp1"
+
+
+def train_exp1(config: Exp2Config, run_dir: Path, workers: int | None, quiet: bool) -> Path:
     """A (smaller) Experiment 1 for the Followers when no trained ones are given."""
     from ssrl.experiments.exp1 import Exp1Config, run_exp1
 
-    base = tuple(dict.fromkeys(BASE_FILE[n] for n in config.followers))
+    base = tuple(dict.fromkeys(base_file(n) for n in config.followers))
     exp1_dir = run_dir / "exp1"
     cfg = Exp1Config(
         trials_per_phase=config.exp1_trials_per_phase, seed=config.seed, followers=base
     )
-    run_exp1(cfg, exp1_dir, workers=workers, figures=False, quiet=True)
+    run_exp1(cfg, exp1_dir, workers=workers, figures=False, quiet=quiet)
     return exp1_dir
 
 
-def run_exp2(
-    config: Exp2Config, out: str | os.PathLike, workers: int | None = None, fresh: bool = False
-) -> dict:
-    """Runs Experiment 2 into `out` and returns the summary. Followers already run (their
-    trials_<name>.csv exists) are kept, so an interrupted run resumes per Follower."""
-    run_dir = Path(out)
-    prepare_run_dir(run_dir, to_dict(config), fresh)
-    exp1_dir = Path(config.from_dir) if config.from_dir else train_exp1(config, run_dir, workers)
-    todo = [n for n in config.followers if not (run_dir / f"trials_{n}.csv").exists()]
-    workers = max(1, min(workers or os.cpu_count() or 1, max(1, len(todo))))
-    t0 = time.time()
-    if workers == 1:
-        for name in todo:
-            run_follower(config, name, exp1_dir, run_dir)
-            print(f"{time.time() - t0:6.0f}s  {name} done", file=sys.stderr, flush=True)
-    elif todo:
-        import multiprocessing as mp
+def check_from_dir(config: Exp2Config) -> None:
+    """Refuses, before any work, an Exp1 folder that lacks a trained Follower we need."""
+    if config.from_dir is None:
+        return
+    from_dir = Path(config.from_dir)
+    for n in config.followers:
+        if n not in FOLLOWERS:
+            continue  # a user's Follower: its factory says whether it needs a file
+        if not (from_dir / f"follower_{base_file(n)}.npz").exists():
+            raise FileNotFoundError(
+                f"{from_dir}: no trained follower_{base_file(n)}.npz (is that Exp1 run finished?)"
+            )
 
-        ctx = mp.get_context("spawn")
-        args = [(to_dict(config), n, str(exp1_dir), str(run_dir)) for n in todo]
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            for name in pool.map(_worker, args):
-                print(f"{time.time() - t0:6.0f}s  {name} done", file=sys.stderr, flush=True)
-    return finish_exp2(run_dir, config)
+
+def run_exp2(
+    config: Exp2Config,
+    out: str | os.PathLike,
+    workers: int | None = None,
+    fresh: bool = False,
+    figures: bool = True,
+    quiet: bool = False,
+) -> dict:
+    """Runs Experiment 2 into `out` (resuming what is there) and returns the summary.
+
+    As `run_exp1`: holds the run folder's lock (a second process is refused, naming the
+    holder); SIGINT/SIGTERM stop every Follower at its next episode boundary after a
+    checkpoint and raise `RunInterrupted`; calling again resumes to the same files.
+    """
+    if not isinstance(config, Exp2Config):
+        raise TypeError(f"config must be an Exp2Config, got {type(config).__name__}")
+    if workers is not None:
+        check_range("run_exp2", "workers", workers, 1, None, integer=True)
+    check_from_dir(config)
+    run_dir = Path(out)
+    runs.ensure_writable(run_dir)
+    with run_lock(run_dir).acquire():
+        names = list(config.followers)
+        for name in names:
+            follower_lock(run_dir, file_label(name)).acquire(wait=FOLLOWER_LOCK_WAIT).release()
+        finished = prepare_run_dir(run_dir, config, fresh)
+        remove_stale_temporaries(run_dir)  # safe: no one else writes here now
+        if config.from_dir is None:
+            train_exp1(config, run_dir, workers, quiet)
+        if not finished:
+            workers = max(1, min(workers or os.cpu_count() or 1, len(names)))
+            progress = None if quiet else Progress(names)
+            with StopRequest(announce=not quiet, unit="episode").installed() as stop:
+                run_members(
+                    _member_job,
+                    to_dict(config),
+                    names,
+                    run_dir,
+                    config.episodes,
+                    workers,
+                    progress.update if progress else None,
+                    stop,
+                    lambda signum, saved: _interrupted(run_dir, config, signum, saved),
+                )
+        return finish_exp2(run_dir, config, figures)
+
+
+def _interrupted(
+    run_dir: Path, config: Exp2Config, signum: int, saved: dict[str, tuple[int, int]]
+) -> RunInterrupted:
+    total = config.episodes
+    parts = []
+    for name in config.followers:
+        default = (runs.checkpoint_trials(run_dir, file_label(name)), total)
+        done, _ = saved.get(name, default)
+        state = "finished" if done == total else f"{done}/{total} episodes saved"
+        parts.append(f"{name} {state}")
+    return RunInterrupted(
+        f"stopped by {runs.signal_name(signum)}: {', '.join(parts)}. Run the same command on "
+        f"{run_dir} again to resume from there (--fresh starts over)",
+        signum,
+        saved,
+    )
 
 
 def finish_exp2(run_dir: Path, config: Exp2Config, figures: bool = True) -> dict:
-    header = ",".join(TRIAL_COLUMNS) + "\n"
-    body = "".join((run_dir / f"trials_{n}.csv").read_text() for n in config.followers)
-    atomic_write_text(run_dir / "trials.csv", header + body)
-    rows = read_trials(run_dir / "trials.csv")
-    steps = {n: load_npz(run_dir / f"steps_{n}.npz") for n in config.followers}
-    summary = summarize_exp2(config, rows, steps)
-    atomic_write_json(run_dir / "summary.json", summary)
-    if figures:
-        exp2_figures(run_dir, config, rows, steps, summary)
-    return summary
+    """Writes trials.csv, summary.json and the figures from the per-Follower files."""
+    run_dir = Path(run_dir)
+    with run_lock(run_dir).acquire():
+        labels = {n: file_label(n) for n in config.followers}
+        unfinished = [n for n, lb in labels.items() if not (run_dir / f"trials_{lb}.csv").exists()]
+        if unfinished:
+            raise ValueError(
+                f"{run_dir}: the run is not finished ({', '.join(unfinished)}); run `ssrl exp2` "
+                "with the same options and --out again to resume it"
+            )
+        runs.write_trials_csv(run_dir, labels.values(), TRIAL_COLUMNS)
+        rows = read_trials(run_dir / "trials.csv")
+        steps = {n: records.read_steps(run_dir, lb) for n, lb in labels.items()}
+        summary = summarize_exp2(config, rows, steps)
+        atomic_write_json(run_dir / "summary.json", summary)
+        if figures:
+            exp2_figures(run_dir, config, rows, steps, summary)
+        return summary
 
 
 def format_exp2_summary(summary: dict) -> str:
@@ -640,37 +792,6 @@ def format_exp2_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def aggregate(run_dirs: Sequence[str | os.PathLike]) -> dict:
-    """Mean and standard deviation over runs (seeds) of each Follower's headline numbers."""
-    keys = (
-        "success_rate",
-        "success_last100",
-        "detection_delay_median",
-        "detection_delay_p90",
-        "false_switch_rate",
-    )
-    per: dict[str, dict[str, list[float]]] = {}
-    for d in run_dirs:
-        s = read_json(Path(d) / "summary.json")
-        for name, f in s["followers"].items():
-            for k in keys:
-                v = f.get(k)
-                per.setdefault(name, {}).setdefault(k, []).append(
-                    float("nan") if v is None else float(v)
-                )
-    return {
-        name: {
-            k: {
-                "mean": float(np.nanmean(v)) if np.isfinite(v).any() else None,
-                "std": float(np.nanstd(v)) if np.isfinite(v).any() else None,
-                "values": v,
-            }
-            for k, v in ks.items()
-        }
-        for name, ks in per.items()
-    }
-
-
 def exp2_main(
     from_dir: str | None,
     seed: int,
@@ -679,22 +800,20 @@ def exp2_main(
     followers: str,
     workers: int | None,
     fresh: bool,
+    checkpoint_every: int = Exp2Config.checkpoint_every,
+    quiet: bool = False,
 ) -> int:
     """`ssrl exp2`: runs Experiment 2 and prints its summary; returns the exit status."""
     names = tuple(f.strip() for f in followers.split(",") if f.strip())
-    config = Exp2Config(seed=seed, episodes=episodes, followers=names, from_dir=from_dir)
-    if from_dir is not None:
-        missing = [
-            BASE_FILE[n]
-            for n in names
-            if not (Path(from_dir) / f"follower_{BASE_FILE[n]}.npz").exists()
-        ]
-        if missing:
-            raise FileNotFoundError(
-                f"{from_dir}: no trained follower_{missing[0]}.npz (is that Exp1 run finished?)"
-            )
+    config = Exp2Config(
+        seed=seed,
+        episodes=episodes,
+        followers=names,
+        from_dir=from_dir,
+        checkpoint_every=checkpoint_every,
+    )
     out = out or f"runs/exp2-seed{seed}"
-    summary = run_exp2(config, out, workers=workers, fresh=fresh)
+    summary = run_exp2(config, out, workers=workers, fresh=fresh, quiet=quiet)
     print(f"run folder: {out}")
     print(format_exp2_summary(summary))
     return 0
