@@ -75,7 +75,14 @@ def _exp2(args: argparse.Namespace) -> int:
     from ssrl.experiments.exp2 import exp2_main
 
     return exp2_main(
-        args.from_dir, args.seed, args.out, args.episodes, args.followers, args.workers, args.fresh
+        args.from_dir,
+        args.seed,
+        args.out,
+        args.episodes,
+        args.followers,
+        args.workers,
+        args.fresh,
+        checkpoint_every=args.checkpoint_every,
     )
 
 
@@ -91,6 +98,7 @@ def _sweep(args: argparse.Namespace) -> int:
         args.workers,
         args.trials_per_phase,
         args.followers,
+        fresh=args.fresh,
     )
 
 
@@ -154,52 +162,132 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
+    from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config
+    from ssrl.experiments.exp2 import ALL_FOLLOWERS, Exp2Config
+
+    e1, e2 = Exp1Config, Exp2Config  # the defaults of every option below are theirs
+
     p = sub.add_parser("demo", help="the Leader with a copying, idle and straight partner")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="start-pose noise seed (default 0)")
     p.set_defaults(func=_demo)
 
     p = sub.add_parser("exp1", help="Experiment 1: the Leader switches goal every phase")
-    p.add_argument("--schedule", default="1,2,3", help="Leader goals per phase (1-3 or names)")
-    p.add_argument("--trials-per-phase", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--followers", default="ssrl,single,oracle")
+    schedule = ",".join(str(GOAL_ORDER.index(g) + 1) for g in e1.schedule)
+    p.add_argument(
+        "--schedule",
+        default=schedule,
+        help=f"Leader goals per phase, 1-3 or {', '.join(GOAL_ORDER)} (default {schedule})",
+    )
+    p.add_argument(
+        "--trials-per-phase",
+        type=int,
+        default=e1.trials_per_phase,
+        help=f"trials per phase of the schedule (default {e1.trials_per_phase})",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=e1.seed,
+        help=f"seeds the start poses and every Follower (default {e1.seed})",
+    )
+    p.add_argument(
+        "--followers",
+        default=",".join(e1.followers),
+        help="comma list: ssrl, single, oracle, ssrl-cusum, mmrl or package.module:factory "
+        f"(default {','.join(e1.followers)})",
+    )
     p.add_argument("--out", help="run folder (default runs/exp1-seed<SEED>)")
     p.add_argument("--workers", type=int, help="parallel processes (default: one per core)")
-    p.add_argument("--checkpoint-every", type=int, default=100, help="trials per checkpoint")
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=e1.checkpoint_every,
+        help=f"trials per checkpoint (default {e1.checkpoint_every})",
+    )
     p.add_argument("--follower-config", help="JSON file of FollowerConfig fields to override")
     p.add_argument(
-        "--switch-every", help="after the schedule, blocks where the goal changes every k trials"
+        "--switch-every",
+        help="after the schedule, blocks where the goal changes every k trials (comma list)",
     )
-    p.add_argument("--trials-per-k", type=int, default=300, help="trials in each such block")
     p.add_argument(
-        "--mid-trial-trials", type=int, default=0, help="then trials with a mid-trial switch"
+        "--trials-per-k",
+        type=int,
+        default=e1.trials_per_k,
+        help=f"trials in each such block (default {e1.trials_per_k})",
     )
-    p.add_argument("--fresh", action="store_true", help="discard what the run folder holds")
+    p.add_argument(
+        "--mid-trial-trials",
+        type=int,
+        default=e1.mid_trial_trials,
+        help=f"then trials with a mid-trial goal switch (default {e1.mid_trial_trials})",
+    )
+    p.add_argument(
+        "--fresh",
+        action="store_true",
+        help="start over: delete what an earlier exp1 run wrote in --out (refused for a "
+        "folder that is not an exp1 run)",
+    )
     p.set_defaults(func=_exp1)
 
     p = sub.add_parser(
         "exp2", help="Experiment 2: the Leader plans through checkpoints past cliffs"
     )
-    p.add_argument("--from", dest="from_dir", help="Exp1 run folder with follower_*.npz")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--from",
+        dest="from_dir",
+        help="a finished Exp1 run folder with the trained follower_*.npz (default: train them "
+        f"first, with an Exp1 of {e2.exp1_trials_per_phase} trials per phase, into <out>/exp1)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=e2.seed,
+        help=f"seeds the start poses, the Leader's planner and the Followers (default {e2.seed})",
+    )
     p.add_argument("--out", help="run folder (default runs/exp2-seed<SEED>)")
-    p.add_argument("--episodes", type=int, default=300)
-    p.add_argument("--followers", default="single,ssrl,ssrl-cusum,mmrl,oracle")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=e2.episodes,
+        help=f"the Leader's learning episodes per Follower (default {e2.episodes})",
+    )
+    p.add_argument(
+        "--followers",
+        default=",".join(e2.followers),
+        help=f"comma list: {', '.join(ALL_FOLLOWERS)} or package.module:factory "
+        f"(default {','.join(e2.followers)})",
+    )
     p.add_argument("--workers", type=int, help="parallel processes (default: one per core)")
-    p.add_argument("--fresh", action="store_true", help="discard what the run folder holds")
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=e2.checkpoint_every,
+        help=f"episodes per checkpoint (default {e2.checkpoint_every})",
+    )
+    p.add_argument(
+        "--fresh",
+        action="store_true",
+        help="start over: delete what an earlier exp2 run wrote in --out (refused for a "
+        "folder that is not an exp2 run)",
+    )
     p.set_defaults(func=_exp2)
 
     p = sub.add_parser("video", help="render trials of a run folder to MP4")
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="a finished Experiment 1 run folder")
     p.add_argument("--out", help="output folder (default videos/)")
     p.add_argument(
         "--trials",
         help="e.g. ssrl:12,single:40 or 12,40 (default: a success and a failure "
         "per follower and phase)",
     )
-    p.add_argument("--camera", default="top_down", choices=["top_down", "overview", "chase"])
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument(
+        "--camera",
+        default="top_down",
+        choices=["top_down", "overview", "chase"],
+        help="camera (default top_down)",
+    )
+    p.add_argument("--width", type=int, default=640, help="frame width in pixels (default 640)")
+    p.add_argument("--height", type=int, default=480, help="frame height in pixels (default 480)")
     p.add_argument("--fps", type=float, help="default: real time (10 fps)")
     p.set_defaults(func=_video)
 
@@ -207,25 +295,42 @@ def build_parser() -> argparse.ArgumentParser:
     # No choices=: an experiment not sweepable yet gets the sweep's own message.
     p.add_argument("experiment", help="the experiment to sweep: exp1")
     p.add_argument("--seeds", required=True, help="e.g. 0-15, 0,3,7 or 0-3,8")
-    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: a pool of processes; ray: Ray tasks (default local)",
+    )
     p.add_argument("--address", help="a Ray cluster: auto, or HOST:PORT (with --backend ray)")
     p.add_argument("--out", help="sweep folder (default runs/sweep-<EXPERIMENT>)")
     p.add_argument("--workers", type=int, help="seeds at once (default: one per core)")
-    p.add_argument("--trials-per-phase", type=int, help="default: the experiment's (1000)")
-    p.add_argument("--followers", help="comma-separated (default: the experiment's)")
+    p.add_argument(
+        "--trials-per-phase",
+        type=int,
+        help=f"default: the experiment's ({e1.trials_per_phase})",
+    )
+    p.add_argument(
+        "--followers", help=f"comma-separated (default: the experiment's, {','.join(e1.followers)})"
+    )
+    p.add_argument(
+        "--fresh",
+        action="store_true",
+        help="start over: delete what an earlier sweep of this experiment wrote in --out "
+        "(refused for a folder that is not one)",
+    )
     p.set_defaults(func=_sweep)
 
     p = sub.add_parser("report", help="Markdown tables of Experiment 1 runs over seeds")
-    p.add_argument("run_dirs", nargs="+")
+    p.add_argument("run_dirs", nargs="+", help="finished Experiment 1 run folders")
     p.set_defaults(func=_report)
 
     p = sub.add_parser("calibrate", help="prediction errors behind the recognizer thresholds")
     p.add_argument("--trials", type=int, default=30, help="trials per goal")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="start-pose noise seed (default 0)")
     p.set_defaults(func=_calibrate)
 
     p = sub.add_parser("summarize", help="recompute summary.json and figures of a finished run")
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="a finished Experiment 1 run folder")
     p.set_defaults(func=_summarize)
 
     p = sub.add_parser("bench", help="costs against raw physics, side by side")
@@ -243,8 +348,8 @@ def main(argv: list[str] | None = None) -> int:
     from ssrl.experiments.runlock import RunLockedError
 
     failures: tuple[type[BaseException], ...] = (RunLockedError, OSError)
-    if args.command == "exp1":
-        from ssrl.experiments.exp1 import WorkerDied
+    if args.command in ("exp1", "exp2"):
+        from ssrl.experiments.parallel import WorkerDied
 
         failures += (WorkerDied,)
     try:
@@ -262,9 +367,10 @@ def main(argv: list[str] | None = None) -> int:
         if str(e):
             print(f"ssrl {args.command}: {e}", file=sys.stderr)
         else:
-            hint = "; run the same command again to resume" if args.command == "exp1" else ""
+            resumable = args.command in ("exp1", "exp2")
+            hint = "; run the same command again to resume" if resumable else ""
             print(f"ssrl {args.command}: interrupted{hint}", file=sys.stderr)
-        if args.command == "exp1":
+        if args.command in ("exp1", "exp2"):
             given = sys.argv[1:] if argv is None else argv
             # --fresh again would throw away what was just saved.
             cmd = " ".join(shlex.quote(a) for a in ["ssrl", *given] if a != "--fresh")

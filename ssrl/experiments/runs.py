@@ -178,10 +178,14 @@ class RunKind:
         self.experiment = experiment
         self._files = [re.compile(p) for p in files]
         self._folders = [re.compile(p) for p in folders]
-        self.subruns = dict(subruns or {})  # folder name -> the kind of run it holds
+        # folder name pattern -> the kind of run such a folder holds (checked as its own run)
+        self.subruns = [(re.compile(k), v) for k, v in (subruns or {}).items()]
 
     def owns_file(self, name: str) -> bool:
         return any(p.fullmatch(name) for p in self._files)
+
+    def subrun(self, name: str) -> RunKind | None:
+        return next((kind for p, kind in self.subruns if p.fullmatch(name)), None)
 
     def owns_folder(self, name: str) -> bool:
         return any(p.fullmatch(name) for p in self._folders)
@@ -236,8 +240,8 @@ def _plan_fresh(run_dir: Path, kind: RunKind, plan: list[Path]) -> None:
     for p in entries:
         if p.is_file() and not p.is_symlink() and kind.owns_file(p.name):
             mine.append(p)
-        elif p.is_dir() and not p.is_symlink() and p.name in kind.subruns:
-            _plan_fresh(p, kind.subruns[p.name], mine)
+        elif p.is_dir() and not p.is_symlink() and kind.subrun(p.name) is not None:
+            _plan_fresh(p, kind.subrun(p.name), mine)
         elif p.is_dir() and not p.is_symlink() and kind.owns_folder(p.name):
             inside = [q for q in p.iterdir() if not (q.is_file() and _CHUNK_FILE.match(q.name))]
             if inside:

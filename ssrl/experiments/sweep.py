@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
+from ssrl.experiments import runs
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
 
 if TYPE_CHECKING:
@@ -159,6 +160,7 @@ class Experiment:
     group_columns: tuple[str, ...]
     metrics: tuple[Metric, ...]
     followers: Callable[[Any], tuple[str, ...]] = field(default=_followers_of)
+    run_kind: Callable[[], runs.RunKind] | None = None  # its run folders, for --fresh
 
 
 def _exp1_build(seed: int, trials_per_phase: int | None, followers: tuple[str, ...] | None):
@@ -183,6 +185,12 @@ def _exp1_run(config, run_dir: Path) -> dict:
 
     # Per-seed figures are left out: the sweep draws its own across seeds.
     return run_exp1(config, run_dir, workers=1, fresh=False, figures=False, quiet=True)
+
+
+def _exp1_kind() -> runs.RunKind:
+    from ssrl.experiments.exp1 import RUN_KIND
+
+    return RUN_KIND
 
 
 def _exp1_cells(summary: Mapping) -> Iterator[tuple[str, tuple, dict]]:
@@ -210,6 +218,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         cells=_exp1_cells,
         curves=_exp1_curves,
         group_columns=("phase", "leader_goal"),
+        run_kind=_exp1_kind,
         metrics=(
             Metric("success_last100"),
             Metric("recovery_trials", none_means="never_recovered"),
@@ -629,6 +638,22 @@ class _Progress:
 # -- the sweep -------------------------------------------------------------------------------
 
 
+def _check_sweep_folder(out_dir: Path, kind: runs.RunKind) -> None:
+    """Refuses a folder whose config.json says it holds something other than this sweep."""
+    existing = out_dir / "config.json"
+    if not existing.exists():
+        return  # a new folder, or a sweep from before sweeps wrote config.json
+    try:
+        found = read_json(existing).get("experiment")
+    except (ValueError, AttributeError):
+        found = None
+    if found != kind.experiment:
+        raise SweepError(
+            f"{out_dir} holds {found!r} (its config.json), not a {kind.experiment}; use "
+            "another --out"
+        )
+
+
 def _check_seed_folder(run_dir: Path, config_json: dict) -> None:
     """Refuses, before anything starts, a seed folder that holds a run with another config."""
     existing = run_dir / "config.json"
@@ -645,6 +670,25 @@ def _check_seed_folder(run_dir: Path, config_json: dict) -> None:
         )
 
 
+SWEEP_FORMAT_VERSION = 1  # config.json of a sweep folder
+
+
+def sweep_kind(exp: Experiment) -> runs.RunKind:
+    """What a sweep writes into its folder (each seed folder a run of `exp`): what --fresh
+    may delete."""
+    return runs.RunKind(
+        f"sweep-{exp.name}",
+        files=(
+            r"config\.json",
+            r"sweep\.json",
+            r"sweep\.csv",
+            r"sweep_success\.png",
+            r"sweep_errors\.log",
+        ),
+        subruns={r"seed\d+": exp.run_kind()} if exp.run_kind else {},
+    )
+
+
 def run_sweep(
     experiment: str = "exp1",
     seeds: str | Sequence[int] = "0-15",
@@ -658,12 +702,15 @@ def run_sweep(
     quiet: bool = False,
     retries: int = 1,
     stream=None,
+    fresh: bool = False,
 ) -> dict:
     """Runs `experiment` once per seed into ``<out>/seed<N>`` and aggregates over seeds.
 
     Returns what it writes to ``<out>/sweep.json``. Bad input raises `SweepError` (a
     ValueError) before any seed starts; a failing seed never does (see ``failed_seeds``).
-    `trials_per_phase` and `followers` default to the experiment's own defaults.
+    `trials_per_phase` and `followers` default to the experiment's own defaults. `fresh`
+    deletes what an earlier sweep of this experiment wrote there first (`runs.fresh_delete`:
+    refused, deleting nothing, for a folder that is not such a sweep).
     """
     exp = get_experiment(experiment)
     seed_list = parse_seeds(seeds)
@@ -685,9 +732,24 @@ def run_sweep(
     names = exp.followers(base)
     _check_followers_import(names)
     config_json = {s: to_dict(c) for s, c in configs.items()}
-    out_dir.mkdir(parents=True, exist_ok=True)
+    runs.ensure_writable(out_dir)
+    kind = sweep_kind(exp)
+    if fresh:
+        runs.fresh_delete(out_dir, kind)
+    else:
+        _check_sweep_folder(out_dir, kind)
     for s in seed_list:
         _check_seed_folder(out_dir / f"seed{s}", config_json[s])
+    base_json = dict(config_json[seed_list[0]])
+    base_json.pop("seed", None)
+    atomic_write_json(
+        out_dir / "config.json",
+        {
+            "experiment": kind.experiment,
+            "format_version": SWEEP_FORMAT_VERSION,
+            "config": json.loads(json.dumps(base_json)),
+        },
+    )
     tasks = {
         s: (exp.name, config_json[s], str((out_dir / f"seed{s}").resolve())) for s in seed_list
     }
@@ -711,8 +773,6 @@ def run_sweep(
     elif (out_dir / "sweep_errors.log").exists():
         (out_dir / "sweep_errors.log").unlink()  # an earlier sweep's: stale now
     done = [s for s in seed_list if s in results]
-    base_json = dict(config_json[seed_list[0]])
-    base_json.pop("seed", None)
     sweep = {
         "experiment": exp.name,
         "seeds": list(seed_list),
@@ -887,6 +947,7 @@ def sweep_main(
     workers: int | None,
     trials_per_phase: int | None,
     followers: str | None,
+    fresh: bool = False,
 ) -> int:
     """`ssrl sweep`: 0 if every seed finished, 3 if some failed (the rest are aggregated), 1 if
     all failed. Bad input raises a ValueError (the CLI's exit 2)."""
@@ -905,6 +966,7 @@ def sweep_main(
         workers=workers,
         trials_per_phase=trials_per_phase,
         followers=names,
+        fresh=fresh,
     )
     print(f"sweep folder: {out}")
     print(format_sweep(sweep))
