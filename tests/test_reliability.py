@@ -27,7 +27,7 @@ import pytest
 
 from ssrl.cli import main
 from ssrl.config import ConfigError, FollowerConfig, from_dict, to_dict
-from ssrl.experiments import exp1
+from ssrl.experiments import exp1, runs
 from ssrl.experiments.exp1 import (
     CheckpointError,
     Exp1Config,
@@ -282,7 +282,7 @@ def test_a_second_writer_is_refused_and_a_dead_one_leaves_no_lock(tmp_path, caps
 def test_a_follower_still_held_by_an_orphan_worker_is_waited_for_then_refused(
     tmp_path, monkeypatch
 ):
-    monkeypatch.setattr(exp1, "FOLLOWER_LOCK_WAIT", 0.3)
+    monkeypatch.setattr(runs, "FOLLOWER_LOCK_WAIT", 0.3)
     holder = hold_lock(tmp_path, "ssrl")
     try:
         with pytest.raises(RunLockedError, match=rf"follower 'ssrl' .* process {holder.pid}"):

@@ -42,7 +42,6 @@ from ssrl.experiments.rollout import UNSTABLE, play_trial, record_columns
 from ssrl.experiments.runlock import follower_lock, run_lock
 from ssrl.experiments.runs import (
     CHECKPOINT_FORMAT_VERSION,
-    FOLLOWER_LOCK_WAIT,
     RUN_FORMAT_VERSION,
     CheckpointError,
     RunInterrupted,
@@ -426,7 +425,7 @@ def run_exp1(
         # Workers of an earlier, killed run may still hold a Follower: they stop at their next
         # trial boundary, so wait for them before touching anything.
         for name in names:
-            follower_lock(run_dir, file_label(name)).acquire(wait=FOLLOWER_LOCK_WAIT).release()
+            follower_lock(run_dir, file_label(name)).acquire(wait=runs.FOLLOWER_LOCK_WAIT).release()
         prepare_run_dir(run_dir, to_dict(config), fresh)
         remove_stale_temporaries(run_dir)  # safe: no one else writes here now
         workers = max(1, min(workers or os.cpu_count() or 1, len(names)))

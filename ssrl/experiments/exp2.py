@@ -52,7 +52,7 @@ from ssrl.experiments.metrics import delay_stats, detection_delays, situation_ma
 from ssrl.experiments.parallel import StopRequest, run_members
 from ssrl.experiments.progress import Progress
 from ssrl.experiments.runlock import follower_lock, run_lock
-from ssrl.experiments.runs import FOLLOWER_LOCK_WAIT, RunInterrupted, json_ready
+from ssrl.experiments.runs import RunInterrupted, json_ready
 from ssrl.experiments.stepper import UNSTABLE, StepBuffer, Stepper, follower_observation
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
@@ -714,7 +714,7 @@ def run_exp2(
     with run_lock(run_dir).acquire():
         names = list(config.followers)
         for name in names:
-            follower_lock(run_dir, file_label(name)).acquire(wait=FOLLOWER_LOCK_WAIT).release()
+            follower_lock(run_dir, file_label(name)).acquire(wait=runs.FOLLOWER_LOCK_WAIT).release()
         finished = prepare_run_dir(run_dir, config, fresh)
         remove_stale_temporaries(run_dir)  # safe: no one else writes here now
         if config.from_dir is None:
