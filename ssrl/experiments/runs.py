@@ -23,6 +23,7 @@ import os
 import re
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
@@ -405,6 +406,7 @@ def run_member(
     stop_after: int | None = None,
     stop: Callable[[], int | bool | None] | None = None,
     unit: str = "trial",
+    on_checkpoint: Callable[[int, float], None] | None = None,
 ) -> None:
     """Runs one member's trials from its last checkpoint to the end, holding its lock.
 
@@ -413,6 +415,7 @@ def run_member(
     trial boundary; once it returns a true value (a signal number, or True for SIGINT) the
     member is checkpointed there and `RunInterrupted` raised. When all trials are done it
     writes ``trials_<label>.csv`` (the mark of a finished member) and `member.finish`.
+    `on_checkpoint(done, seconds)` hears how long each checkpoint took to write.
     """
     with follower_lock(run_dir, label).acquire(wait=FOLLOWER_LOCK_WAIT):
         ckpt = checkpoint_path(run_dir, label)
@@ -432,6 +435,7 @@ def run_member(
 
         def checkpoint(done: int) -> None:
             nonlocal saved
+            t0 = time.perf_counter()
             try:
                 writer.flush()
                 state = member.state_dict()
@@ -446,6 +450,8 @@ def run_member(
                 ) from None
             if resumable:
                 saved = done
+            if on_checkpoint is not None:
+                on_checkpoint(done, time.perf_counter() - t0)
 
         for trial in range(start, n_trials):
             signum = stop() if stop is not None else None
