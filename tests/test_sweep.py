@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
+from ssrl.experiments.progress import SeedProgress, compact_seeds
 from ssrl.experiments.sweep import (
     EXIT_ALL_FAILED,
     EXIT_OK,
@@ -20,8 +21,6 @@ from ssrl.experiments.sweep import (
     SweepInterrupted,
     _band,
     _drive,
-    _Progress,
-    _seed_list,
     aggregate,
     exit_code,
     parse_seeds,
@@ -41,7 +40,7 @@ def test_parse_seeds():
     assert parse_seeds(" 0-3, 8 ") == (0, 1, 2, 3, 8)
     assert parse_seeds("5") == (5,)
     assert parse_seeds([2, 4]) == (2, 4)
-    assert _seed_list([8, 0, 1, 2, 3, 5]) == "0-3,5,8" and _seed_list([]) == "none"
+    assert compact_seeds([8, 0, 1, 2, 3, 5]) == "0-3,5,8" and compact_seeds([]) == "none"
     for bad, message in [
         ("", "no seeds"),
         ("0-", "bad seed item '0-'"),
@@ -215,7 +214,7 @@ def test_an_interrupt_stops_the_running_seeds_and_says_how_to_resume():
     pool = Pool()
     message = r"seeds done: none; stopped at a checkpoint: 3; not started: 4-5\); run the same"
     with pytest.raises(SweepInterrupted, match=message) as e:
-        _drive(pool, {3: (), 4: (), 5: ()}, 1, _Progress("test", 3, quiet=True))
+        _drive(pool, {3: (), 4: (), 5: ()}, 1, SeedProgress("test", 3, quiet=True))
     assert e.value.signum == signal.SIGINT
     assert pool.submitted == [3] and pool.closed == [True]  # told to stop its seeds, once
 

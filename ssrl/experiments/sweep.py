@@ -35,7 +35,6 @@ import os
 import re
 import signal
 import socket
-import sys
 import threading
 import time
 import traceback
@@ -49,6 +48,7 @@ import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
 from ssrl.experiments import runs
+from ssrl.experiments.progress import SeedProgress, compact_seeds
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
 
 if TYPE_CHECKING:
@@ -597,44 +597,6 @@ def _default_workers() -> int:
         return os.cpu_count() or 1
 
 
-# -- progress --------------------------------------------------------------------------------
-
-
-class _Progress:
-    """Seeds done, running and failed, on stderr: one live line on a terminal, else a log."""
-
-    def __init__(self, label: str, n: int, stream=None, quiet: bool = False) -> None:
-        self.stream = stream or sys.stderr
-        self.quiet = quiet
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.label, self.n, self.t0 = label, n, time.time()
-        self._last = ""
-
-    def note(self, text: str) -> None:
-        if not self.quiet:
-            print(("\r\033[K" if self.tty else "") + text, file=self.stream, flush=True)
-            self._last = ""
-
-    def show(self, done: Sequence[int], running: Sequence[int], failed: Sequence[int]) -> None:
-        if self.quiet:
-            return
-        elapsed = time.time() - self.t0
-        run, fail = _seed_list(running, "-"), _seed_list(failed, "-")
-        state = (
-            f"{self.label}: {len(done)}/{self.n} done, {len(running)} running (seeds {run}), "
-            f"{len(failed)} failed (seeds {fail})"
-        )
-        if self.tty:
-            print(f"\r\033[K{state}  {elapsed:5.0f}s", end="", file=self.stream, flush=True)
-        elif state != self._last:
-            print(f"{elapsed:6.0f}s  {state}", file=self.stream, flush=True)
-        self._last = state
-
-    def close(self) -> None:
-        if self.tty and not self.quiet:
-            print(file=self.stream, flush=True)
-
-
 # -- the sweep -------------------------------------------------------------------------------
 
 
@@ -760,7 +722,7 @@ def run_sweep(
         )
     else:
         pool = RayBackend(address, workers)
-    progress = _Progress(
+    progress = SeedProgress(
         f"sweep {exp.name} [{pool.name}, {pool.workers} workers]", len(seed_list), stream, quiet
     )
     t0 = time.time()
@@ -812,7 +774,7 @@ def _check_followers_import(names: Sequence[str]) -> None:
 
 
 def _drive(
-    pool, tasks: Mapping[int, tuple], retries: int, progress: _Progress
+    pool, tasks: Mapping[int, tuple], retries: int, progress: SeedProgress
 ) -> tuple[dict[int, dict], dict[int, dict], list[str]]:
     queue = list(tasks)
     attempts = dict.fromkeys(tasks, 0)
@@ -850,11 +812,11 @@ def _drive(
         name = signal.Signals(signum).name
         progress.note(f"{name}: stopping; the running seeds save their checkpoints first")
         pool.close(interrupted=True)
-        parts = [f"seeds done: {_seed_list(results)}"]
+        parts = [f"seeds done: {compact_seeds(results)}"]
         if running:
-            parts.append(f"stopped at a checkpoint: {_seed_list(running)}")
+            parts.append(f"stopped at a checkpoint: {compact_seeds(running)}")
         if queue:
-            parts.append(f"not started: {_seed_list(queue)}")
+            parts.append(f"not started: {compact_seeds(queue)}")
         raise SweepInterrupted(
             f"sweep stopped by {name} ({'; '.join(parts)}); run the same command again to "
             "resume (complete seeds are not run again)",
@@ -865,20 +827,6 @@ def _drive(
             pool.close()
         progress.close()
     return results, failures, log
-
-
-def _seed_list(seeds, empty: str = "none") -> str:
-    """Seeds in the --seeds syntax, runs compacted: [0, 1, 2, 3, 8] -> '0-3,8'."""
-    out: list[str] = []
-    ordered = sorted(seeds)
-    i = 0
-    while i < len(ordered):
-        j = i
-        while j + 1 < len(ordered) and ordered[j + 1] == ordered[j] + 1:
-            j += 1
-        out.append(str(ordered[i]) if i == j else f"{ordered[i]}-{ordered[j]}")
-        i = j + 1
-    return ",".join(out) or empty
 
 
 class _TermAsInterrupt(KeyboardInterrupt):
