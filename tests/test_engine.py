@@ -8,13 +8,14 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ssrl.cli import main
-from ssrl.config import FollowerConfig, to_dict
+from ssrl.config import FollowerConfig, from_dict, to_dict
 from ssrl.experiments import exp1, exp2, records, runs, sweep
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
 from ssrl.experiments.exp2 import Exp2Config, run_exp2
@@ -274,6 +275,33 @@ def test_an_unwritable_exp2_folder_is_refused_before_any_work(tmp_path, capsys):
         run_exp2(Exp2Config(episodes=1, followers=("single",)), out, workers=1, quiet=True)
     assert main(["exp2", "--followers", "single", "--out", str(out)]) == 2
     assert "is not writable" in capsys.readouterr().err
+
+
+def test_exp2_ctrl_c_stops_at_an_episode_boundary_with_exit_130_and_resumes(
+    exp2_reference, trained, tmp_path
+):
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "ssrl.cli", "exp2", "--from", str(trained), "--episodes", "5"]
+    argv += ["--followers", "single,ssrl", "--checkpoint-every", "2", "--workers", "1"]
+    proc = subprocess.Popen(
+        [*argv, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    while not (out / "checkpoint_single.npz").exists():
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "stopped by SIGINT (Ctrl-C)" in err and "episodes saved" in err
+    assert "to resume: ssrl exp2" in err and "Traceback" not in err
+    config = from_dict(Exp2Config, read_json(out / "config.json")["config"])
+    run_exp2(config, out, workers=1, quiet=True, figures=False)
+    run_exp2(config, tmp_path / "ref", workers=1, quiet=True, figures=False)
+    same_results(out, tmp_path / "ref")
 
 
 class BlowUp:

@@ -140,6 +140,12 @@ class Exp2Config:
                 raise ConfigError(f"{o}.followers: {e}") from None
         if len(set(self.followers)) != len(self.followers):
             raise ConfigError(f"{o}.followers lists a follower twice: {list(self.followers)}")
+        for name, cls in (("planner", PlannerConfig), ("cusum", CusumConfig), ("mmrl", MMRLConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(
+                    f"{o}.{name} must be a {cls.__name__} (a mapping of its fields in a file), "
+                    f"got {getattr(self, name)!r}"
+                )
         if self.from_dir is not None and not isinstance(self.from_dir, str):
             raise ConfigError(f"{o}.from_dir must be a folder name, got {self.from_dir!r}")
 
