@@ -144,10 +144,6 @@ def read_rows(run_dir: str | os.PathLike, label: str, n_trials: int | None = Non
     return rows if n_trials is None else rows[:n_trials]
 
 
-def has_steps(run_dir: str | os.PathLike, label: str) -> bool:
-    return steps_folder(run_dir, label).is_dir() or single_file(run_dir, label).is_file()
-
-
 def read_steps(
     run_dir: str | os.PathLike, label: str, keys: Sequence[str] | None = None
 ) -> dict[str, np.ndarray]:
