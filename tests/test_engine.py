@@ -420,3 +420,28 @@ def test_nothing_in_tasks_imports_ssrl():
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
                 names = [node.module or ""]
             assert not [n for n in names if n.split(".")[0] == "ssrl"], f"{path}: {names}"
+
+
+def test_every_cli_option_has_help_and_the_config_defaults():
+    from ssrl.cli import build_parser
+
+    parser = build_parser()
+    subs = next(a for a in parser._actions if a.dest == "command").choices
+    missing = [
+        f"{name} {a.option_strings or a.dest}"
+        for name, sub in subs.items()
+        for a in sub._actions
+        if a.dest != "help" and not a.help
+    ]
+    assert missing == []
+    e1 = subs["exp1"].parse_args([])
+    assert (e1.trials_per_phase, e1.checkpoint_every) == (
+        Exp1Config.trials_per_phase,
+        Exp1Config.checkpoint_every,
+    )
+    e2 = subs["exp2"].parse_args([])
+    assert (e2.episodes, e2.checkpoint_every, e2.followers) == (
+        Exp2Config.episodes,
+        Exp2Config.checkpoint_every,
+        ",".join(Exp2Config.followers),
+    )
