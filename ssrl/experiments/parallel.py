@@ -6,6 +6,9 @@ a stop (`StopRequest`): every Follower finishes its current trial, checkpoints t
 run raises `runs.RunInterrupted`. Workers ignore the Ctrl-C that a terminal sends the whole
 process group (the parent tells them through an event), and a worker whose parent was killed
 outright notices, stops at its next trial boundary and exits.
+
+`LocalBackend` is the sweeps' pool: one task per spawned process, where a worker that dies
+fails only its own task. `sigterm_interrupts` makes SIGTERM stop a sweep's driver as Ctrl-C does.
 """
 
 from __future__ import annotations
@@ -15,14 +18,18 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ssrl.experiments.runs import RunInterrupted, signal_name
 
+STOP_WAIT = 60.0  # s an interrupted sweep task gets to finish its trial and save its checkpoint
 # job(config_dict, name, run_dir, report, stop): one Follower's run; module-level (picklable).
 Job = Callable[..., None]
 Report = Callable[[str, int, int, float], None]
@@ -262,3 +269,175 @@ def _run_parallel(
     finished = all(saved.get(n, (0, 1))[0] == total for n in names)
     if (stop() or signum) and not finished:
         raise interrupted(stop() or signum, saved)
+
+
+# -- a pool that outlives its workers' deaths (sweeps) -----------------------------------------
+
+Event = tuple[int, bool, Any]  # (seed, ok, result or error text)
+_READY = "ready"  # a pool process's first message: it got past its start-up
+_START_HINT = (
+    "worker process died while starting (exit code {code}); a script that runs a sweep must "
+    "do so under `if __name__ == '__main__':`, since each worker re-imports it (spawn)"
+)
+
+
+def _pool_worker(conn, fn) -> None:
+    """A local pool process: runs `fn(*args)` for each task from its pipe until told to stop."""
+    # Ctrl-C reaches the whole process group; the driver decides and stops a busy worker with
+    # SIGTERM (the experiment then checkpoints at its next trial boundary), an idle one by
+    # closing its task pipe.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    conn.send(_READY)
+    while True:
+        try:
+            task = conn.recv()
+        except EOFError:
+            return
+        if task is None:
+            return
+        seed, args = task
+        try:
+            result = fn(*args)
+        except BaseException:  # noqa: B036 - reported to the driver, which decides
+            conn.send((seed, False, traceback.format_exc()))
+        else:
+            conn.send((seed, True, result))
+
+
+class LocalBackend:
+    """A pool of spawned processes, one task (a sweep's seed) each at a time.
+
+    Our own small pool rather than ProcessPoolExecutor: there, one worker that dies (a
+    segfault, the OOM killer) breaks the whole pool and fails every seed in flight; here only
+    its own seed fails, and the process is replaced.
+    """
+
+    name = "local"
+
+    def __init__(self, workers: int, fn: Callable[..., Any]) -> None:
+        import multiprocessing as mp
+
+        self.workers = workers
+        self.fn = fn  # module-level: a spawned process finds it again by name
+        self._ctx = mp.get_context("spawn")  # a fresh interpreter: no inherited MuJoCo/GL state
+        self._slots: list[_Slot] = []
+
+    def capacity(self) -> int:
+        return self.workers - sum(s.seed is not None for s in self._slots)
+
+    def submit(self, seed: int, args: tuple) -> None:
+        for slot in [s for s in self._slots if s.seed is None]:
+            if slot.process.is_alive():
+                try:
+                    slot.conn.send((seed, args))
+                except OSError:
+                    pass
+                else:
+                    slot.seed = seed
+                    return
+            self._drop(slot)
+        slot = self._start()
+        slot.conn.send((seed, args))
+        slot.seed = seed
+
+    def _start(self) -> _Slot:
+        parent, child = self._ctx.Pipe()
+        process = self._ctx.Process(target=_pool_worker, args=(child, self.fn), daemon=True)
+        process.start()
+        child.close()  # the child's end lives in the child: EOF here once it is gone
+        slot = _Slot(process, parent)
+        self._slots.append(slot)
+        return slot
+
+    def _drop(self, slot: _Slot) -> None:
+        slot.process.join(timeout=5)
+        slot.conn.close()
+        self._slots.remove(slot)
+
+    def wait(self, timeout: float) -> list[Event]:
+        from multiprocessing.connection import wait
+
+        busy = [s for s in self._slots if s.seed is not None]
+        if not busy:
+            time.sleep(timeout)
+            return []
+        ready = set(wait([s.conn for s in busy] + [s.process.sentinel for s in busy], timeout))
+        events: list[Event] = []
+        for slot in busy:
+            if slot.conn not in ready and slot.process.sentinel not in ready:
+                continue
+            message = None
+            try:
+                while slot.conn.poll():
+                    message = slot.conn.recv()
+                    if message != _READY:
+                        break
+                    slot.ready, message = True, None
+            except (EOFError, OSError):
+                pass
+            if message is None and slot.process.is_alive():
+                continue  # only the start-up message
+            seed, slot.seed = slot.seed, None
+            if message is None:
+                slot.process.join(timeout=5)
+                code = slot.process.exitcode
+                text = f"worker process died (exit code {code})"
+                message = (seed, False, text if slot.ready else _START_HINT.format(code=code))
+            events.append(message)
+            if not slot.process.is_alive():
+                self._drop(slot)
+        return events
+
+    def close(self, interrupted: bool = False) -> None:
+        for slot in self._slots:
+            if interrupted and slot.seed is not None and slot.process.is_alive():
+                os.kill(slot.process.pid, signal.SIGTERM)  # our child: stop at a trial boundary
+            try:
+                slot.conn.send(None)
+            except OSError:
+                pass
+        for slot in self._slots:
+            slot.process.join(timeout=STOP_WAIT)
+            if slot.process.is_alive():  # stuck: ours to end; every file it wrote is whole
+                slot.process.kill()
+                slot.process.join()
+            slot.conn.close()
+        self._slots.clear()
+
+
+@dataclass
+class _Slot:
+    process: Any
+    conn: Any
+    seed: int | None = None  # the seed it runs now
+    ready: bool = False  # it got past its start-up
+
+
+def default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+class _TermAsInterrupt(KeyboardInterrupt):
+    def __init__(self, signum: int) -> None:
+        super().__init__()
+        self.signum = signum
+
+
+@contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """In the driver, SIGTERM stops the sweep as Ctrl-C does (the workers get to checkpoint)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise _TermAsInterrupt(signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

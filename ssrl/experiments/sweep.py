@@ -35,11 +35,8 @@ import os
 import re
 import signal
 import socket
-import threading
 import time
-import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -48,6 +45,7 @@ import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
 from ssrl.experiments import runs
+from ssrl.experiments.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
 from ssrl.experiments.progress import SeedProgress, compact_seeds
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
 
@@ -58,7 +56,6 @@ SEED_MAX = 2**32 - 1  # Exp1Config.seed's range
 MAX_SEEDS = 100_000  # a typo guard: "0-1000000" is not a sweep anyone means
 CONFIDENCE = 0.95
 SMOOTH = 50  # trials in the per-seed moving average of the success figure
-STOP_WAIT = 60.0  # s an interrupted seed gets to finish its trial and save its checkpoint
 INTERVAL_DEFINITION = (
     "two-sided 95% Student-t interval over seeds: mean +- t(0.975, n-1) * s / sqrt(n), s the "
     "sample standard deviation (ddof=1), n the seeds with a value; null when n < 2"
@@ -393,144 +390,6 @@ def _success_figure(
 
 # -- backends --------------------------------------------------------------------------------
 
-Event = tuple[int, bool, Any]  # (seed, ok, result or error text)
-_READY = "ready"  # a pool process's first message: it got past its start-up
-_START_HINT = (
-    "worker process died while starting (exit code {code}); a script that runs a sweep must "
-    "do so under `if __name__ == '__main__':`, since each worker re-imports it (spawn)"
-)
-
-
-def _pool_worker(conn) -> None:
-    """A local pool process: runs seed tasks from its pipe until told to stop."""
-    # Ctrl-C reaches the whole process group; the driver decides and stops a busy worker with
-    # SIGTERM (the experiment then checkpoints at its next trial boundary), an idle one by
-    # closing its task pipe.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    conn.send(_READY)
-    while True:
-        try:
-            task = conn.recv()
-        except EOFError:
-            return
-        if task is None:
-            return
-        seed, args = task
-        try:
-            result = run_seed(*args)
-        except BaseException:  # noqa: B036 - reported to the driver, which decides
-            conn.send((seed, False, traceback.format_exc()))
-        else:
-            conn.send((seed, True, result))
-
-
-class LocalBackend:
-    """A pool of spawned processes, one seed each at a time.
-
-    Our own small pool rather than ProcessPoolExecutor: there, one worker that dies (a
-    segfault, the OOM killer) breaks the whole pool and fails every seed in flight; here only
-    its own seed fails, and the process is replaced.
-    """
-
-    name = "local"
-
-    def __init__(self, workers: int) -> None:
-        import multiprocessing as mp
-
-        self.workers = workers
-        self._ctx = mp.get_context("spawn")  # a fresh interpreter: no inherited MuJoCo/GL state
-        self._slots: list[_Slot] = []
-
-    def capacity(self) -> int:
-        return self.workers - sum(s.seed is not None for s in self._slots)
-
-    def submit(self, seed: int, args: tuple) -> None:
-        for slot in [s for s in self._slots if s.seed is None]:
-            if slot.process.is_alive():
-                try:
-                    slot.conn.send((seed, args))
-                except OSError:
-                    pass
-                else:
-                    slot.seed = seed
-                    return
-            self._drop(slot)
-        slot = self._start()
-        slot.conn.send((seed, args))
-        slot.seed = seed
-
-    def _start(self) -> _Slot:
-        parent, child = self._ctx.Pipe()
-        process = self._ctx.Process(target=_pool_worker, args=(child,), daemon=True)
-        process.start()
-        child.close()  # the child's end lives in the child: EOF here once it is gone
-        slot = _Slot(process, parent)
-        self._slots.append(slot)
-        return slot
-
-    def _drop(self, slot: _Slot) -> None:
-        slot.process.join(timeout=5)
-        slot.conn.close()
-        self._slots.remove(slot)
-
-    def wait(self, timeout: float) -> list[Event]:
-        from multiprocessing.connection import wait
-
-        busy = [s for s in self._slots if s.seed is not None]
-        if not busy:
-            time.sleep(timeout)
-            return []
-        ready = set(wait([s.conn for s in busy] + [s.process.sentinel for s in busy], timeout))
-        events: list[Event] = []
-        for slot in busy:
-            if slot.conn not in ready and slot.process.sentinel not in ready:
-                continue
-            message = None
-            try:
-                while slot.conn.poll():
-                    message = slot.conn.recv()
-                    if message != _READY:
-                        break
-                    slot.ready, message = True, None
-            except (EOFError, OSError):
-                pass
-            if message is None and slot.process.is_alive():
-                continue  # only the start-up message
-            seed, slot.seed = slot.seed, None
-            if message is None:
-                slot.process.join(timeout=5)
-                code = slot.process.exitcode
-                text = f"worker process died (exit code {code})"
-                message = (seed, False, text if slot.ready else _START_HINT.format(code=code))
-            events.append(message)
-            if not slot.process.is_alive():
-                self._drop(slot)
-        return events
-
-    def close(self, interrupted: bool = False) -> None:
-        for slot in self._slots:
-            if interrupted and slot.seed is not None and slot.process.is_alive():
-                os.kill(slot.process.pid, signal.SIGTERM)  # our child: stop at a trial boundary
-            try:
-                slot.conn.send(None)
-            except OSError:
-                pass
-        for slot in self._slots:
-            slot.process.join(timeout=STOP_WAIT)
-            if slot.process.is_alive():  # stuck: ours to end; every file it wrote is whole
-                slot.process.kill()
-                slot.process.join()
-            slot.conn.close()
-        self._slots.clear()
-
-
-@dataclass
-class _Slot:
-    process: Any
-    conn: Any
-    seed: int | None = None  # the seed it runs now
-    ready: bool = False  # it got past its start-up
-
 
 class RayBackend:
     """Seeds as Ray tasks of one CPU each; Ray is imported only here (an optional extra).
@@ -588,13 +447,6 @@ class RayBackend:
         self._refs.clear()
         if self._owns:
             self._ray.shutdown()
-
-
-def _default_workers() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 # -- the sweep -------------------------------------------------------------------------------
@@ -718,7 +570,7 @@ def run_sweep(
 
     if backend == "local":
         pool: LocalBackend | RayBackend = LocalBackend(
-            min(workers or _default_workers(), len(seed_list))
+            min(workers or default_workers(), len(seed_list)), run_seed
         )
     else:
         pool = RayBackend(address, workers)
@@ -726,7 +578,7 @@ def run_sweep(
         f"sweep {exp.name} [{pool.name}, {pool.workers} workers]", len(seed_list), stream, quiet
     )
     t0 = time.time()
-    with _sigterm_interrupts():
+    with sigterm_interrupts():
         results, failures, log = _drive(pool, tasks, retries, progress)
     elapsed = time.time() - t0
 
@@ -827,29 +679,6 @@ def _drive(
             pool.close()
         progress.close()
     return results, failures, log
-
-
-class _TermAsInterrupt(KeyboardInterrupt):
-    def __init__(self, signum: int) -> None:
-        super().__init__()
-        self.signum = signum
-
-
-@contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
-    """In the driver, SIGTERM stops the sweep as Ctrl-C does (the workers get to checkpoint)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        raise _TermAsInterrupt(signum)
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 # -- the CLI and the bench -------------------------------------------------------------------
