@@ -264,7 +264,7 @@ class Exp1Member:
         self.plans = plan_trials(config)
         n_post = config.follower.max_predictors + 1
         capacity = round(config.time_limit / self.env.control_timestep()) + 1
-        self.buffer = StepBuffer(record_columns(n_post), capacity)
+        self.buffer = StepBuffer(**record_columns(n_post), capacity=capacity)
         self.stepper = Stepper(self.env, leader, self.buffer)
 
     def state_dict(self) -> dict[str, np.ndarray] | None:

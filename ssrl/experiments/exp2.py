@@ -267,6 +267,9 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
         raise ValueError("run_episode records into the stepper's buffer: give it one")
     follower.begin_trial(0)
     network = getattr(getattr(follower, "inner", follower), "switching", None)
+    lists = buf.lists
+    situations, situation_goals, goals = (lists[k] for k in ("situation", "situation_goal", "goal"))
+    leader_moves, segments = lists["leader_move"], lists["segment"]
     step = 0  # control steps inside the segment
     status = None
     while True:
@@ -278,15 +281,14 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
         info = follower.info()
         t = stepper.steps
         buf.reserve(t)
-        c = buf.col
         j = int(info.get("situation", -1))
-        c["situation"][t] = j
-        c["situation_goal"][t] = (
+        situations[t] = j
+        situation_goals[t] = (
             network.greedy(j) if network is not None and 0 <= j < network.n_situations else -1
         )
-        c["goal"][t] = goal_index.get(info.get("goal"), -1)
-        c["leader_move"][t] = move
-        c["segment"][t] = len(moves) - 1
+        goals[t] = goal_index.get(info.get("goal"), -1)
+        leader_moves[t] = move
+        segments[t] = len(moves) - 1
         if not stepper.step(obs, str(target), action):
             status = UNSTABLE
             break

@@ -39,14 +39,17 @@ __all__ = [
 ]
 
 
-def record_columns(n_posterior: int) -> dict[str, tuple[str, int]]:
-    """The StepBuffer columns of an Experiment 1 trial (dtypes as stored in the run folder)."""
+def record_columns(n_posterior: int) -> dict[str, dict[str, tuple[str, int]]]:
+    """The StepBuffer layout of an Experiment 1 trial (dtypes as stored in the run folder):
+    ``StepBuffer(**record_columns(n))``."""
     return {
-        "action": ("f8", 2),  # the Follower's (theta_F, omega_F)
-        "situation": ("i2", 0),
-        "goal": ("i2", 0),  # the Follower's selected goal, index into the task's goals
-        "posterior": ("f4", n_posterior),  # P(situation j), zero-padded
-        "leader_goal": ("i1", 0),
+        "columns": {
+            "action": ("f8", 2),  # the Follower's (theta_F, omega_F)
+            "situation": ("i2", 0),
+            "goal": ("i2", 0),  # the Follower's selected goal, index into the task's goals
+            "leader_goal": ("i1", 0),
+        },
+        "rows": {"posterior": ("f4", n_posterior)},  # P(situation j), zero-padded
     }
 
 
@@ -108,6 +111,11 @@ def play_trial(
     listens = bool(getattr(follower, "listens", False))
     buf = stepper.buffer if goal_index is not None else None
     posterior_of = getattr(follower, "situation_posterior", None) if buf is not None else None
+    if buf is not None:
+        lists = buf.lists
+        actions, situations = lists["action"], lists["situation"]
+        goals, leader_goals = lists["goal"], lists["leader_goal"]
+        width = buf.rows["posterior"].shape[1]
     current = goal
     info: Mapping = {}
     end_info: Mapping = {}
@@ -123,19 +131,13 @@ def play_trial(
         info = follower.info()
         if buf is not None:
             buf.reserve(step)
-            c = buf.col
-            c["action"][step] = action
-            c["situation"][step] = info.get("situation", -1)
-            c["goal"][step] = goal_index.get(info.get("goal"), -1)
-            c["leader_goal"][step] = goal_index[current]
-            post = c["posterior"][step]
+            actions[step] = action
+            situations[step] = info.get("situation", -1)
+            goals[step] = goal_index.get(info.get("goal"), -1)
+            leader_goals[step] = goal_index[current]
             if posterior_of is not None:
                 p = posterior_of()
-                k = min(len(p), len(post))
-                post[:k] = p[:k]
-                post[k:] = 0.0
-            else:
-                post[:] = 0.0
+                buf.rows["posterior"][step, : len(p)] = p[:width]
         if on_decision is not None:
             on_decision(step, info, action, current)
         if not stepper.step(obs, current, action):
@@ -191,7 +193,7 @@ def run_trial(
 ) -> TrialRecord:
     """Runs one trial to its end (`play_trial`); `record` keeps the path and the Follower's
     per-step `info()`, actions and P(situation)."""
-    buffer = StepBuffer({}) if record else None
+    buffer = StepBuffer({}) if record else None  # the path only: the rest is kept below
     stepper = Stepper(env, leader, buffer)
     infos: list[Mapping] = []
     goals: list[str] = []

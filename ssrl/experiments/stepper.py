@@ -69,49 +69,65 @@ def follower_observation(
 
 
 class StepBuffer:
-    """One trial's per-step records in preallocated, growing arrays.
+    """One trial's per-step records in preallocated storage, reused from trial to trial.
 
-    `columns` maps a name to (dtype, width): width 0 is one value per step, else a row of that
-    many values. `path` holds the cart's position before the first step and after each step
-    (steps + 1 rows). Write step t's values with `buf.col[name][t] = ...` after `reserve(t)`.
+    `columns` maps a name to (dtype, width): width 0 holds one number per step, width k a
+    k-tuple per step (both in preallocated Python lists: storing a Python value there costs
+    a pointer, where a store into a numpy array costs a conversion); `rows` maps a name to
+    (dtype, width) for array values (a numpy row per step, zeroed when a trial starts, so a
+    shorter array leaves zeros). `path` holds the cart's position before the first step and
+    after each step (steps + 1 rows). Write step t with ``buf.lists[name][t] = value`` or
+    ``buf.rows[name][t, :k] = array`` after `reserve(t)`; `view()` gives the trial as arrays.
     """
 
-    def __init__(self, columns: Mapping[str, tuple[type | str, int]], capacity: int = 256) -> None:
+    def __init__(
+        self,
+        columns: Mapping[str, tuple[str, int]],
+        capacity: int = 256,
+        rows: Mapping[str, tuple[str, int]] | None = None,
+    ) -> None:
         self.columns = dict(columns)
-        self.capacity = 0
-        self.col: dict[str, np.ndarray] = {}
-        self.path = np.zeros((0, 2))
-        self._grow(max(1, capacity))
+        self.row_columns = dict(rows or {})
+        self.capacity = max(1, capacity)
+        self.lists: dict[str, list] = {name: [0] * self.capacity for name in self.columns}
+        self.rows: dict[str, np.ndarray] = {
+            name: np.zeros((self.capacity, width), dtype)
+            for name, (dtype, width) in self.row_columns.items()
+        }
+        self.path = np.zeros((self.capacity + 1, 2))
         self.steps = 0
 
-    def _grow(self, capacity: int) -> None:
-        old, n = self.col, self.capacity
-        self.col = {}
-        for name, (dtype, width) in self.columns.items():
-            shape = (capacity,) if width == 0 else (capacity, width)
-            a = np.zeros(shape, dtype)
-            if n:
-                a[:n] = old[name]
-            self.col[name] = a
-        path = np.zeros((capacity + 1, 2))
-        path[: len(self.path)] = self.path
-        self.path = path
-        self.capacity = capacity
+    def _grow(self) -> None:
+        n = self.capacity
+        for values in self.lists.values():
+            values.extend([0] * n)  # in place: references to the lists stay valid
+        for name, a in self.rows.items():
+            self.rows[name] = np.concatenate([a, np.zeros_like(a)])
+        self.path = np.concatenate([self.path, np.zeros((n, 2))])
+        self.capacity = 2 * n
 
     def start(self, position) -> None:
         """A new trial starting at `position`."""
         self.steps = 0
         self.path[0] = position
+        for a in self.rows.values():
+            a[:] = 0
 
     def reserve(self, t: int) -> None:
         """Makes room for step t (and the path row after it)."""
         if t >= self.capacity:
-            self._grow(2 * self.capacity)
+            self._grow()
 
     def view(self) -> dict[str, np.ndarray]:
-        """The trial's records so far (views: copy or consume before the next `start`)."""
+        """The trial's records so far, as arrays (rows and path are views: copy or consume
+        them before the next `start`)."""
         n = self.steps
-        out = {name: a[:n] for name, a in self.col.items()}
+        out = {}
+        for name, (dtype, width) in self.columns.items():
+            a = np.array(self.lists[name][:n], dtype)
+            out[name] = a.reshape(n, width) if width else a
+        for name, a in self.rows.items():
+            out[name] = a[:n]
         out["path"] = self.path[: n + 1]
         return out
 
