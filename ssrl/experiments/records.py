@@ -134,13 +134,29 @@ def _read_chunk(path: Path, first: int, end: int) -> tuple[list[dict], dict[str,
     return rows, {"steps": steps, **arrays}
 
 
-def read_rows(run_dir: str | os.PathLike, label: str, n_trials: int | None = None) -> list[dict]:
-    """The trial rows the chunks hold (the first `n_trials` of them)."""
+def _chunk_rows(path: Path, first: int, end: int) -> list[dict]:
+    """Only the rows of a chunk (its arrays stay on disk)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            rows = json.loads(str(z["rows"]))
+    except Exception as e:  # damage shows in many ways; the full read names it precisely
+        _read_chunk(path, first, end)
+        raise ValueError(f"{path}: unreadable rows ({type(e).__name__}: {e})") from None
+    if not isinstance(rows, list) or len(rows) != end - first:
+        raise ValueError(f"{path}: holds {len(rows)} rows for trials {first}..{end - 1}")
+    return rows
+
+
+def read_rows(
+    run_dir: str | os.PathLike, label: str, n_trials: int | None = None, check: bool = False
+) -> list[dict]:
+    """The trial rows the chunks hold (the first `n_trials` of them); `check` reads and checks
+    every chunk's arrays too (as a resumed run does, so that damage is found before work)."""
     rows: list[dict] = []
     for first, end, p in list_chunks(steps_folder(run_dir, label)):
         if n_trials is not None and first >= n_trials:
             break
-        rows += _read_chunk(p, first, end)[0]
+        rows += _read_chunk(p, first, end)[0] if check else _chunk_rows(p, first, end)
     return rows if n_trials is None else rows[:n_trials]
 
 

@@ -426,7 +426,8 @@ def run_member(
                 start, state = load_checkpoint(ckpt, name, meta, n_trials)
                 member.load_state_dict(state)
             writer = records.ChunkWriter(folder, start)
-            successes = [r["success"] for r in records.read_rows(run_dir, label, start)[-50:]]
+            rows = records.read_rows(run_dir, label, start, check=True)
+            successes = [r["success"] for r in rows[-50:]]
         except (ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
             # ValueError includes load_npz's (truncated, corrupted) and JSONDecodeError.
             raise damaged(ckpt, name, e) from None
