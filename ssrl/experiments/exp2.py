@@ -675,7 +675,8 @@ def train_exp1(config: Exp2Config, run_dir: Path, workers: int | None, quiet: bo
     """A (smaller) Experiment 1 for the Followers when no trained ones are given."""
     from ssrl.experiments.exp1 import Exp1Config, run_exp1
 
-    base = tuple(dict.fromkeys(base_file(n) for n in config.followers))
+    # Ours start from one of Exp1's three; a user's Follower is trained under its own name.
+    base = tuple(dict.fromkeys(BASE_FILE.get(n, n) for n in config.followers))
     exp1_dir = run_dir / "exp1"
     cfg = Exp1Config(
         trials_per_phase=config.exp1_trials_per_phase, seed=config.seed, followers=base
