@@ -174,21 +174,43 @@ def read_steps(
         if old.is_file():
             return load_npz(old)
         raise FileNotFoundError(f"{folder}: no step records for follower {label!r}")
-    parts: dict[str, list[np.ndarray]] = {}
-    counts: list[np.ndarray] = []
-    for first, end, p in list_chunks(folder):
-        _, arrays = _read_chunk(p, first, end)
-        counts.append(arrays.pop("steps"))
-        for k, v in arrays.items():
-            if keys is None or k in keys:
-                parts.setdefault(k, []).append(v)
+    chunks = list_chunks(folder)
+    # Step counts first (a small array per chunk), so that each array is allocated once and
+    # filled chunk by chunk: reading needs no second copy of the history.
+    counts = [_chunk_steps(p) for _, _, p in chunks]
     steps = np.concatenate(counts) if counts else np.zeros(0, np.int64)
+    n = int(steps.sum())
     out = {
         "step_offsets": np.concatenate([[0], np.cumsum(steps)]).astype(np.int64),
         "path_offsets": np.concatenate([[0], np.cumsum(steps + 1)]).astype(np.int64),
     }
-    for k, v in parts.items():
-        if len(v) != len(counts):
-            raise ValueError(f"{folder}: per-step array {k!r} is missing from some chunks")
-        out[k] = np.concatenate(v)
+    names: set[str] | None = None
+    at = at_path = 0
+    for (first, end, p), count in zip(chunks, counts, strict=True):
+        _, arrays = _read_chunk(p, first, end)
+        if not np.array_equal(arrays.pop("steps"), count):
+            raise ValueError(f"{p}: its step counts changed while it was read")
+        arrays = {k: v for k, v in arrays.items() if keys is None or k in keys}
+        if names is None:
+            names = set(arrays)
+            for k, v in arrays.items():
+                rows = n + len(steps) if k == PATH_KEY else n
+                out[k] = np.empty((rows, *v.shape[1:]), v.dtype)
+        elif set(arrays) != names:
+            raise ValueError(f"{p}: holds per-step arrays {sorted(arrays)}, not {sorted(names)}")
+        m = int(count.sum())
+        for k, v in arrays.items():
+            lo = at_path if k == PATH_KEY else at
+            out[k][lo : lo + len(v)] = v
+        at, at_path = at + m, at_path + m + len(count)
     return out
+
+
+def _chunk_steps(path: Path) -> np.ndarray:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return np.asarray(z["steps"], dtype=np.int64)
+    except Exception as e:  # damage shows in many ways; name the file and what happened
+        raise ValueError(
+            f"{path}: truncated or corrupted step-record chunk ({type(e).__name__}: {e})"
+        ) from None
