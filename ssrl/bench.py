@@ -292,6 +292,13 @@ def bench_physics() -> BenchRow:
     return bench_physics_per_second()
 
 
+def bench_checkpoint() -> BenchRow:
+    """A checkpoint write at trial ~4000 against one at trial ~400 of the same run."""
+    from ssrl.experiments.costs import bench_checkpoint as run
+
+    return run()
+
+
 BENCHES: dict[str, Callable[[], BenchRow]] = {
     "env_step": bench_env_step,
     "follower_decision": bench_follower_decision,
@@ -299,6 +306,7 @@ BENCHES: dict[str, Callable[[], BenchRow]] = {
     "video": bench_video_pipeline,
     "sweep": bench_sweep,
     "physics": bench_physics,
+    "checkpoint": bench_checkpoint,
 }
 
 

@@ -35,12 +35,8 @@ import os
 import re
 import signal
 import socket
-import sys
-import threading
 import time
-import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,13 +44,15 @@ from typing import Any
 import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
+from ssrl.experiments import runs
+from ssrl.experiments.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
+from ssrl.experiments.progress import SeedProgress, compact_seeds
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
 
 SEED_MAX = 2**32 - 1  # Exp1Config.seed's range
 MAX_SEEDS = 100_000  # a typo guard: "0-1000000" is not a sweep anyone means
 CONFIDENCE = 0.95
 SMOOTH = 50  # trials in the per-seed moving average of the success figure
-STOP_WAIT = 60.0  # s an interrupted seed gets to finish its trial and save its checkpoint
 INTERVAL_DEFINITION = (
     "two-sided 95% Student-t interval over seeds: mean +- t(0.975, n-1) * s / sqrt(n), s the "
     "sample standard deviation (ddof=1), n the seeds with a value; null when n < 2"
@@ -156,6 +154,7 @@ class Experiment:
     group_columns: tuple[str, ...]
     metrics: tuple[Metric, ...]
     followers: Callable[[Any], tuple[str, ...]] = field(default=_followers_of)
+    run_kind: Callable[[], runs.RunKind] | None = None  # its run folders, for --fresh
 
 
 def _exp1_build(seed: int, trials_per_phase: int | None, followers: tuple[str, ...] | None):
@@ -180,6 +179,12 @@ def _exp1_run(config, run_dir: Path) -> dict:
 
     # Per-seed figures are left out: the sweep draws its own across seeds.
     return run_exp1(config, run_dir, workers=1, fresh=False, figures=False, quiet=True)
+
+
+def _exp1_kind() -> runs.RunKind:
+    from ssrl.experiments.exp1 import RUN_KIND
+
+    return RUN_KIND
 
 
 def _exp1_cells(summary: Mapping) -> Iterator[tuple[str, tuple, dict]]:
@@ -207,6 +212,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         cells=_exp1_cells,
         curves=_exp1_curves,
         group_columns=("phase", "leader_goal"),
+        run_kind=_exp1_kind,
         metrics=(
             Metric("success_last100"),
             Metric("recovery_trials", none_means="never_recovered"),
@@ -378,144 +384,6 @@ def _success_figure(
 
 # -- backends --------------------------------------------------------------------------------
 
-Event = tuple[int, bool, Any]  # (seed, ok, result or error text)
-_READY = "ready"  # a pool process's first message: it got past its start-up
-_START_HINT = (
-    "worker process died while starting (exit code {code}); a script that runs a sweep must "
-    "do so under `if __name__ == '__main__':`, since each worker re-imports it (spawn)"
-)
-
-
-def _pool_worker(conn) -> None:
-    """A local pool process: runs seed tasks from its pipe until told to stop."""
-    # Ctrl-C reaches the whole process group; the driver decides and stops a busy worker with
-    # SIGTERM (the experiment then checkpoints at its next trial boundary), an idle one by
-    # closing its task pipe.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    conn.send(_READY)
-    while True:
-        try:
-            task = conn.recv()
-        except EOFError:
-            return
-        if task is None:
-            return
-        seed, args = task
-        try:
-            result = run_seed(*args)
-        except BaseException:  # noqa: B036 - reported to the driver, which decides
-            conn.send((seed, False, traceback.format_exc()))
-        else:
-            conn.send((seed, True, result))
-
-
-class LocalBackend:
-    """A pool of spawned processes, one seed each at a time.
-
-    Our own small pool rather than ProcessPoolExecutor: there, one worker that dies (a
-    segfault, the OOM killer) breaks the whole pool and fails every seed in flight; here only
-    its own seed fails, and the process is replaced.
-    """
-
-    name = "local"
-
-    def __init__(self, workers: int) -> None:
-        import multiprocessing as mp
-
-        self.workers = workers
-        self._ctx = mp.get_context("spawn")  # a fresh interpreter: no inherited MuJoCo/GL state
-        self._slots: list[_Slot] = []
-
-    def capacity(self) -> int:
-        return self.workers - sum(s.seed is not None for s in self._slots)
-
-    def submit(self, seed: int, args: tuple) -> None:
-        for slot in [s for s in self._slots if s.seed is None]:
-            if slot.process.is_alive():
-                try:
-                    slot.conn.send((seed, args))
-                except OSError:
-                    pass
-                else:
-                    slot.seed = seed
-                    return
-            self._drop(slot)
-        slot = self._start()
-        slot.conn.send((seed, args))
-        slot.seed = seed
-
-    def _start(self) -> _Slot:
-        parent, child = self._ctx.Pipe()
-        process = self._ctx.Process(target=_pool_worker, args=(child,), daemon=True)
-        process.start()
-        child.close()  # the child's end lives in the child: EOF here once it is gone
-        slot = _Slot(process, parent)
-        self._slots.append(slot)
-        return slot
-
-    def _drop(self, slot: _Slot) -> None:
-        slot.process.join(timeout=5)
-        slot.conn.close()
-        self._slots.remove(slot)
-
-    def wait(self, timeout: float) -> list[Event]:
-        from multiprocessing.connection import wait
-
-        busy = [s for s in self._slots if s.seed is not None]
-        if not busy:
-            time.sleep(timeout)
-            return []
-        ready = set(wait([s.conn for s in busy] + [s.process.sentinel for s in busy], timeout))
-        events: list[Event] = []
-        for slot in busy:
-            if slot.conn not in ready and slot.process.sentinel not in ready:
-                continue
-            message = None
-            try:
-                while slot.conn.poll():
-                    message = slot.conn.recv()
-                    if message != _READY:
-                        break
-                    slot.ready, message = True, None
-            except (EOFError, OSError):
-                pass
-            if message is None and slot.process.is_alive():
-                continue  # only the start-up message
-            seed, slot.seed = slot.seed, None
-            if message is None:
-                slot.process.join(timeout=5)
-                code = slot.process.exitcode
-                text = f"worker process died (exit code {code})"
-                message = (seed, False, text if slot.ready else _START_HINT.format(code=code))
-            events.append(message)
-            if not slot.process.is_alive():
-                self._drop(slot)
-        return events
-
-    def close(self, interrupted: bool = False) -> None:
-        for slot in self._slots:
-            if interrupted and slot.seed is not None and slot.process.is_alive():
-                os.kill(slot.process.pid, signal.SIGTERM)  # our child: stop at a trial boundary
-            try:
-                slot.conn.send(None)
-            except OSError:
-                pass
-        for slot in self._slots:
-            slot.process.join(timeout=STOP_WAIT)
-            if slot.process.is_alive():  # stuck: ours to end; every file it wrote is whole
-                slot.process.kill()
-                slot.process.join()
-            slot.conn.close()
-        self._slots.clear()
-
-
-@dataclass
-class _Slot:
-    process: Any
-    conn: Any
-    seed: int | None = None  # the seed it runs now
-    ready: bool = False  # it got past its start-up
-
 
 class RayBackend:
     """Seeds as Ray tasks of one CPU each; Ray is imported only here (an optional extra).
@@ -575,52 +443,23 @@ class RayBackend:
             self._ray.shutdown()
 
 
-def _default_workers() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-# -- progress --------------------------------------------------------------------------------
-
-
-class _Progress:
-    """Seeds done, running and failed, on stderr: one live line on a terminal, else a log."""
-
-    def __init__(self, label: str, n: int, stream=None, quiet: bool = False) -> None:
-        self.stream = stream or sys.stderr
-        self.quiet = quiet
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.label, self.n, self.t0 = label, n, time.time()
-        self._last = ""
-
-    def note(self, text: str) -> None:
-        if not self.quiet:
-            print(("\r\033[K" if self.tty else "") + text, file=self.stream, flush=True)
-            self._last = ""
-
-    def show(self, done: Sequence[int], running: Sequence[int], failed: Sequence[int]) -> None:
-        if self.quiet:
-            return
-        elapsed = time.time() - self.t0
-        run, fail = _seed_list(running, "-"), _seed_list(failed, "-")
-        state = (
-            f"{self.label}: {len(done)}/{self.n} done, {len(running)} running (seeds {run}), "
-            f"{len(failed)} failed (seeds {fail})"
-        )
-        if self.tty:
-            print(f"\r\033[K{state}  {elapsed:5.0f}s", end="", file=self.stream, flush=True)
-        elif state != self._last:
-            print(f"{elapsed:6.0f}s  {state}", file=self.stream, flush=True)
-        self._last = state
-
-    def close(self) -> None:
-        if self.tty and not self.quiet:
-            print(file=self.stream, flush=True)
-
-
 # -- the sweep -------------------------------------------------------------------------------
+
+
+def _check_sweep_folder(out_dir: Path, kind: runs.RunKind) -> None:
+    """Refuses a folder whose config.json says it holds something other than this sweep."""
+    existing = out_dir / "config.json"
+    if not existing.exists():
+        return  # a new folder, or a sweep from before sweeps wrote config.json
+    try:
+        found = read_json(existing).get("experiment")
+    except (ValueError, AttributeError):
+        found = None
+    if found != kind.experiment:
+        raise SweepError(
+            f"{out_dir} holds {found!r} (its config.json), not a {kind.experiment}; use "
+            "another --out"
+        )
 
 
 def _check_seed_folder(run_dir: Path, config_json: dict) -> None:
@@ -639,6 +478,25 @@ def _check_seed_folder(run_dir: Path, config_json: dict) -> None:
         )
 
 
+SWEEP_FORMAT_VERSION = 1  # config.json of a sweep folder
+
+
+def sweep_kind(exp: Experiment) -> runs.RunKind:
+    """What a sweep writes into its folder (each seed folder a run of `exp`): what --fresh
+    may delete."""
+    return runs.RunKind(
+        f"sweep-{exp.name}",
+        files=(
+            r"config\.json",
+            r"sweep\.json",
+            r"sweep\.csv",
+            r"sweep_success\.png",
+            r"sweep_errors\.log",
+        ),
+        subruns={r"seed\d+": exp.run_kind()} if exp.run_kind else {},
+    )
+
+
 def run_sweep(
     experiment: str = "exp1",
     seeds: str | Sequence[int] = "0-15",
@@ -652,12 +510,15 @@ def run_sweep(
     quiet: bool = False,
     retries: int = 1,
     stream=None,
+    fresh: bool = False,
 ) -> dict:
     """Runs `experiment` once per seed into ``<out>/seed<N>`` and aggregates over seeds.
 
     Returns what it writes to ``<out>/sweep.json``. Bad input raises `SweepError` (a
     ValueError) before any seed starts; a failing seed never does (see ``failed_seeds``).
-    `trials_per_phase` and `followers` default to the experiment's own defaults.
+    `trials_per_phase` and `followers` default to the experiment's own defaults. `fresh`
+    deletes what an earlier sweep of this experiment wrote there first (`runs.fresh_delete`:
+    refused, deleting nothing, for a folder that is not such a sweep).
     """
     exp = get_experiment(experiment)
     seed_list = parse_seeds(seeds)
@@ -679,24 +540,39 @@ def run_sweep(
     names = exp.followers(base)
     _check_followers_import(names)
     config_json = {s: to_dict(c) for s, c in configs.items()}
-    out_dir.mkdir(parents=True, exist_ok=True)
+    runs.ensure_writable(out_dir)
+    kind = sweep_kind(exp)
+    if fresh:
+        runs.fresh_delete(out_dir, kind)
+    else:
+        _check_sweep_folder(out_dir, kind)
     for s in seed_list:
         _check_seed_folder(out_dir / f"seed{s}", config_json[s])
+    base_json = dict(config_json[seed_list[0]])
+    base_json.pop("seed", None)
+    atomic_write_json(
+        out_dir / "config.json",
+        {
+            "experiment": kind.experiment,
+            "format_version": SWEEP_FORMAT_VERSION,
+            "config": json.loads(json.dumps(base_json)),
+        },
+    )
     tasks = {
         s: (exp.name, config_json[s], str((out_dir / f"seed{s}").resolve())) for s in seed_list
     }
 
     if backend == "local":
         pool: LocalBackend | RayBackend = LocalBackend(
-            min(workers or _default_workers(), len(seed_list))
+            min(workers or default_workers(), len(seed_list)), run_seed
         )
     else:
         pool = RayBackend(address, workers)
-    progress = _Progress(
+    progress = SeedProgress(
         f"sweep {exp.name} [{pool.name}, {pool.workers} workers]", len(seed_list), stream, quiet
     )
     t0 = time.time()
-    with _sigterm_interrupts():
+    with sigterm_interrupts():
         results, failures, log = _drive(pool, tasks, retries, progress)
     elapsed = time.time() - t0
 
@@ -705,8 +581,6 @@ def run_sweep(
     elif (out_dir / "sweep_errors.log").exists():
         (out_dir / "sweep_errors.log").unlink()  # an earlier sweep's: stale now
     done = [s for s in seed_list if s in results]
-    base_json = dict(config_json[seed_list[0]])
-    base_json.pop("seed", None)
     sweep = {
         "experiment": exp.name,
         "seeds": list(seed_list),
@@ -746,7 +620,7 @@ def _check_followers_import(names: Sequence[str]) -> None:
 
 
 def _drive(
-    pool, tasks: Mapping[int, tuple], retries: int, progress: _Progress
+    pool, tasks: Mapping[int, tuple], retries: int, progress: SeedProgress
 ) -> tuple[dict[int, dict], dict[int, dict], list[str]]:
     queue = list(tasks)
     attempts = dict.fromkeys(tasks, 0)
@@ -784,11 +658,11 @@ def _drive(
         name = signal.Signals(signum).name
         progress.note(f"{name}: stopping; the running seeds save their checkpoints first")
         pool.close(interrupted=True)
-        parts = [f"seeds done: {_seed_list(results)}"]
+        parts = [f"seeds done: {compact_seeds(results)}"]
         if running:
-            parts.append(f"stopped at a checkpoint: {_seed_list(running)}")
+            parts.append(f"stopped at a checkpoint: {compact_seeds(running)}")
         if queue:
-            parts.append(f"not started: {_seed_list(queue)}")
+            parts.append(f"not started: {compact_seeds(queue)}")
         raise SweepInterrupted(
             f"sweep stopped by {name} ({'; '.join(parts)}); run the same command again to "
             "resume (complete seeds are not run again)",
@@ -799,43 +673,6 @@ def _drive(
             pool.close()
         progress.close()
     return results, failures, log
-
-
-def _seed_list(seeds, empty: str = "none") -> str:
-    """Seeds in the --seeds syntax, runs compacted: [0, 1, 2, 3, 8] -> '0-3,8'."""
-    out: list[str] = []
-    ordered = sorted(seeds)
-    i = 0
-    while i < len(ordered):
-        j = i
-        while j + 1 < len(ordered) and ordered[j + 1] == ordered[j] + 1:
-            j += 1
-        out.append(str(ordered[i]) if i == j else f"{ordered[i]}-{ordered[j]}")
-        i = j + 1
-    return ",".join(out) or empty
-
-
-class _TermAsInterrupt(KeyboardInterrupt):
-    def __init__(self, signum: int) -> None:
-        super().__init__()
-        self.signum = signum
-
-
-@contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
-    """In the driver, SIGTERM stops the sweep as Ctrl-C does (the workers get to checkpoint)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        raise _TermAsInterrupt(signum)
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 # -- the CLI -------------------------------------------------------------------------------
@@ -881,6 +718,7 @@ def sweep_main(
     workers: int | None,
     trials_per_phase: int | None,
     followers: str | None,
+    fresh: bool = False,
 ) -> int:
     """`ssrl sweep`: 0 if every seed finished, 3 if some failed (the rest are aggregated), 1 if
     all failed. Bad input raises a ValueError (the CLI's exit 2)."""
@@ -899,6 +737,7 @@ def sweep_main(
         workers=workers,
         trials_per_phase=trials_per_phase,
         followers=names,
+        fresh=fresh,
     )
     print(f"sweep folder: {out}")
     print(format_sweep(sweep))
