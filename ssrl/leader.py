@@ -83,7 +83,8 @@ class PDLeader:
             rate = wrap_angle(error - self._previous_error) / self.dt
         self._previous_error = error
         g = self.gains
-        steer = float(np.clip(g.kp * error + g.kd * rate, -g.max_steer, g.max_steer))
+        # min/max on Python floats clips exactly as np.clip, without its per-call overhead.
+        steer = float(min(max(g.kp * error + g.kd * rate, -g.max_steer), g.max_steer))
         return steer, g.speed
 
 

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ssrl.config import FollowerConfig
-from ssrl.followers.modular import SSRLFollower, predictor_features
+from ssrl.followers.modular import SSRLFollower, _recognize, predictor_features
 
 
 @dataclass(frozen=True)
@@ -90,12 +90,12 @@ class CusumSSRLFollower(SSRLFollower):
 
     def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
         phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
-        y = np.array([obs.yaw_rate])
+        y = np.array([float(obs.yaw_rate)])
         rec_ = self.recognizer
         # The candidate's a-priori error on this sample, before the recognizer lets it learn it.
         old_candidate = rec_._candidate
         cand_err = old_candidate._error(phi, y) if old_candidate is not None else None
-        rec = rec_.step(phi, y)
+        rec = _recognize(rec_, phi, y)
         self._posterior = rec.posterior
         if rec.dropped:
             self.switching.remove_last_situation()

@@ -123,8 +123,9 @@ class MMRLFollower(_ModularFollower):
     def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
         cfg = self.mmrl
         phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
-        y = np.array([obs.yaw_rate])
-        errors = np.array([p._error(phi, y) for p in self.modules])
+        y = np.array([float(obs.yaw_rate)])
+        with np.errstate(over="ignore", invalid="ignore"):
+            errors = np.array([p._error_quiet(phi, y) for p in self.modules])
         log_r = cfg.alpha * np.log(self.responsibility) - errors / (2.0 * cfg.sigma**2)
         r = np.exp(log_r - log_r.max())
         r /= r.sum()

@@ -28,9 +28,14 @@ import numpy as np
 
 from ssrl.config import FollowerConfig, from_dict, to_dict
 from ssrl.followers.base import FollowerObservation, TrialOutcome
+from ssrl.learners.predictors import _check_float
 from ssrl.learners.qlearning import FOLLOWER_ACTIONS, QTable, StateDiscretizer
-from ssrl.learners.recognizer import RecognizerConfig, SituationRecognizer
+from ssrl.learners.recognizer import Recognition, RecognizerConfig, SituationRecognizer
 from ssrl.learners.switching import GoalSwitchingNetwork
+
+# The action table as Python floats: the same numbers as FOLLOWER_ACTIONS, read without a
+# numpy scalar per step.
+_ACTIONS: tuple[tuple[float, float], ...] = tuple(map(tuple, FOLLOWER_ACTIONS.tolist()))
 
 GOAL_RADIUS = 1.0  # m, eq. 19
 GOAL_REWARD = 5.0  # eq. 19
@@ -84,6 +89,7 @@ class _ModularFollower:
         self.config = config or FollowerConfig()
         self.goal_names = tuple(goals)
         self.goal_xy = np.array([goals[g] for g in self.goal_names], dtype=np.float64)
+        self._goal_list: list[list[float]] = self.goal_xy.tolist()
         self.rng = np.random.default_rng(seed)
         c = self.config
         self.discretizer = StateDiscretizer(c.rho_max, c.n_rho, c.n_alpha)
@@ -92,6 +98,7 @@ class _ModularFollower:
             QTable(self.discretizer.n_states, len(FOLLOWER_ACTIONS), c.q_lr, c.gamma, c.q_init)
             for _ in range(n_tables)
         ]
+        self._beta = _check_float("FollowerConfig.beta", c.beta, low=0.0)
         self.goal = 0  # index of the selected internal goal G^m
         self.situation = -1  # the selected situation j*; -1 before any
         self.switching: GoalSwitchingNetwork | None = None  # eqs. 10-11, where there is one
@@ -109,6 +116,7 @@ class _ModularFollower:
         self._reset_trial_state()
 
     def act(self, obs: FollowerObservation) -> tuple[float, float]:
+        _check_observation(obs)
         position = obs.position
         if self._origin is None:
             self._origin = position.copy()
@@ -118,14 +126,17 @@ class _ModularFollower:
             self._update_goal(obs)
         m = self.goal
         s = self._state(position, obs.heading, m)
-        a = self._table(m).boltzmann(s, self.config.beta, self.rng)
-        action = FOLLOWER_ACTIONS[a]
+        # The observation was checked above and everything else is this Follower's own:
+        # the unchecked internals skip re-validating the same numbers on every call.
+        a = self._table(m)._boltzmann(s, self._beta, self.rng)
+        action = _ACTIONS[a]
         self._previous = (position.copy(), obs.heading, action, s, a, m)
-        return float(action[0]), float(action[1])
+        return action
 
     def end_trial(self, obs: FollowerObservation, outcome: TrialOutcome) -> None:
         # After a physics fault the last observation is stale: learn nothing from it.
         if self._previous is not None and outcome.status != "unstable":
+            _check_observation(obs)
             self._learn(obs)
         m = self.goal
         d_end = self._distance(obs.position, m)
@@ -153,10 +164,14 @@ class _ModularFollower:
         return math.hypot(g[0] - position[0], g[1] - position[1])
 
     def _state(self, position: np.ndarray, heading: float, m: int) -> int:
-        g = self.goal_xy[m]
-        rho = math.hypot(g[0] - position[0], g[1] - position[1])
-        alpha = math.atan2(g[1] - position[1], g[0] - position[0]) - heading
-        return self.discretizer.index(rho, alpha)
+        gx, gy = self._goal_list[m]
+        dx = gx - float(position[0])
+        dy = gy - float(position[1])
+        rho = math.hypot(dx, dy)
+        alpha = math.atan2(dy, dx) - heading
+        if not (math.isfinite(rho) and math.isfinite(alpha)):
+            return self.discretizer.index(rho, alpha)  # raises, naming the value
+        return self.discretizer._index(rho, alpha)
 
     def _learn(self, obs: FollowerObservation) -> None:
         """Learns from the step just taken: the dynamics it showed, then eq. 7 for its goal."""
@@ -166,7 +181,7 @@ class _ModularFollower:
         r = goal_reward(d, self.config.kappa)
         s_next = self._state(obs.position, obs.heading, m)
         # Reaching goal m ends G^m's episode; any other end of the trial is a truncation.
-        self._table(m).update(s, a, r, s_next, terminal=d < GOAL_RADIUS)
+        self._table(m)._update(s, a, r, s_next, d < GOAL_RADIUS)
 
     def _set_goal(self, m: int, position: np.ndarray) -> None:
         self.goal = m
@@ -219,6 +234,32 @@ class _ModularFollower:
             self.switching = GoalSwitchingNetwork.from_state_dict(_prefixed(d, "switching."))
 
 
+def _recognize(recognizer: SituationRecognizer, phi: np.ndarray, y: np.ndarray) -> Recognition:
+    """recognizer.step(phi, y) for features built from checked observations; only features
+    that overflowed (positions near 1e308) take the checked path, which names them."""
+    if math.isfinite(float(phi.sum())):
+        return recognizer._step(phi, y)
+    return recognizer.step(phi, y)
+
+
+def _check_observation(obs: FollowerObservation) -> None:
+    """Refuses an observation with a non-finite reading, naming it; the learners downstream
+    trust the numbers."""
+    position = obs.position
+    if not math.isfinite(float(position[0]) + float(position[1]) + obs.heading + obs.yaw_rate):
+        for name, value in (
+            ("position", np.asarray(position).tolist()),
+            ("heading", obs.heading),
+            ("yaw_rate", obs.yaw_rate),
+        ):
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"FollowerObservation.{name} must be finite, got {value!r}")
+        raise ValueError(
+            "FollowerObservation readings too large to use: position "
+            f"{np.asarray(position).tolist()}, heading {obs.heading!r}, yaw_rate {obs.yaw_rate!r}"
+        )
+
+
 def _prefixed(d: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
     return {k[len(prefix) :]: v for k, v in d.items() if k.startswith(prefix)}
 
@@ -264,7 +305,7 @@ class SSRLFollower(_ModularFollower):
 
     def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
         phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
-        rec = self.recognizer.step(phi, np.array([obs.yaw_rate]))
+        rec = _recognize(self.recognizer, phi, np.array([float(obs.yaw_rate)]))
         self._posterior = rec.posterior
         if rec.dropped:
             self.switching.remove_last_situation()

@@ -260,10 +260,19 @@ class LinearPredictor:
         # An error too large for float64 is reported as inf rather than warned about; the
         # recognizer turns it into a clear ValueError.
         with np.errstate(over="ignore", invalid="ignore"):
-            residual = y - self._weights.T @ phi
-            return float(residual @ residual)
+            return self._error_quiet(phi, y)
+
+    def _error_quiet(self, phi: np.ndarray, y: np.ndarray) -> float:
+        """_error for a caller that already holds ``np.errstate(over=..., invalid=...)``
+        ignoring; one context per control step instead of one per predictor."""
+        residual = y - self._weights.T @ phi
+        return float(residual @ residual)
 
     def _update(self, phi: np.ndarray, y: np.ndarray) -> None:
+        # The same numpy reductions as the textbook form (P @ phi, phi @ u, W^T phi) on the
+        # same shapes, so the result is bit-for-bit that of the closed-form recursion; only
+        # elementwise work (exactly rounded whatever the order) is rearranged to allocate
+        # less.
         with np.errstate(over="ignore", invalid="ignore"):
             u = self._inverse_gram @ phi
             # 1 + phi^T P phi >= 1 in exact arithmetic because P is positive definite; rounding
@@ -271,18 +280,25 @@ class LinearPredictor:
             denom = max(1.0 + float(phi @ u), 1.0)
             gain = u / denom
             residual = y - self._weights.T @ phi
-            weights = self._weights + np.outer(gain, residual)
-            inverse_gram = self._inverse_gram - np.outer(u, gain)
-            inverse_gram = 0.5 * (inverse_gram + inverse_gram.T)
-        # Checking the intermediates too: with |phi| ~ 1e200, phi^T u overflows to inf, the gain
-        # becomes 0 and the "update" would silently assimilate nothing.
-        finite = (
-            math.isfinite(denom)
-            and np.all(np.isfinite(u))
-            and np.all(np.isfinite(residual))
-            and np.all(np.isfinite(weights))
-            and np.all(np.isfinite(inverse_gram))
-        )
+            weights = gain[:, None] * residual  # np.outer(gain, residual)
+            weights += self._weights
+            downdate = u[:, None] * gain  # np.outer(u, gain)
+            np.subtract(self._inverse_gram, downdate, out=downdate)
+            inverse_gram = downdate + downdate.T
+            inverse_gram *= 0.5
+            # Checking the intermediates too: with |phi| ~ 1e200, phi^T u overflows to inf, the
+            # gain becomes 0 and the "update" would silently assimilate nothing. A finite sum
+            # proves every term finite (an inf or NaN term makes it inf or NaN); only a sum
+            # that is not finite needs the elementwise test.
+            finite = math.isfinite(denom) and (
+                math.isfinite(
+                    float(u.sum())
+                    + float(residual.sum())
+                    + float(weights.sum())
+                    + float(inverse_gram.sum())
+                )
+                or _all_finite(u, residual, weights, inverse_gram)
+            )
         if not finite:
             raise ValueError(
                 "update rejected: it would make the predictor state non-finite "
@@ -291,3 +307,7 @@ class LinearPredictor:
         self._weights = weights
         self._inverse_gram = inverse_gram
         self._n_samples += 1
+
+
+def _all_finite(*arrays: np.ndarray) -> bool:
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)

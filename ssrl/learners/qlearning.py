@@ -7,6 +7,8 @@ wheel speeds (section 5.1). Each internal goal G^m gets its own :class:`QTable`.
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -74,6 +76,10 @@ class StateDiscretizer:
             raise ValueError(f"n_alpha must be even so that 0 is a bin edge, got {n_alpha}")
         self._rho_edges = np.linspace(0.0, self._rho_max, self._n_rho + 1)
         self._alpha_edges = np.linspace(-math.pi, math.pi, self._n_alpha + 1)
+        # The same edges as Python floats: bisect on a list is searchsorted on the array
+        # (same comparisons, same result) without numpy's per-call overhead.
+        self._rho_edge_list = self._rho_edges.tolist()
+        self._alpha_edge_list = self._alpha_edges.tolist()
 
     @property
     def rho_max(self) -> float:
@@ -112,11 +118,17 @@ class StateDiscretizer:
     def index(self, rho: float, alpha: float) -> int:
         """Flat cell index of s = [rho, alpha], in [0, n_states)."""
         rho = _check_float("rho", rho, low=0.0)
-        alpha = self.wrap_angle(_check_float("alpha", alpha))
-        # searchsorted against the stored edges keeps the cell boundaries exactly where
-        # rho_edges / alpha_edges say they are; side="right" makes bins closed on the left.
-        i_rho = min(int(np.searchsorted(self._rho_edges, rho, side="right")) - 1, self._n_rho - 1)
-        i_alpha = int(np.searchsorted(self._alpha_edges, alpha, side="right")) - 1
+        alpha = _check_float("alpha", alpha)
+        return self._index(rho, alpha)
+
+    def _index(self, rho: float, alpha: float) -> int:
+        """index() for a finite float rho >= 0 and a finite float alpha, checked already."""
+        alpha = self.wrap_angle(alpha)
+        # Bisecting the stored edges keeps the cell boundaries exactly where rho_edges /
+        # alpha_edges say they are; bisect_right (searchsorted side="right") makes bins closed
+        # on the left.
+        i_rho = min(bisect.bisect_right(self._rho_edge_list, rho) - 1, self._n_rho - 1)
+        i_alpha = bisect.bisect_right(self._alpha_edge_list, alpha) - 1
         i_alpha = min(max(i_alpha, 0), self._n_alpha - 1)
         return i_rho * self._n_alpha + i_alpha
 
@@ -146,11 +158,16 @@ def _boltzmann(values: np.ndarray, beta: float) -> np.ndarray:
 def _sample(probabilities: np.ndarray, rng: np.random.Generator) -> int:
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    # Inverse CDF with one uniform draw per selection; side="right" can never pick an entry
-    # whose probability is 0.
-    cdf = np.cumsum(probabilities)
-    choice = int(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"))
-    return min(choice, probabilities.size - 1)
+    return _sample_unchecked(probabilities, rng)
+
+
+def _sample_unchecked(probabilities: np.ndarray, rng: np.random.Generator) -> int:
+    # Inverse CDF with one uniform draw per selection; bisect_right (searchsorted
+    # side="right") can never pick an entry whose probability is 0. The running sum is
+    # sequential, as np.cumsum's, so the CDF is the same to the bit.
+    cdf = list(itertools.accumulate(probabilities.tolist()))
+    choice = bisect.bisect_right(cdf, rng.random() * cdf[-1])
+    return min(choice, len(cdf) - 1)
 
 
 class QTable:
@@ -207,9 +224,15 @@ class QTable:
         a = _check_index("a", a, self._n_actions)
         s_next = _check_index("s_next", s_next, self._n_states)
         r = _check_float("r", r)
-        v_next = 0.0 if terminal else float(self._values[s_next].max())
-        td_error = r + self._gamma * v_next - float(self._values[s, a])
-        self._values[s, a] += self._lr * td_error
+        return self._update(s, a, r, s_next, terminal)
+
+    def _update(self, s: int, a: int, r: float, s_next: int, terminal: bool) -> float:
+        """update() for in-range int indices and a finite float r, checked already."""
+        values = self._values
+        v_next = 0.0 if terminal else float(values[s_next].max())
+        q = values.item(s, a)
+        td_error = r + self._gamma * v_next - q
+        values[s, a] = q + self._lr * td_error
         return td_error
 
     def greedy(self, s: int) -> int:
@@ -230,6 +253,10 @@ class QTable:
     def boltzmann(self, s: int, beta: float, rng: np.random.Generator) -> int:
         """Draw an action from the Boltzmann distribution of eq. 9."""
         return _sample(self.probabilities(s, beta), rng)
+
+    def _boltzmann(self, s: int, beta: float, rng: np.random.Generator) -> int:
+        """boltzmann() for an in-range int s, a finite float beta >= 0 and a Generator."""
+        return _sample_unchecked(_boltzmann(self._values[s], beta), rng)
 
     def state_dict(self) -> StateDict:
         return {

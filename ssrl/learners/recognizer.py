@@ -61,6 +61,11 @@ def posterior(avg_errors: np.ndarray, sigma: float) -> np.ndarray:
         return np.empty(0)
     if not np.all(np.isfinite(e)):
         raise ValueError(f"avg_errors must be finite, got {e.tolist()}")
+    return _posterior(e, sigma)
+
+
+def _posterior(e: np.ndarray, sigma: float) -> np.ndarray:
+    """posterior() for a finite float64 vector ``e`` of length >= 1 and a valid sigma."""
     # Overflow to +inf in the scaled exponent is intended: exp(-inf) = 0 is the right weight.
     with np.errstate(over="ignore"):
         exponent = (e - e.min()) / sigma / sigma / 2.0
@@ -252,20 +257,29 @@ class SituationRecognizer:
             ValueError: for a wrong shape or non-finite entries in phi or y, or if a
                 prediction error or update overflows; the recognizer is then unchanged.
         """
-        cfg = self._config
         phi = _as_vector("phi", phi, self._n_features)
         y = _as_vector("y", y, self._n_outputs)
+        return self._step(phi, y)
+
+    def _step(self, phi: np.ndarray, y: np.ndarray) -> Recognition:
+        """step() for finite float64 phi (n_features,) and y (n_outputs,), checked already."""
+        cfg = self._config
         lam = cfg.decay
         n_est = len(self._predictors)
         candidate = self._candidate
 
         # (a) Errors are a-priori (before any predictor learns from this sample), which is
         # what makes them evidence about the situation.
-        errors = np.array([p._error(phi, y) for p in self._predictors], dtype=np.float64)
-        avg = (1.0 - lam) * self._avg_errors + lam * errors
-        cand_err = candidate._error(phi, y) if candidate is not None else 0.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            errors = np.array([p._error_quiet(phi, y) for p in self._predictors], dtype=np.float64)
+            avg = (1.0 - lam) * self._avg_errors + lam * errors
+            cand_err = candidate._error_quiet(phi, y) if candidate is not None else 0.0
         cand_avg = (1.0 - lam) * self._candidate_avg_error + lam * cand_err
-        if not (np.all(np.isfinite(avg)) and math.isfinite(cand_avg)):
+        # A finite sum proves every average finite; the elementwise test only runs otherwise.
+        if not (
+            math.isfinite(cand_avg)
+            and (math.isfinite(float(avg.sum())) or bool(np.all(np.isfinite(avg))))
+        ):
             raise ValueError(
                 "prediction error overflowed; phi or y is too large in magnitude "
                 f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
@@ -320,7 +334,7 @@ class SituationRecognizer:
         return Recognition(
             errors=_readonly(errors),
             avg_errors=_readonly(avg.copy()),
-            posterior=_readonly(posterior(avg, cfg.sigma)),
+            posterior=_readonly(_posterior(avg, cfg.sigma) if avg.size else np.empty(0)),
             selected=selected,
             case=case,
             allocated=allocated,

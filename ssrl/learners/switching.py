@@ -23,7 +23,7 @@ from ssrl.learners.predictors import (
     _state_array,
     _state_scalar,
 )
-from ssrl.learners.qlearning import _boltzmann, _sample
+from ssrl.learners.qlearning import _boltzmann, _sample, _sample_unchecked
 
 __all__ = ["GoalSwitchingNetwork"]
 
@@ -89,6 +89,10 @@ class GoalSwitchingNetwork:
     def select(self, j: int, rng: np.random.Generator) -> int:
         """Draw an internal goal for situation j from eq. 10."""
         return _sample(self.probabilities(j), rng)
+
+    def _select(self, j: int, rng: np.random.Generator) -> int:
+        """select() for an in-range int j and a Generator, checked already."""
+        return _sample_unchecked(_boltzmann(self._weights[j], self._beta), rng)
 
     def greedy(self, j: int) -> int:
         """Most strongly connected goal of situation j; ties go to the lowest index."""
