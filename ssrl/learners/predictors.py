@@ -269,36 +269,42 @@ class LinearPredictor:
         return float(residual @ residual)
 
     def _update(self, phi: np.ndarray, y: np.ndarray) -> None:
+        with np.errstate(over="ignore", invalid="ignore"):
+            self._update_quiet(phi, y)
+
+    def _update_quiet(self, phi: np.ndarray, y: np.ndarray) -> None:
+        """_update for a caller that already holds ``np.errstate`` ignoring over and invalid.
+
+        Raises ValueError (state unchanged) where the result would not be finite.
+        """
         # The same numpy reductions as the textbook form (P @ phi, phi @ u, W^T phi) on the
         # same shapes, so the result is bit-for-bit that of the closed-form recursion; only
         # elementwise work (exactly rounded whatever the order) is rearranged to allocate
         # less.
-        with np.errstate(over="ignore", invalid="ignore"):
-            u = self._inverse_gram @ phi
-            # 1 + phi^T P phi >= 1 in exact arithmetic because P is positive definite; rounding
-            # in a nearly singular direction could push it below, so do not let it shrink.
-            denom = max(1.0 + float(phi @ u), 1.0)
-            gain = u / denom
-            residual = y - self._weights.T @ phi
-            weights = gain[:, None] * residual  # np.outer(gain, residual)
-            weights += self._weights
-            downdate = u[:, None] * gain  # np.outer(u, gain)
-            np.subtract(self._inverse_gram, downdate, out=downdate)
-            inverse_gram = downdate + downdate.T
-            inverse_gram *= 0.5
-            # Checking the intermediates too: with |phi| ~ 1e200, phi^T u overflows to inf, the
-            # gain becomes 0 and the "update" would silently assimilate nothing. A finite sum
-            # proves every term finite (an inf or NaN term makes it inf or NaN); only a sum
-            # that is not finite needs the elementwise test.
-            finite = math.isfinite(denom) and (
-                math.isfinite(
-                    float(u.sum())
-                    + float(residual.sum())
-                    + float(weights.sum())
-                    + float(inverse_gram.sum())
-                )
-                or _all_finite(u, residual, weights, inverse_gram)
-            )
+        u = self._inverse_gram @ phi
+        # 1 + phi^T P phi >= 1 in exact arithmetic because P is positive definite; rounding
+        # in a nearly singular direction could push it below, so do not let it shrink.
+        denom = max(1.0 + float(phi @ u), 1.0)
+        gain = u / denom
+        residual = y - self._weights.T @ phi
+        weights = gain[:, None] * residual  # np.outer(gain, residual)
+        weights += self._weights
+        downdate = u[:, None] * gain  # np.outer(u, gain)
+        np.subtract(self._inverse_gram, downdate, out=downdate)
+        inverse_gram = downdate + downdate.T
+        inverse_gram *= 0.5
+        # Checking denom too: with |phi| ~ 1e200, phi^T u overflows to inf, the gain becomes 0
+        # and the "update" would silently assimilate nothing. The intermediates u and the
+        # residual need no test of their own: with P and W finite and denom finite, a
+        # non-finite u_i makes the diagonal u_i^2 / denom of the downdate inf or NaN, and a
+        # non-finite residual makes the gain column inf or NaN (0 * inf is NaN), so either
+        # shows in the new P or W. A finite sum proves every entry finite (an inf or NaN
+        # entry makes it inf or NaN); only a sum that is not finite needs the elementwise
+        # test.
+        finite = math.isfinite(denom) and (
+            math.isfinite(float(_sum(weights, None)) + float(_sum(inverse_gram, None)))
+            or _all_finite(weights, inverse_gram)
+        )
         if not finite:
             raise ValueError(
                 "update rejected: it would make the predictor state non-finite "
@@ -307,6 +313,9 @@ class LinearPredictor:
         self._weights = weights
         self._inverse_gram = inverse_gram
         self._n_samples += 1
+
+
+_sum = np.add.reduce
 
 
 def _all_finite(*arrays: np.ndarray) -> bool:

@@ -149,10 +149,14 @@ def _boltzmann(values: np.ndarray, beta: float) -> np.ndarray:
     if beta == 0.0:
         # Handled apart because 0 * (-inf) below would be NaN when values span > 1.8e308.
         return np.full(values.shape, 1.0 / values.size)
+    # In place on one fresh array: the same elementwise operations as
+    # exp(beta (v - max v)) / sum, with fewer temporaries.
     with np.errstate(over="ignore"):
-        exponent = beta * (values - values.max())
-    weights = np.exp(exponent)
-    return weights / weights.sum()
+        weights = values - values.max()
+        weights *= beta
+    np.exp(weights, out=weights)
+    weights /= np.add.reduce(weights)
+    return weights
 
 
 def _sample(probabilities: np.ndarray, rng: np.random.Generator) -> int:

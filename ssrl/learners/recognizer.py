@@ -66,11 +66,23 @@ def posterior(avg_errors: np.ndarray, sigma: float) -> np.ndarray:
 
 def _posterior(e: np.ndarray, sigma: float) -> np.ndarray:
     """posterior() for a finite float64 vector ``e`` of length >= 1 and a valid sigma."""
-    # Overflow to +inf in the scaled exponent is intended: exp(-inf) = 0 is the right weight.
     with np.errstate(over="ignore"):
-        exponent = (e - e.min()) / sigma / sigma / 2.0
-    weights = np.exp(-exponent)
-    return weights / weights.sum()
+        return _posterior_quiet(e, sigma)
+
+
+def _posterior_quiet(e: np.ndarray, sigma: float) -> np.ndarray:
+    """_posterior for a caller that already holds ``np.errstate(over="ignore")``."""
+    # Overflow to +inf in the scaled exponent is intended: exp(-inf) = 0 is the right weight.
+    # The elementwise steps on Python floats round exactly as numpy's (IEEE arithmetic, the
+    # same operations in the same order) and cost less for a handful of situations; Python
+    # floats overflow to inf silently. The exp and the sum stay numpy's, whose rounding and
+    # summation order Python's would not reproduce.
+    values = e.tolist()
+    best = min(values)
+    weights = np.array([-((v - best) / sigma / sigma / 2.0) for v in values])
+    np.exp(weights, out=weights)
+    weights /= np.add.reduce(weights)
+    return weights
 
 
 @dataclass(frozen=True)
@@ -263,6 +275,12 @@ class SituationRecognizer:
 
     def _step(self, phi: np.ndarray, y: np.ndarray) -> Recognition:
         """step() for finite float64 phi (n_features,) and y (n_outputs,), checked already."""
+        # One floating-point context for the whole step: an error or update too large for
+        # float64 is caught by the finiteness tests below, not warned about.
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._step_quiet(phi, y)
+
+    def _step_quiet(self, phi: np.ndarray, y: np.ndarray) -> Recognition:
         cfg = self._config
         lam = cfg.decay
         n_est = len(self._predictors)
@@ -270,10 +288,9 @@ class SituationRecognizer:
 
         # (a) Errors are a-priori (before any predictor learns from this sample), which is
         # what makes them evidence about the situation.
-        with np.errstate(over="ignore", invalid="ignore"):
-            errors = np.array([p._error_quiet(phi, y) for p in self._predictors], dtype=np.float64)
-            avg = (1.0 - lam) * self._avg_errors + lam * errors
-            cand_err = candidate._error_quiet(phi, y) if candidate is not None else 0.0
+        errors = np.array([p._error_quiet(phi, y) for p in self._predictors], dtype=np.float64)
+        avg = (1.0 - lam) * self._avg_errors + lam * errors
+        cand_err = candidate._error_quiet(phi, y) if candidate is not None else 0.0
         cand_avg = (1.0 - lam) * self._candidate_avg_error + lam * cand_err
         # A finite sum proves every average finite; the elementwise test only runs otherwise.
         if not (
@@ -297,12 +314,12 @@ class SituationRecognizer:
             case, allocated, selected = "allocate", True, 0
         elif candidate is not None:  # (c)
             if n_est and float(avg.min()) < cfg.delta_l:
-                selected = int(np.argmin(avg))
-                self._predictors[selected]._update(phi, y)
+                selected = int(avg.argmin())
+                self._predictors[selected]._update_quiet(phi, y)
                 new_candidate, streak = None, 0
                 case, dropped = "assimilate", True
             else:
-                candidate._update(phi, y)
+                candidate._update_quiet(phi, y)
                 streak = streak + 1 if cand_avg < cfg.delta_l else 0
                 case, selected = "candidate", n_est
                 if streak >= cfg.promote_steps:
@@ -311,10 +328,10 @@ class SituationRecognizer:
                     avg = np.append(avg, cand_avg)
                     new_candidate, streak, promoted = None, 0, True
         else:  # (d)
-            selected = int(np.argmin(avg))
+            selected = int(avg.argmin())
             best = float(avg[selected])
             if best < cfg.delta_l:
-                self._predictors[selected]._update(phi, y)
+                self._predictors[selected]._update_quiet(phi, y)
                 case = "assimilate"
             elif best > cfg.delta_u:
                 if n_est < cfg.max_predictors:
@@ -334,7 +351,7 @@ class SituationRecognizer:
         return Recognition(
             errors=_readonly(errors),
             avg_errors=_readonly(avg.copy()),
-            posterior=_readonly(_posterior(avg, cfg.sigma) if avg.size else np.empty(0)),
+            posterior=_readonly(_posterior_quiet(avg, cfg.sigma) if avg.size else np.empty(0)),
             selected=selected,
             case=case,
             allocated=allocated,
@@ -346,7 +363,7 @@ class SituationRecognizer:
 
     def _fresh_predictor(self, phi: np.ndarray, y: np.ndarray) -> LinearPredictor:
         predictor = LinearPredictor(self._n_features, self._n_outputs, self._config.ridge)
-        predictor._update(phi, y)
+        predictor._update_quiet(phi, y)
         return predictor
 
     # -- persistence ---------------------------------------------------------------------------
