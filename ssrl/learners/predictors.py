@@ -265,6 +265,12 @@ class LinearPredictor:
     def _error_quiet(self, phi: np.ndarray, y: np.ndarray) -> float:
         """_error for a caller that already holds ``np.errstate(over=..., invalid=...)``
         ignoring; one context per control step instead of one per predictor."""
+        if self._n_outputs == 1:
+            # The same W^T phi; for one output the residual's square needs no second dot
+            # product (a length-1 dot is that one product). Python floats overflow to inf
+            # silently, as the errstate asks of numpy.
+            r = y.item() - (self._weights.T @ phi).item()
+            return r * r
         residual = y - self._weights.T @ phi
         return float(residual @ residual)
 

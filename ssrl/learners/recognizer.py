@@ -72,17 +72,32 @@ def _posterior(e: np.ndarray, sigma: float) -> np.ndarray:
 
 def _posterior_quiet(e: np.ndarray, sigma: float) -> np.ndarray:
     """_posterior for a caller that already holds ``np.errstate(over="ignore")``."""
+    return _posterior_values(e.tolist(), sigma)
+
+
+def _posterior_values(values: list[float], sigma: float) -> np.ndarray:
+    """_posterior_quiet of the averaged errors as a list of Python floats."""
     # Overflow to +inf in the scaled exponent is intended: exp(-inf) = 0 is the right weight.
     # The elementwise steps on Python floats round exactly as numpy's (IEEE arithmetic, the
     # same operations in the same order) and cost less for a handful of situations; Python
     # floats overflow to inf silently. The exp and the sum stay numpy's, whose rounding and
     # summation order Python's would not reproduce.
-    values = e.tolist()
     best = min(values)
     weights = np.array([-((v - best) / sigma / sigma / 2.0) for v in values])
     np.exp(weights, out=weights)
     weights /= np.add.reduce(weights)
     return weights
+
+
+def _argmin(values: list[float]) -> int:
+    """np.argmin of finite values: the first index of the smallest."""
+    return min(range(len(values)), key=values.__getitem__)
+
+
+def _frozen(values: list[float] | np.ndarray) -> np.ndarray:
+    arr = np.array(values, dtype=np.float64)
+    arr.flags.writeable = False
+    return arr
 
 
 @dataclass(frozen=True)
@@ -287,15 +302,17 @@ class SituationRecognizer:
         candidate = self._candidate
 
         # (a) Errors are a-priori (before any predictor learns from this sample), which is
-        # what makes them evidence about the situation.
-        errors = np.array([p._error_quiet(phi, y) for p in self._predictors], dtype=np.float64)
-        avg = (1.0 - lam) * self._avg_errors + lam * errors
+        # what makes them evidence about the situation. The bookkeeping runs on Python floats,
+        # whose elementwise arithmetic rounds exactly as numpy's; arrays are built once, for
+        # the Recognition.
+        errors = [p._error_quiet(phi, y) for p in self._predictors]
+        keep = 1.0 - lam
+        avg = [keep * a + lam * e for a, e in zip(self._avg_errors.tolist(), errors, strict=True)]
         cand_err = candidate._error_quiet(phi, y) if candidate is not None else 0.0
-        cand_avg = (1.0 - lam) * self._candidate_avg_error + lam * cand_err
+        cand_avg = keep * self._candidate_avg_error + lam * cand_err
         # A finite sum proves every average finite; the elementwise test only runs otherwise.
         if not (
-            math.isfinite(cand_avg)
-            and (math.isfinite(float(avg.sum())) or bool(np.all(np.isfinite(avg))))
+            math.isfinite(cand_avg) and (math.isfinite(sum(avg)) or all(map(math.isfinite, avg)))
         ):
             raise ValueError(
                 "prediction error overflowed; phi or y is too large in magnitude "
@@ -313,8 +330,8 @@ class SituationRecognizer:
             cand_avg, streak = cfg.delta_u, 0
             case, allocated, selected = "allocate", True, 0
         elif candidate is not None:  # (c)
-            if n_est and float(avg.min()) < cfg.delta_l:
-                selected = int(avg.argmin())
+            if n_est and min(avg) < cfg.delta_l:
+                selected = _argmin(avg)
                 self._predictors[selected]._update_quiet(phi, y)
                 new_candidate, streak = None, 0
                 case, dropped = "assimilate", True
@@ -324,12 +341,12 @@ class SituationRecognizer:
                 case, selected = "candidate", n_est
                 if streak >= cfg.promote_steps:
                     self._predictors.append(candidate)
-                    errors = np.append(errors, cand_err)
-                    avg = np.append(avg, cand_avg)
+                    errors.append(cand_err)
+                    avg.append(cand_avg)
                     new_candidate, streak, promoted = None, 0, True
         else:  # (d)
-            selected = int(avg.argmin())
-            best = float(avg[selected])
+            selected = _argmin(avg)
+            best = avg[selected]
             if best < cfg.delta_l:
                 self._predictors[selected]._update_quiet(phi, y)
                 case = "assimilate"
@@ -343,15 +360,18 @@ class SituationRecognizer:
             else:
                 case = "ignore"
 
-        self._avg_errors = avg
+        # Fresh arrays, never written again (the next step builds new ones): the Recognition
+        # may share them read-only with the recognizer.
+        avg_array = _frozen(avg)
+        self._avg_errors = avg_array
         self._candidate = new_candidate
         self._candidate_avg_error = cand_avg if new_candidate is not None else 0.0
         self._candidate_streak = streak if new_candidate is not None else 0
 
         return Recognition(
-            errors=_readonly(errors),
-            avg_errors=_readonly(avg.copy()),
-            posterior=_readonly(_posterior_quiet(avg, cfg.sigma) if avg.size else np.empty(0)),
+            errors=_frozen(errors),
+            avg_errors=avg_array,
+            posterior=_frozen(_posterior_values(avg, cfg.sigma) if avg else np.empty(0)),
             selected=selected,
             case=case,
             allocated=allocated,
