@@ -122,10 +122,17 @@ class _ModularFollower:
             self._origin = position.copy()
             self._select_goal(obs)
         else:
+            self._located = None
             self._learn(obs)
             self._update_goal(obs)
         m = self.goal
-        s = self._state(position, obs.heading, m)
+        # _learn located this observation relative to its goal already; unless the goal has
+        # changed since, that is this step's state too.
+        located = self._located
+        if located is not None and located[0] == m:
+            s = located[1]
+        else:
+            s = self._state(position, obs.heading, m)
         # The observation was checked above and everything else is this Follower's own:
         # the unchecked internals skip re-validating the same numbers on every call.
         a = self._table(m)._boltzmann(s, self._beta, self.rng)
@@ -154,6 +161,7 @@ class _ModularFollower:
     def _reset_trial_state(self) -> None:
         self._origin: np.ndarray | None = None
         self._previous = None
+        self._located: tuple[int, int] | None = None  # (goal, cell) of the observation in act
         self._goal_start_distance: float | None = None
 
     def _table(self, m: int) -> QTable:
@@ -164,22 +172,26 @@ class _ModularFollower:
         return math.hypot(g[0] - position[0], g[1] - position[1])
 
     def _state(self, position: np.ndarray, heading: float, m: int) -> int:
+        return self._locate(position, heading, m)[1]
+
+    def _locate(self, position: np.ndarray, heading: float, m: int) -> tuple[float, int]:
+        """The distance rho to goal m (as _distance) and the cell of s = [rho, alpha]."""
         gx, gy = self._goal_list[m]
         dx = gx - float(position[0])
         dy = gy - float(position[1])
         rho = math.hypot(dx, dy)
         alpha = math.atan2(dy, dx) - heading
         if not (math.isfinite(rho) and math.isfinite(alpha)):
-            return self.discretizer.index(rho, alpha)  # raises, naming the value
-        return self.discretizer._index(rho, alpha)
+            return rho, self.discretizer.index(rho, alpha)  # raises, naming the value
+        return rho, self.discretizer._index(rho, alpha)
 
     def _learn(self, obs: FollowerObservation) -> None:
         """Learns from the step just taken: the dynamics it showed, then eq. 7 for its goal."""
         prev_pos, prev_heading, prev_action, s, a, m = self._previous
         self._observe_dynamics(prev_pos, prev_heading, prev_action, obs)
-        d = self._distance(obs.position, m)
+        d, s_next = self._locate(obs.position, obs.heading, m)
+        self._located = (m, s_next)
         r = goal_reward(d, self.config.kappa)
-        s_next = self._state(obs.position, obs.heading, m)
         # Reaching goal m ends G^m's episode; any other end of the trial is a truncation.
         self._table(m)._update(s, a, r, s_next, d < GOAL_RADIUS)
 

@@ -144,17 +144,31 @@ class StateDiscretizer:
 # --------------------------------------------------------------------------------------------
 
 
+def _row_max(row: np.ndarray) -> float:
+    """float(row.max()) for a 1-d row, cheaper on a short one: Python's max is exact too, and
+    the sum, finite only where no entry is NaN or inf, says when it may be used."""
+    values = row.tolist()
+    if math.isfinite(sum(values)):
+        return max(values)
+    return float(row.max())  # NaN-propagating, as numpy's
+
+
 def _boltzmann(values: np.ndarray, beta: float) -> np.ndarray:
     """exp(beta v_a) / sum_a' exp(beta v_a'), shifted by max v so it cannot overflow."""
     if beta == 0.0:
         # Handled apart because 0 * (-inf) below would be NaN when values span > 1.8e308.
         return np.full(values.shape, 1.0 / values.size)
-    # In place on one fresh array: the same elementwise operations as
-    # exp(beta (v - max v)) / sum, with fewer temporaries.
-    with np.errstate(over="ignore"):
-        weights = values - values.max()
-        weights *= beta
-    np.exp(weights, out=weights)
+    row = values.tolist()
+    if math.isfinite(sum(row)):
+        # The shift and scaling on Python floats, which round exactly as numpy's elementwise
+        # operations and overflow to -inf silently (exp(-inf) = 0 is the right weight); the
+        # exp and the sum stay numpy's, whose rounding and summation order Python's would not
+        # reproduce.
+        top = max(row)
+        weights = np.exp([(v - top) * beta for v in row])
+    else:  # a NaN or inf among the values: numpy's NaN propagation decides
+        with np.errstate(over="ignore", invalid="ignore"):
+            weights = np.exp((values - values.max()) * beta)
     weights /= np.add.reduce(weights)
     return weights
 
@@ -233,7 +247,7 @@ class QTable:
     def _update(self, s: int, a: int, r: float, s_next: int, terminal: bool) -> float:
         """update() for in-range int indices and a finite float r, checked already."""
         values = self._values
-        v_next = 0.0 if terminal else float(values[s_next].max())
+        v_next = 0.0 if terminal else _row_max(values[s_next])
         q = values.item(s, a)
         td_error = r + self._gamma * v_next - q
         values[s, a] = q + self._lr * td_error
