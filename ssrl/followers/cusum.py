@@ -101,7 +101,7 @@ class CusumSSRLFollower(SSRLFollower):
             self.switching.remove_last_situation()
         if rec.allocated:
             self.switching.add_situation()
-        errors = list(rec.errors)
+        errors = rec.errors.tolist()
         if rec_.candidate_active:
             # A candidate allocated on this sample had weights 0: its a-priori error is |y|^2.
             errors.append(float(y @ y) if rec.allocated or cand_err is None else cand_err)
@@ -115,10 +115,15 @@ class CusumSSRLFollower(SSRLFollower):
             self._stat = stat
         j = self.situation if 0 <= self.situation < size else rec.selected
         if size:
-            e = np.asarray(errors)
             c = self.cusum
-            llr = (e[j] - e) / (2.0 * c.sigma * c.sigma) - c.drift
-            self._stat = np.maximum(0.0, self._stat + llr)
+            # S_k + LLR_k on Python floats, the same operations in the same order as the
+            # array form; `0.0 if v <= 0.0 else v` is np.maximum(0.0, v) (NaN kept, -0 -> 0).
+            scale, drift, e_j = 2.0 * c.sigma * c.sigma, c.drift, float(errors[j])
+            stat = []
+            for s_k, e_k in zip(self._stat.tolist(), errors, strict=True):
+                v = s_k + ((e_j - e_k) / scale - drift)
+                stat.append(0.0 if v <= 0.0 else v)
+            self._stat = np.array(stat)
             self._stat[j] = 0.0
             k = int(np.argmax(self._stat))
             if self._stat[k] > c.threshold:

@@ -33,7 +33,7 @@ from ssrl.followers.modular import (
     _prefixed,
     predictor_features,
 )
-from ssrl.learners.predictors import LinearPredictor
+from ssrl.learners.predictors import LinearPredictor, _update_batch
 
 
 @dataclass(frozen=True)
@@ -131,10 +131,12 @@ class MMRLFollower(_ModularFollower):
         r /= r.sum()
         r = np.maximum(r, cfg.floor)
         self.responsibility = r / r.sum()
-        for p, w in zip(self.modules, self.responsibility, strict=True):
-            if w >= cfg.min_weight:
-                s = math.sqrt(w)
-                p._update(s * phi, s * y)  # weighted RLS: the sample counts w times
+        # Weighted RLS: the sample counts w times, as an ordinary update on sqrt(w) phi and
+        # sqrt(w) y; the modules above min_weight learn it in one batch.
+        learners = [i for i, w in enumerate(self.responsibility.tolist()) if w >= cfg.min_weight]
+        if learners:
+            scale = np.sqrt(self.responsibility[learners])[:, None]
+            _update_batch([self.modules[i] for i in learners], scale * phi, scale * y)
         selected = int(np.argmax(self.responsibility))
         self._situation_changed = selected != self.situation
         self.situation = selected

@@ -324,5 +324,43 @@ class LinearPredictor:
 _sum = np.add.reduce
 
 
+def _update_batch(predictors: list[LinearPredictor], phis: np.ndarray, ys: np.ndarray) -> None:
+    """predictors[i]._update(phis[i], ys[i]) for every i, as one batch of stacked arrays.
+
+    For several predictors of one shape (MMRL's modules, which all learn every sample). The
+    batched matmuls run the same BLAS call per stacked item as the single update (gemv for
+    P phi, a dot product for phi^T u and W^T phi), and everything else is elementwise, so
+    each predictor ends bit-for-bit where its own _update would leave it (pinned by
+    tests/test_learners_reference.py). Where any result would not be finite, the updates run
+    one by one instead, which raises for the first bad one exactly as a loop of _update does.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        inverse_grams = np.stack([p._inverse_gram for p in predictors])
+        old_weights = np.stack([p._weights for p in predictors])
+        u = np.matmul(inverse_grams, phis[:, :, None])[:, :, 0]
+        denom = np.maximum(1.0 + np.matmul(phis[:, None, :], u[:, :, None])[:, 0, 0], 1.0)
+        gain = u / denom[:, None]
+        residual = ys - np.matmul(old_weights.transpose(0, 2, 1), phis[:, :, None])[:, :, 0]
+        weights = gain[:, :, None] * residual[:, None, :]
+        weights += old_weights
+        downdate = u[:, :, None] * gain[:, None, :]
+        np.subtract(inverse_grams, downdate, out=downdate)
+        new_grams = downdate + downdate.transpose(0, 2, 1)
+        new_grams *= 0.5
+        # As in _update_quiet: finite denominators, P and W imply finite u and residuals.
+        finite = math.isfinite(
+            float(_sum(denom, None)) + float(_sum(weights, None)) + float(_sum(new_grams, None))
+        )
+    if not finite:
+        for p, phi, y in zip(predictors, phis, ys, strict=True):
+            p._update(phi, y)
+        return
+    for p, w, g in zip(predictors, weights, new_grams, strict=True):
+        # Views into the batch: a predictor never writes its arrays in place.
+        p._weights = w
+        p._inverse_gram = g
+        p._n_samples += 1
+
+
 def _all_finite(*arrays: np.ndarray) -> bool:
     return all(bool(np.all(np.isfinite(a))) for a in arrays)
