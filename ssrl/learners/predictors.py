@@ -335,8 +335,8 @@ def _update_batch(predictors: list[LinearPredictor], phis: np.ndarray, ys: np.nd
     one by one instead, which raises for the first bad one exactly as a loop of _update does.
     """
     with np.errstate(over="ignore", invalid="ignore"):
-        inverse_grams = np.stack([p._inverse_gram for p in predictors])
-        old_weights = np.stack([p._weights for p in predictors])
+        inverse_grams = np.array([p._inverse_gram for p in predictors])
+        old_weights = np.array([p._weights for p in predictors])
         u = np.matmul(inverse_grams, phis[:, :, None])[:, :, 0]
         denom = np.maximum(1.0 + np.matmul(phis[:, None, :], u[:, :, None])[:, 0, 0], 1.0)
         gain = u / denom[:, None]
