@@ -34,7 +34,8 @@ ALL_FOLLOWERS = ("ssrl", "single", "oracle", "ssrl-cusum", "mmrl")
 
 # The worker of `--against`: it uses only what every checkout of this project has (the
 # registry, run_trial, the Leader and the truck task), so it runs an older checkout's code
-# unchanged. Protocol: one line "round" in, one JSON line {name: seconds per step} out.
+# unchanged. Protocol: one line naming a Follower (or "leader") in, one line out: the seconds
+# per control step of one replay of its stream.
 _WORKER = r"""
 import json, sys, time
 from ssrl.experiments.rollout import run_trial
@@ -103,12 +104,10 @@ def run_leader():
 runs["leader"] = (run_leader, len(stream))
 print("ready", flush=True)
 for line in sys.stdin:
-    out = {}
-    for name, (run, n) in runs.items():
-        t0 = time.perf_counter()
-        run()
-        out[name] = (time.perf_counter() - t0) / n
-    print(json.dumps(out), flush=True)
+    run, n = runs[line.strip()]
+    t0 = time.perf_counter()
+    run()
+    print(json.dumps((time.perf_counter() - t0) / n), flush=True)
 """
 
 
@@ -130,13 +129,14 @@ class _Worker:
             self.close()
             raise RuntimeError(f"the profiling worker on {root} failed to start")
 
-    def round(self) -> dict[str, float]:
-        self.proc.stdin.write("round\n")
+    def time(self, name: str) -> float:
+        """Seconds per control step of one replay of `name`'s stream."""
+        self.proc.stdin.write(name + "\n")
         self.proc.stdin.flush()
         line = self.proc.stdout.readline()
         if not line:
             raise RuntimeError(f"the profiling worker on {self.root} died")
-        return json.loads(line)
+        return float(json.loads(line))
 
     def close(self) -> None:
         if self.proc.stdin:
@@ -152,16 +152,18 @@ def decision_costs(
     n_steps: int = 480,
 ) -> list[dict[str, float]]:
     """Median seconds per control step of each Follower's decision (and of the Leader, key
-    "leader"), one dict per checkout in `roots`, their rounds interleaved."""
+    "leader"), one dict per checkout in `roots`. Interleaved finely: each round times every
+    Follower on every checkout in turn, so a change of machine load hits both alike."""
     workers = []
+    keys = [*names, "leader"]
     try:
         for root in roots:
             workers.append(_Worker(Path(root).resolve(), names, n_trials, n_steps))
-        samples: list[dict[str, list[float]]] = [{} for _ in workers]
+        samples: list[dict[str, list[float]]] = [{k: [] for k in keys} for _ in workers]
         for _ in range(rounds):
-            for w, s in zip(workers, samples, strict=True):
-                for key, value in w.round().items():
-                    s.setdefault(key, []).append(value)
+            for key in keys:
+                for w, s in zip(workers, samples, strict=True):
+                    s[key].append(w.time(key))
         return [{k: statistics.median(v) for k, v in s.items()} for s in samples]
     finally:
         for w in workers:
