@@ -37,6 +37,9 @@ from ssrl.learners.switching import GoalSwitchingNetwork
 # numpy scalar per step.
 _ACTIONS: tuple[tuple[float, float], ...] = tuple(map(tuple, FOLLOWER_ACTIONS.tolist()))
 
+_CERTAIN = np.ones(1)  # the posterior of a Follower with one situation; read-only, shared
+_CERTAIN.flags.writeable = False
+
 GOAL_RADIUS = 1.0  # m, eq. 19
 GOAL_REWARD = 5.0  # eq. 19
 N_FEATURES = 7
@@ -154,8 +157,9 @@ class _ModularFollower:
         return {"situation": self.situation, "goal": self.goal_names[self.goal]}
 
     def situation_posterior(self) -> np.ndarray:
-        """P(situation j) now; a single certain situation for Followers without a recognizer."""
-        return np.ones(1)
+        """P(situation j) now, read-only; a single certain situation for Followers without a
+        recognizer."""
+        return _CERTAIN
 
     # -- pieces ---------------------------------------------------------------------------
     def _reset_trial_state(self) -> None:
