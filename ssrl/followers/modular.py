@@ -262,6 +262,8 @@ def _check_observation(obs: FollowerObservation) -> None:
     """Refuses an observation with a non-finite reading, naming it; the learners downstream
     trust the numbers."""
     position = obs.position
+    # A finite sum proves all four readings finite; only otherwise are they looked at one by
+    # one (finite readings whose sum overflows pass).
     if not math.isfinite(float(position[0]) + float(position[1]) + obs.heading + obs.yaw_rate):
         for name, value in (
             ("position", np.asarray(position).tolist()),
@@ -270,10 +272,6 @@ def _check_observation(obs: FollowerObservation) -> None:
         ):
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"FollowerObservation.{name} must be finite, got {value!r}")
-        raise ValueError(
-            "FollowerObservation readings too large to use: position "
-            f"{np.asarray(position).tolist()}, heading {obs.heading!r}, yaw_rate {obs.yaw_rate!r}"
-        )
 
 
 def _prefixed(d: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
