@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ssrl.config import FollowerConfig
-from ssrl.followers.modular import SSRLFollower, predictor_features
+from ssrl.followers.modular import SSRLFollower, _recognize, predictor_features
 
 
 @dataclass(frozen=True)
@@ -90,18 +90,18 @@ class CusumSSRLFollower(SSRLFollower):
 
     def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
         phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
-        y = np.array([obs.yaw_rate])
+        y = np.array([float(obs.yaw_rate)])
         rec_ = self.recognizer
         # The candidate's a-priori error on this sample, before the recognizer lets it learn it.
         old_candidate = rec_._candidate
         cand_err = old_candidate._error(phi, y) if old_candidate is not None else None
-        rec = rec_.step(phi, y)
+        rec = _recognize(rec_, phi, y)
         self._posterior = rec.posterior
         if rec.dropped:
             self.switching.remove_last_situation()
         if rec.allocated:
             self.switching.add_situation()
-        errors = list(rec.errors)
+        errors = rec.errors.tolist()
         if rec_.candidate_active:
             # A candidate allocated on this sample had weights 0: its a-priori error is |y|^2.
             errors.append(float(y @ y) if rec.allocated or cand_err is None else cand_err)
@@ -115,10 +115,15 @@ class CusumSSRLFollower(SSRLFollower):
             self._stat = stat
         j = self.situation if 0 <= self.situation < size else rec.selected
         if size:
-            e = np.asarray(errors)
             c = self.cusum
-            llr = (e[j] - e) / (2.0 * c.sigma * c.sigma) - c.drift
-            self._stat = np.maximum(0.0, self._stat + llr)
+            # S_k + LLR_k on Python floats, the same operations in the same order as the
+            # array form; `0.0 if v <= 0.0 else v` is np.maximum(0.0, v) (NaN kept, -0 -> 0).
+            scale, drift, e_j = 2.0 * c.sigma * c.sigma, c.drift, float(errors[j])
+            stat = []
+            for s_k, e_k in zip(self._stat.tolist(), errors, strict=True):
+                v = s_k + ((e_j - e_k) / scale - drift)
+                stat.append(0.0 if v <= 0.0 else v)
+            self._stat = np.array(stat)
             self._stat[j] = 0.0
             k = int(np.argmax(self._stat))
             if self._stat[k] > c.threshold:

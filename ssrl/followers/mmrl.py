@@ -33,7 +33,7 @@ from ssrl.followers.modular import (
     _prefixed,
     predictor_features,
 )
-from ssrl.learners.predictors import LinearPredictor
+from ssrl.learners.predictors import LinearPredictor, _update_batch
 
 
 @dataclass(frozen=True)
@@ -123,17 +123,20 @@ class MMRLFollower(_ModularFollower):
     def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
         cfg = self.mmrl
         phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
-        y = np.array([obs.yaw_rate])
-        errors = np.array([p._error(phi, y) for p in self.modules])
+        y = np.array([float(obs.yaw_rate)])
+        with np.errstate(over="ignore", invalid="ignore"):
+            errors = np.array([p._error_quiet(phi, y) for p in self.modules])
         log_r = cfg.alpha * np.log(self.responsibility) - errors / (2.0 * cfg.sigma**2)
         r = np.exp(log_r - log_r.max())
         r /= r.sum()
         r = np.maximum(r, cfg.floor)
         self.responsibility = r / r.sum()
-        for p, w in zip(self.modules, self.responsibility, strict=True):
-            if w >= cfg.min_weight:
-                s = math.sqrt(w)
-                p._update(s * phi, s * y)  # weighted RLS: the sample counts w times
+        # Weighted RLS: the sample counts w times, as an ordinary update on sqrt(w) phi and
+        # sqrt(w) y; the modules above min_weight learn it in one batch.
+        learners = [i for i, w in enumerate(self.responsibility.tolist()) if w >= cfg.min_weight]
+        if learners:
+            scale = np.sqrt(self.responsibility[learners])[:, None]
+            _update_batch([self.modules[i] for i in learners], scale * phi, scale * y)
         selected = int(np.argmax(self.responsibility))
         self._situation_changed = selected != self.situation
         self.situation = selected

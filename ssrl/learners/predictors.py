@@ -260,28 +260,56 @@ class LinearPredictor:
         # An error too large for float64 is reported as inf rather than warned about; the
         # recognizer turns it into a clear ValueError.
         with np.errstate(over="ignore", invalid="ignore"):
-            residual = y - self._weights.T @ phi
-            return float(residual @ residual)
+            return self._error_quiet(phi, y)
+
+    def _error_quiet(self, phi: np.ndarray, y: np.ndarray) -> float:
+        """_error for a caller that already holds ``np.errstate(over=..., invalid=...)``
+        ignoring; one context per control step instead of one per predictor."""
+        if self._n_outputs == 1:
+            # The same W^T phi; for one output the residual's square needs no second dot
+            # product (a length-1 dot is that one product). Python floats overflow to inf
+            # silently, as the errstate asks of numpy.
+            r = y.item() - (self._weights.T @ phi).item()
+            return r * r
+        residual = y - self._weights.T @ phi
+        return float(residual @ residual)
 
     def _update(self, phi: np.ndarray, y: np.ndarray) -> None:
         with np.errstate(over="ignore", invalid="ignore"):
-            u = self._inverse_gram @ phi
-            # 1 + phi^T P phi >= 1 in exact arithmetic because P is positive definite; rounding
-            # in a nearly singular direction could push it below, so do not let it shrink.
-            denom = max(1.0 + float(phi @ u), 1.0)
-            gain = u / denom
-            residual = y - self._weights.T @ phi
-            weights = self._weights + np.outer(gain, residual)
-            inverse_gram = self._inverse_gram - np.outer(u, gain)
-            inverse_gram = 0.5 * (inverse_gram + inverse_gram.T)
-        # Checking the intermediates too: with |phi| ~ 1e200, phi^T u overflows to inf, the gain
-        # becomes 0 and the "update" would silently assimilate nothing.
-        finite = (
-            math.isfinite(denom)
-            and np.all(np.isfinite(u))
-            and np.all(np.isfinite(residual))
-            and np.all(np.isfinite(weights))
-            and np.all(np.isfinite(inverse_gram))
+            self._update_quiet(phi, y)
+
+    def _update_quiet(self, phi: np.ndarray, y: np.ndarray) -> None:
+        """_update for a caller that already holds ``np.errstate`` ignoring over and invalid.
+
+        Raises ValueError (state unchanged) where the result would not be finite.
+        """
+        # The same numpy reductions as the textbook form (P @ phi, phi @ u, W^T phi) on the
+        # same shapes, so the result is bit-for-bit that of the closed-form recursion; only
+        # elementwise work (exactly rounded whatever the order) is rearranged to allocate
+        # less.
+        u = self._inverse_gram @ phi
+        # 1 + phi^T P phi >= 1 in exact arithmetic because P is positive definite; rounding
+        # in a nearly singular direction could push it below, so do not let it shrink.
+        denom = max(1.0 + float(phi @ u), 1.0)
+        gain = u / denom
+        residual = y - self._weights.T @ phi
+        weights = gain[:, None] * residual  # np.outer(gain, residual)
+        weights += self._weights
+        downdate = u[:, None] * gain  # np.outer(u, gain)
+        np.subtract(self._inverse_gram, downdate, out=downdate)
+        inverse_gram = downdate + downdate.T
+        inverse_gram *= 0.5
+        # Checking denom too: with |phi| ~ 1e200, phi^T u overflows to inf, the gain becomes 0
+        # and the "update" would silently assimilate nothing. The intermediates u and the
+        # residual need no test of their own: with P and W finite and denom finite, a
+        # non-finite u_i makes the diagonal u_i^2 / denom of the downdate inf or NaN, and a
+        # non-finite residual makes the gain column inf or NaN (0 * inf is NaN), so either
+        # shows in the new P or W. A finite sum proves every entry finite (an inf or NaN
+        # entry makes it inf or NaN); only a sum that is not finite needs the elementwise
+        # test.
+        finite = math.isfinite(denom) and (
+            math.isfinite(float(_sum(weights, None)) + float(_sum(inverse_gram, None)))
+            or _all_finite(weights, inverse_gram)
         )
         if not finite:
             raise ValueError(
@@ -291,3 +319,48 @@ class LinearPredictor:
         self._weights = weights
         self._inverse_gram = inverse_gram
         self._n_samples += 1
+
+
+_sum = np.add.reduce
+
+
+def _update_batch(predictors: list[LinearPredictor], phis: np.ndarray, ys: np.ndarray) -> None:
+    """predictors[i]._update(phis[i], ys[i]) for every i, as one batch of stacked arrays.
+
+    For several predictors of one shape (MMRL's modules, which all learn every sample). The
+    batched matmuls run the same BLAS call per stacked item as the single update (gemv for
+    P phi, a dot product for phi^T u and W^T phi), and everything else is elementwise, so
+    each predictor ends bit-for-bit where its own _update would leave it (pinned by
+    tests/test_learners_reference.py). Where any result would not be finite, the updates run
+    one by one instead, which raises for the first bad one exactly as a loop of _update does.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        inverse_grams = np.array([p._inverse_gram for p in predictors])
+        old_weights = np.array([p._weights for p in predictors])
+        u = np.matmul(inverse_grams, phis[:, :, None])[:, :, 0]
+        denom = np.maximum(1.0 + np.matmul(phis[:, None, :], u[:, :, None])[:, 0, 0], 1.0)
+        gain = u / denom[:, None]
+        residual = ys - np.matmul(old_weights.transpose(0, 2, 1), phis[:, :, None])[:, :, 0]
+        weights = gain[:, :, None] * residual[:, None, :]
+        weights += old_weights
+        downdate = u[:, :, None] * gain[:, None, :]
+        np.subtract(inverse_grams, downdate, out=downdate)
+        new_grams = downdate + downdate.transpose(0, 2, 1)
+        new_grams *= 0.5
+        # As in _update_quiet: finite denominators, P and W imply finite u and residuals.
+        finite = math.isfinite(
+            float(_sum(denom, None)) + float(_sum(weights, None)) + float(_sum(new_grams, None))
+        )
+    if not finite:
+        for p, phi, y in zip(predictors, phis, ys, strict=True):
+            p._update(phi, y)
+        return
+    for p, w, g in zip(predictors, weights, new_grams, strict=True):
+        # Views into the batch: a predictor never writes its arrays in place.
+        p._weights = w
+        p._inverse_gram = g
+        p._n_samples += 1
+
+
+def _all_finite(*arrays: np.ndarray) -> bool:
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
