@@ -299,6 +299,36 @@ def bench_checkpoint() -> BenchRow:
     return run()
 
 
+def bench_followers(rounds: int = 9, n_trials: int = 9, n_steps: int = 480) -> BenchRow:
+    """`ssrl bench` row: one control step of the agents (a Follower's decision as an Exp1
+    trial calls it, plus the Leader's), the mean over ssrl, single and oracle, against one
+    control step of raw physics, interleaved round by round.
+
+    Issue 12 gives the whole run 1.3x the physics; this is the agents' share of it.
+    """
+    from ssrl.profile_agents import PAPER_FOLLOWERS, replayer
+
+    per_follower = []
+    t_raw_all: list[float] = []
+    for name in PAPER_FOLLOWERS:
+        run, n, env = replayer(name, n_trials, n_steps)
+        raw, _ = raw_physics(env)
+        run(), raw(n)  # warm-up
+        t_f, t_raw = interleaved(run, lambda raw=raw, n=n: raw(n), rounds)
+        per_follower.append(statistics.median(t_f) / n * 1e6)
+        t_raw_all += [t / n * 1e6 for t in t_raw]
+    measured = statistics.fmean(per_follower)
+    baseline = statistics.median(t_raw_all)
+    return BenchRow(
+        name="Follower decision + Leader (mean of ssrl, single, oracle) vs one control step",
+        unit="us",
+        measured=measured,
+        baseline=baseline,
+        ratio=measured / baseline,
+        target="<= 0.3 (the agents' share of the 1.3x of issue 12)",
+    )
+
+
 BENCHES: dict[str, Callable[[], BenchRow]] = {
     "env_step": bench_env_step,
     "follower_decision": bench_follower_decision,
@@ -307,6 +337,7 @@ BENCHES: dict[str, Callable[[], BenchRow]] = {
     "sweep": bench_sweep,
     "physics": bench_physics,
     "checkpoint": bench_checkpoint,
+    "followers": bench_followers,
 }
 
 

@@ -113,6 +113,12 @@ def _calibrate(args: argparse.Namespace) -> int:
     return calibrate_main(args.trials, args.seed)
 
 
+def _physics_study(args: argparse.Namespace) -> int:
+    from ssrl.experiments.physics_study import main as study_main
+
+    return study_main(args.study_args)
+
+
 def _int_list(text: str | None, flag: str) -> tuple[int, ...]:
     if not text:
         return ()
@@ -331,6 +337,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", help="a finished Experiment 1 run folder")
     p.set_defaults(func=_summarize)
 
+    p = sub.add_parser(
+        "physics-study",
+        help="the timestep and contact study: each set-up's cost and fidelity-test errors",
+    )
+    p.add_argument(
+        "study_args",
+        nargs=argparse.REMAINDER,
+        help="passed on to the study: --quick, --only INDEX..., --rounds N (see BENCHMARKS.md)",
+    )
+    p.set_defaults(func=_physics_study)
+
     p = sub.add_parser("bench", help="costs against raw physics, side by side")
     p.add_argument("--only", nargs="*", help="benchmark rows to run (default: all)")
     p.add_argument("--json", help="also write the rows to this JSON file")
@@ -341,6 +358,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Exit codes: 0 done; 2 bad input (options, config or saved files); 1 the machine failed
     us (disk full, folder in use, a worker died); 128 + N stopped by signal N (130: Ctrl-C)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["physics-study"]:  # its own options, which argparse cannot pass through
+        from ssrl.experiments.physics_study import main as study_main
+
+        return study_main(argv[1:])
     args = build_parser().parse_args(argv)
     from ssrl.experiments.runlock import RunLockedError
 

@@ -7,15 +7,14 @@ Follower first plays a few real trials in the truck environment while its observ
 recorded; the timed rounds then replay that stream (the Follower keeps learning from it, as
 the bench row of `ssrl bench` does). The Leader's PD law is timed on the same stream.
 
-    python -m ssrl.followers.profile                       # this checkout, us per decision
-    python -m ssrl.followers.profile --against /work/main  # and another checkout, interleaved
+    python -m ssrl.profile_agents                       # this checkout, us per decision
+    python -m ssrl.profile_agents --against ../other  # and another checkout, interleaved
 
 `--against` runs one worker process per checkout and alternates their timed rounds, so both
 see the same machine load; each worker records its stream with its own code.
 
-The module itself imports only numpy and the standard library (the Followers' pure-numpy
-rule); the environment and the physics baseline are imported inside the functions that use
-them.
+It sits in the output layer beside `ssrl.bench`, whose `followers` row times `replayer` against
+raw physics; the environment is imported inside the functions that use it.
 """
 
 from __future__ import annotations
@@ -170,7 +169,7 @@ def decision_costs(
             w.close()
 
 
-def _replayer(name: str, n_trials: int, n_steps: int) -> tuple[Callable[[], None], int, object]:
+def replayer(name: str, n_trials: int, n_steps: int) -> tuple[Callable[[], None], int, object]:
     """A Follower `name` after `n_trials` real trials, and a function that replays its last
     `n_steps` observations through it as one trial; also the environment."""
     from ssrl.experiments.rollout import run_trial
@@ -211,43 +210,13 @@ def _replayer(name: str, n_trials: int, n_steps: int) -> tuple[Callable[[], None
     return run, len(stream), env
 
 
-def bench_followers(rounds: int = 9, n_trials: int = 9, n_steps: int = 480):
-    """`ssrl bench` row: one control step of the agents (a Follower's decision as an Exp1
-    trial calls it, plus the Leader's), the mean over ssrl, single and oracle, against one
-    control step of raw physics, interleaved round by round.
-
-    Issue 12 gives the whole run 1.3x the physics; this is the agents' share of it.
-    """
-    from ssrl.bench import BenchRow, _interleaved, raw_physics
-
-    per_follower = []
-    t_raw_all: list[float] = []
-    for name in PAPER_FOLLOWERS:
-        run, n, env = _replayer(name, n_trials, n_steps)
-        raw, _ = raw_physics(env)
-        run(), raw(n)  # warm-up
-        t_f, t_raw = _interleaved(run, lambda raw=raw, n=n: raw(n), rounds)
-        per_follower.append(statistics.median(t_f) / n * 1e6)
-        t_raw_all += [t / n * 1e6 for t in t_raw]
-    measured = statistics.fmean(per_follower)
-    baseline = statistics.median(t_raw_all)
-    return BenchRow(
-        name="Follower decision + Leader (mean of ssrl, single, oracle) vs one control step",
-        unit="us",
-        measured=measured,
-        baseline=baseline,
-        ratio=measured / baseline,
-        target="<= 0.3 (the agents' share of the 1.3x of issue 12)",
-    )
-
-
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m ssrl.followers.profile", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m ssrl.profile_agents", description=__doc__)
     parser.add_argument("--against", help="another checkout to time side by side with this one")
     parser.add_argument("--followers", default=",".join(ALL_FOLLOWERS))
     parser.add_argument("--rounds", type=int, default=9)
     args = parser.parse_args(argv)
-    here = Path(__file__).resolve().parents[2]
+    here = Path(__file__).resolve().parents[1]
     roots = [here] + ([Path(args.against)] if args.against else [])
     names = args.followers.split(",")
     costs = decision_costs(roots, names, args.rounds)
