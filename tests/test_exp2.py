@@ -178,6 +178,50 @@ def test_switch_metrics_counts_delays_and_false_switches():
     assert m["false_switch_rate"] == pytest.approx(10.0)
 
 
+def _one_episode(move: np.ndarray, seg: np.ndarray, goal: np.ndarray) -> dict:
+    return {
+        "step_offsets": np.array([0, len(move)]),
+        "leader_move": move,
+        "segment": seg,
+        "goal": goal,
+        "situation": goal,
+        "situation_goal": goal,
+    }
+
+
+# The Leader's moves for the next three tests: U, R, U, R in segments of 10, 15, 5, 10 steps.
+_MOVES = np.repeat([0, 2, 0, 2], [10, 15, 5, 10])
+_SEGS = np.repeat([0, 1, 2, 3], [10, 15, 5, 10])
+
+
+@pytest.mark.parametrize("recognizes", [False, True])
+def test_a_follower_that_changes_with_the_leader_has_no_false_switch(recognizes):
+    m = exp2.switch_metrics(_one_episode(_MOVES, _SEGS, _MOVES.copy()), recognizes)
+    assert m["n_switches"] == 3 and m["undetected_switches"] == 0
+    assert m["detection_delay_median"] == 0 and m["detection_delay_p90"] == 0
+    assert m["false_switch_rate"] == 0.0
+
+
+def test_a_follower_that_never_changes_detects_nothing_and_switches_never():
+    # It believes UR (1) throughout, a move the Leader never makes here.
+    m = exp2.switch_metrics(_one_episode(_MOVES, _SEGS, np.ones(40, np.int64)), False)
+    assert m["n_switches"] == 3 and m["undetected_switches"] == 3
+    assert m["detection_delay_median"] is None
+    assert m["false_switch_rate"] == 0.0
+
+
+def test_a_follower_that_flips_every_10_steps_has_the_rate_counted_by_hand():
+    # Goal U for steps 0-9, R for 10-19, U for 20-29, R for 30-39: changes at 10, 20 and 30.
+    goal = np.repeat([0, 2, 0, 2], 10)
+    m = exp2.switch_metrics(_one_episode(_MOVES, _SEGS, goal), False)
+    # Switches at 10 (to R: goal is R from 10, delay 0), at 25 (to U: goal is R until 29,
+    # U never comes back in that segment, which ends at 30: undetected) and at 30 (to R:
+    # goal R from 30, delay 0). Detection steps 10 and 30; the change at 20 is false:
+    # 1 false switch in 40 steps = 2.5 per 100 steps.
+    assert m["n_switches"] == 3 and m["undetected_switches"] == 1
+    assert m["false_switch_rate"] == pytest.approx(2.5)
+
+
 # -- the runner, end to end at a tiny scale --------------------------------------------------
 
 

@@ -460,8 +460,10 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
     `majority_` variants map each situation to the move under which it was selected most
     often instead (`metrics.situation_map`, as in Exp1); the `goal_` variants use the
     Follower's selected internal goal, which is what it acts on. A false switch is a change of the
-    selected situation (selected goal) inside an episode that is not a detection (the first
-    step with the right belief after a switch); the rate is per 100 control steps.
+    selected situation (selected goal) inside an episode at any step other than a detection
+    step (the first step with the right belief after a switch, a delay of 0 included); the
+    rate is per 100 control steps. So a Follower that changes exactly when the Leader does has
+    none, and one that never changes has none and every switch undetected.
     """
     so = steps["step_offsets"]
     move = steps["leader_move"].astype(np.int64)
@@ -477,7 +479,8 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
     starts = np.flatnonzero(seg_start)
     ends = np.append(starts[1:], n)
     selected = steps["goal"].astype(np.int64)
-    delays, majority_delays, goal_delays, detections = [], [], [], 0
+    delays, majority_delays, goal_delays = [], [], []
+    detection_step = np.zeros(n, bool)
     for a, b in zip(starts, ends, strict=True):
         if seg[a] == 0 or move[a] == move[a - 1]:
             continue
@@ -489,11 +492,11 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
         goal_delays.append(
             detection_delays(selected[a:b], move[a:b], episode[a:b], [0], identity)[0]
         )
-        if math.isfinite(d) and d > 0:
-            detections += 1
+        if math.isfinite(d):
+            detection_step[a + int(d)] = True
     changed = np.zeros(n, bool)
     changed[1:] = (chosen[1:] != chosen[:-1]) & (episode[1:] == episode[:-1])
-    false_changes = max(0, int(changed.sum()) - detections)
+    false_changes = int(np.sum(changed & ~detection_step))
     stats, mstats, gstats = (delay_stats(x) for x in (delays, majority_delays, goal_delays))
     return {
         "detection_delay_median": stats["median"],
