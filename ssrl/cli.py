@@ -101,9 +101,9 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from ssrl.experiments.report import exp1_report
+    from ssrl.experiments.report import report
 
-    print(exp1_report(args.run_dirs))
+    print(report(args.run_dirs))
     return 0
 
 
@@ -324,8 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_sweep)
 
-    p = sub.add_parser("report", help="Markdown tables of Experiment 1 runs over seeds")
-    p.add_argument("run_dirs", nargs="+", help="finished Experiment 1 run folders")
+    p = sub.add_parser("report", help="Markdown tables of Experiment 1 or 2 runs over seeds")
+    p.add_argument("run_dirs", nargs="+", help="finished run folders of one experiment")
     p.set_defaults(func=_report)
 
     p = sub.add_parser("calibrate", help="prediction errors behind the recognizer thresholds")

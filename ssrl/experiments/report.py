@@ -73,3 +73,81 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
                 f"| {_cell([_applicable(g, 'detection_delay_p90') for g in got], 0)} |"
             )
     return "\n".join(lines)
+
+
+def _mean_sd(values: Sequence[float | None], digits: int = 2) -> str:
+    """Mean ± sample standard deviation [95 % Student-t interval] over seeds, then the per-seed
+    values in seed order; "—" for a seed whose value is None (an undetected median)."""
+    from ssrl.experiments.sweep import t_interval
+
+    per_seed = ", ".join("—" if v is None else f"{v:.{digits}f}" for v in values)
+    t = t_interval(values)
+    if t["mean"] is None:
+        return f"— ({per_seed})"
+    if t["std"] is None:
+        return f"{t['mean']:.{digits}f} ({per_seed})"
+    return (
+        f"{t['mean']:.{digits}f} ± {t['std']:.{digits}f} "
+        f"[{t['ci_low']:.{digits}f}, {t['ci_high']:.{digits}f}] ({per_seed})"
+    )
+
+
+def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
+    """Experiment 2 over seeds: success, detection and false switches per Follower, then how
+    the episodes ended and which paths the Leader took, summed over seeds."""
+    summaries = [read_json(Path(d) / "summary.json") for d in run_dirs]
+    for d, s in zip(run_dirs, summaries, strict=True):
+        if s.get("experiment") != "exp2":
+            raise ValueError(
+                f"{d} is not an Experiment 2 run (summary.json: {s.get('experiment')})"
+            )
+    seeds = [s["seed"] for s in summaries]
+    followers = list(summaries[0]["followers"])
+    episodes = sorted({s["episodes"] for s in summaries})
+    lines = [
+        f"Seeds {', '.join(map(str, seeds))}, {'/'.join(map(str, episodes))} Leader episodes "
+        "each: mean ± sample standard deviation [95 % t-interval] (per-seed values).",
+        "",
+        "| follower | success_last100 | success, all episodes | detection delay median "
+        "| delay p90 | false switches / 100 steps |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in followers:
+        got = [s["followers"][name] for s in summaries]
+        lines.append(
+            f"| `{name}` | {_mean_sd([g['success_last100'] for g in got])} "
+            f"| {_mean_sd([g['success_rate'] for g in got])} "
+            f"| {_mean_sd([g['detection_delay_median'] for g in got], 0)} "
+            f"| {_mean_sd([g['detection_delay_p90'] for g in got], 0)} "
+            f"| {_mean_sd([g['false_switch_rate'] for g in got])} |"
+        )
+    lines += [
+        "",
+        "| follower | how the episodes ended (all seeds) | Leader's paths, last 100 "
+        "episodes of each seed |",
+        "|---|---|---|",
+    ]
+    for name in followers:
+        ends: dict[str, int] = {}
+        paths: dict[str, int] = {}
+        for s in summaries:
+            for k, v in s["followers"][name]["status_counts"].items():
+                ends[k] = ends.get(k, 0) + v
+            for k, v in s["followers"][name]["paths_last100"].items():
+                paths[k] = paths.get(k, 0) + v
+        total = sum(paths.values())
+        end_text = ", ".join(f"{k} {v}" for k, v in sorted(ends.items(), key=lambda kv: -kv[1]))
+        path_text = ", ".join(
+            f"{k or '(none)'} {100 * v / total:.0f} %"
+            for k, v in sorted(paths.items(), key=lambda kv: -kv[1])[:3]
+        )
+        lines.append(f"| `{name}` | {end_text} | {path_text} |")
+    return "\n".join(lines)
+
+
+def report(run_dirs: Sequence[str | os.PathLike]) -> str:
+    """The tables of `ssrl report`: Experiment 1 or Experiment 2 runs, by their summary.json."""
+    kinds = {read_json(Path(d) / "summary.json").get("experiment", "exp1") for d in run_dirs}
+    if len(kinds) > 1:
+        raise ValueError(f"ssrl report takes runs of one experiment, got {sorted(kinds)}")
+    return exp2_report(run_dirs) if kinds == {"exp2"} else exp1_report(run_dirs)
