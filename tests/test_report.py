@@ -37,8 +37,8 @@ def test_exp2_report_gives_mean_sample_sd_t_interval_and_seed_values(tmp_path):
     assert text == exp2_report(dirs)
     # mean 0.6, sample sd 0.1414; t(0.975, 1 dof) = 12.706: half width 12.706 * 0.1414 / sqrt 2
     assert "| `ssrl` | 0.60 ± 0.14 [-0.67, 1.87] (0.50, 0.70) |" in text
-    assert "| 4 (4, —) |" in text  # one seed's median was never reached: shown, not averaged in
-    assert "— (—, —)" in text  # p90 undetected in both seeds
+    assert "| — in 1 of 2 (4, —) |" in text  # one seed's median undetected: no mean over the rest
+    assert "— in 2 of 2 (—, —)" in text  # p90 undetected in both seeds
     assert "final_goal 6, cliff 2" in text and "U+R+R 75 %, R+U+R 25 %" in text
 
 

@@ -77,13 +77,15 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
 
 def _mean_sd(values: Sequence[float | None], digits: int = 2) -> str:
     """Mean ± sample standard deviation [95 % Student-t interval] over seeds, then the per-seed
-    values in seed order; "—" for a seed whose value is None (an undetected median)."""
+    values in seed order. A seed whose value is None (an order statistic that falls on an
+    undetected switch) is shown as "—", and then no mean is given."""
     from ssrl.experiments.sweep import t_interval
 
     per_seed = ", ".join("—" if v is None else f"{v:.{digits}f}" for v in values)
+    undetected = sum(v is None for v in values)
+    if undetected:  # a mean over the other seeds would hide them: give the values only
+        return f"— in {undetected} of {len(values)} ({per_seed})"
     t = t_interval(values)
-    if t["mean"] is None:
-        return f"— ({per_seed})"
     if t["std"] is None:
         return f"{t['mean']:.{digits}f} ({per_seed})"
     return (
