@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 from ssrl.experiments.demo import run_demo
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -24,3 +26,31 @@ def test_the_demo_table_is_what_ssrl_demo_prints():
     run_demo(print_fn=lines.append)
     printed = "\n".join(lines[:10])
     assert _block_after("`ssrl demo` prints") == printed
+
+
+# -- the results tables: `ssrl report` over the committed summaries under docs/results/ --------
+
+RESULTS = README.parent / "docs" / "results"
+
+# Each README results block, as the runs behind it: README text must contain the report verbatim.
+REPORTS = {
+    "exp1-switch": [RESULTS / f"exp1-switch-seed{s}" for s in (0, 1, 2)],
+    "exp1-cusum": [RESULTS / f"exp1-cusum-seed{s}" for s in (0, 1, 2)],
+    "exp2": [RESULTS / f"exp2-seed{s}" for s in range(5)],
+}
+
+
+@pytest.mark.parametrize("name", sorted(REPORTS))
+def test_each_results_table_is_what_ssrl_report_prints(name):
+    from ssrl.experiments.report import report
+
+    dirs = REPORTS[name]
+    missing = [str(d) for d in dirs if not (d / "summary.json").exists()]
+    assert not missing, f"summaries behind the README's {name} tables are not committed: {missing}"
+    printed = report(dirs)
+    assert printed in README.read_text(), (
+        f"the README's {name} tables differ from `ssrl report "
+        + " ".join(str(d.relative_to(README.parent)) for d in dirs)
+        + "`:\n"
+        + printed
+    )

@@ -42,10 +42,10 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     followers = list(summaries[0]["followers"])
     lines = [f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds).", ""]
     lines.append(
-        "| follower | phase | Leader goal | success_last100 | recovery_trials | "
+        "| follower | phase | Leader goal | success_last100 | recovery_trials | goal_match | "
         "situation_purity | situations |"
     )
-    lines.append("|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|")
     for name in followers:
         for p, phase in enumerate(summaries[0]["followers"][name]["phases"]):
             got = [s["followers"][name]["phases"][p] for s in summaries]
@@ -53,6 +53,7 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
                 f"| {name} | {p + 1} | {phase['leader_goal']} "
                 f"| {_cell([g['success_last100'] for g in got])} "
                 f"| {_cell([g['recovery_trials'] for g in got], 0)} "
+                f"| {_cell([g['goal_match'] for g in got])} "
                 f"| {_cell([g.get('situation_purity', ...) for g in got], 3)} "
                 f"| {_cell([g.get('n_situations', ...) for g in got], 0)} |"
             )
