@@ -214,11 +214,12 @@ def test_a_follower_that_flips_every_10_steps_has_the_rate_counted_by_hand():
     # Goal U for steps 0-9, R for 10-19, U for 20-29, R for 30-39: changes at 10, 20 and 30.
     goal = np.repeat([0, 2, 0, 2], 10)
     m = exp2.switch_metrics(_one_episode(_MOVES, _SEGS, goal), False)
-    # Switches at 10 (to R: goal is R from 10, delay 0), at 25 (to U: goal is R until 29,
-    # U never comes back in that segment, which ends at 30: undetected) and at 30 (to R:
-    # goal R from 30, delay 0). Detection steps 10 and 30; the change at 20 is false:
-    # 1 false switch in 40 steps = 2.5 per 100 steps.
-    assert m["n_switches"] == 3 and m["undetected_switches"] == 1
+    # Switches at 10 (to R: the goal is R from 10), 25 (to U: the goal has been U since 20)
+    # and 30 (to R: the goal is R from 30): all three detected at delay 0, at steps 10, 25, 30.
+    # Of the changes at 10, 20 and 30, the one at 20 is no detection: 1 false switch in 40
+    # steps = 2.5 per 100 steps.
+    assert m["n_switches"] == 3 and m["undetected_switches"] == 0
+    assert m["detection_delay_median"] == 0
     assert m["false_switch_rate"] == pytest.approx(2.5)
 
 
