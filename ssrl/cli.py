@@ -54,9 +54,21 @@ def _exp1(args: argparse.Namespace) -> int:
 def _summarize(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from ssrl.storage import read_json
+
+    run_dir = Path(args.run_dir)
+    config_path = run_dir / "config.json"
+    if not config_path.exists():
+        raise FileNotFoundError(f"{run_dir} is no run folder: it has no config.json")
+    if read_json(config_path).get("experiment", "exp1") == "exp2":
+        from ssrl.experiments import exp2
+
+        summary = exp2.finish_exp2(run_dir, exp2.load_config(run_dir))
+        print(exp2.format_exp2_summary(summary))
+        return 0
     from ssrl.experiments.exp1 import finish_exp1, load_config
 
-    summary = finish_exp1(Path(args.run_dir), load_config(args.run_dir))
+    summary = finish_exp1(run_dir, load_config(run_dir))
     print(format_exp1_summary(summary))
     return 0
 
@@ -334,7 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_calibrate)
 
     p = sub.add_parser("summarize", help="recompute summary.json and figures of a finished run")
-    p.add_argument("run_dir", help="a finished Experiment 1 run folder")
+    p.add_argument("run_dir", help="a finished Experiment 1 or 2 run folder")
     p.set_defaults(func=_summarize)
 
     p = sub.add_parser(

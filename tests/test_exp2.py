@@ -256,6 +256,15 @@ def test_exp2_runs_end_to_end(tmp_path):
     # A folder holding another config's run is refused.
     with pytest.raises(ValueError, match="different config"):
         exp2.exp2_main(str(exp1_dir), 1, str(out), 2, "ssrl", 1, False)
+    # `ssrl summarize` recomputes the same summary.json from the run's files.
+    from ssrl import cli
+
+    before = (out / "summary.json").read_bytes()
+    assert cli.main(["summarize", str(out)]) == 0
+    assert (out / "summary.json").read_bytes() == before
+    assert summary["followers"]["ssrl"]["situation_nmi"] is None or (
+        0.0 <= summary["followers"]["ssrl"]["situation_nmi"] <= 1.0
+    )
 
 
 def test_lattice_follower_shifts_into_the_checkpoint_frame():

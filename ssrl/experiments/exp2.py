@@ -48,7 +48,12 @@ import numpy as np
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
 from ssrl.experiments import records, runs
 from ssrl.experiments.exp1 import trial_seed
-from ssrl.experiments.metrics import delay_stats, detection_delays, situation_map
+from ssrl.experiments.metrics import (
+    delay_stats,
+    detection_delays,
+    normalized_mutual_information,
+    situation_map,
+)
 from ssrl.experiments.parallel import StopRequest, run_members
 from ssrl.experiments.progress import Progress
 from ssrl.experiments.runlock import follower_lock, run_lock
@@ -508,6 +513,8 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
         "goal_delay_median": gstats["median"],
         "goal_delay_p90": gstats["p90"],
         "false_switch_rate": 100.0 * false_changes / max(n, 1),
+        # Ground truth beside the fitted map: NMI of the chosen situation (goal) with the move.
+        "situation_nmi": normalized_mutual_information(chosen, move) if recognizes else None,
         "situation_map": {MOVE_LETTERS[g]: int(s) for g, s in sorted(majority.items())},
     }
 
@@ -647,6 +654,16 @@ def _finished(run_dir: Path, config: Exp2Config) -> bool:
 def _check_config(data: dict, path: Path) -> None:
     try:
         from_dict(Exp2Config, data)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+
+
+def load_config(run_dir: str | os.PathLike) -> Exp2Config:
+    """The Exp2Config of a run folder, checked field by field (errors name the file)."""
+    path = Path(run_dir) / "config.json"
+    data = runs.read_run_json(path, "exp2")
+    try:
+        return from_dict(Exp2Config, data["config"])
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
 

@@ -53,6 +53,51 @@ def situation_map(
     return out
 
 
+def normalized_mutual_information(a: np.ndarray, b: np.ndarray) -> float | None:
+    """NMI of two labelings of the same steps: 2 I(a; b) / (H(a) + H(b)), in [0, 1].
+
+    1 when each labeling determines the other (whatever the label names), 0 when they are
+    independent. Unlike purity it is not scored against a map fitted to the same data, so two
+    Leader goals sharing one situation lower it. None when neither labeling varies (H = 0)."""
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"labelings must be 1-d and of one length, got {a.shape} and {b.shape}")
+    if a.size == 0:
+        return None
+    _, ai = np.unique(a, return_inverse=True)
+    _, bi = np.unique(b, return_inverse=True)
+    joint = np.zeros((ai.max() + 1, bi.max() + 1))
+    np.add.at(joint, (ai, bi), 1.0)
+    joint /= a.size
+    pa, pb = joint.sum(1), joint.sum(0)
+
+    def entropy(p: np.ndarray) -> float:
+        p = p[p > 0]
+        return float(-(p * np.log(p)).sum())
+
+    h = entropy(pa) + entropy(pb)
+    if h == 0.0:
+        return None
+    nz = joint > 0
+    mi = float((joint[nz] * np.log(joint[nz] / np.outer(pa, pb)[nz])).sum())
+    return max(0.0, min(1.0, 2.0 * mi / h))
+
+
+SITUATION_USE_SHARE = 0.01
+
+
+def situations_used(situation: np.ndarray, share: float = SITUATION_USE_SHARE) -> int:
+    """Distinct situations selected on at least `share` of the given steps (a one-step blip
+    is no situation in use); unassigned steps (< 0) are left out."""
+    sel = np.asarray(situation, dtype=np.int64)
+    sel = sel[sel >= 0]
+    if sel.size == 0:
+        return 0
+    _, counts = np.unique(sel, return_counts=True)
+    return int(np.sum(counts >= share * sel.size))
+
+
 def summarize_exp1(
     config, goal_names: Sequence[str], rows: Mapping[str, list[dict]], steps: Mapping[str, dict]
 ) -> dict:
@@ -70,6 +115,12 @@ def summarize_exp1(
         "purity_definition": (
             f"share of decision steps, after the first {PURITY_SKIP} trials of each phase, whose "
             "selected situation is the one selected most often under the Leader's goal"
+        ),
+        "nmi_definition": (
+            "normalized mutual information 2 I(situation; Leader goal) / (H + H) over the same "
+            "decision steps as purity (switching blocks: every step of the block); "
+            f"situations_used: distinct situations selected on >= {SITUATION_USE_SHARE:.0%} of "
+            "the steps under one Leader goal"
         ),
         "followers": {},
     }
@@ -115,6 +166,7 @@ def summarize_exp1(
                 entry["situation_purity"] = (
                     float(np.mean(st["situation"][sel] == mapping[g])) if sel.any() else None
                 )
+                entry["situations_used"] = situations_used(st["situation"][sel])
             phases.append(entry)
         f = {
             "success_rate": float(np.mean([x["success"] for x in r])),
@@ -131,6 +183,9 @@ def summarize_exp1(
             mapped = lookup[st["leader_goal"].astype(np.int64)]
             f["situation_purity"] = (
                 float(np.mean(st["situation"][keep] == mapped[keep])) if keep.any() else None
+            )
+            f["situation_nmi"] = normalized_mutual_information(
+                st["situation"][keep], st["leader_goal"][keep]
             )
         out["followers"][name] = f
     switching = summarize_switching(goal_names, rows, steps, mappings, recognizes)
@@ -236,6 +291,7 @@ def summarize_switching(
                     np.mean([x["follower_goal"] == x["leader_goal"] for x in trials])
                 ),
                 "situation_purity": None,
+                "situation_nmi": None,
                 "detection_delay_median": None,
                 "detection_delay_p90": None,
             }
@@ -245,6 +301,10 @@ def summarize_switching(
                 stands_for = np.array([means.get(int(x), -2) for x in sit])
                 correct = stands_for == lg
                 entry["situation_purity"] = float(np.mean(correct))
+                entry["situation_nmi"] = normalized_mutual_information(sit, lg)
+                entry["situations_used_per_goal"] = {
+                    goal_names[int(g)]: situations_used(sit[lg == g]) for g in np.unique(lg)
+                }
                 idx = np.arange(a, b)
                 prev = np.maximum(idx - 1, 0)
                 changed = (st["leader_goal"][idx] != st["leader_goal"][prev]) & (idx > 0)

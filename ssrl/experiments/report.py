@@ -43,9 +43,9 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     lines = [f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds).", ""]
     lines.append(
         "| follower | phase | Leader goal | success_last100 | recovery_trials | goal_match | "
-        "situation_purity | situations |"
+        "situation_purity | situations | situations used |"
     )
-    lines.append("|---|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|---|")
     for name in followers:
         for p, phase in enumerate(summaries[0]["followers"][name]["phases"]):
             got = [s["followers"][name]["phases"][p] for s in summaries]
@@ -55,11 +55,24 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
                 f"| {_cell([g['recovery_trials'] for g in got], 0)} "
                 f"| {_cell([g['goal_match'] for g in got])} "
                 f"| {_cell([g.get('situation_purity', ...) for g in got], 3)} "
-                f"| {_cell([g.get('n_situations', ...) for g in got], 0)} |"
+                f"| {_cell([g.get('n_situations', ...) for g in got], 0)} "
+                f"| {_cell([g.get('situations_used', ...) for g in got], 0)} |"
             )
+    nmi = [
+        (name, [s["followers"][name].get("situation_nmi", ...) for s in summaries])
+        for name in followers
+    ]
+    nmi = [(name, v) for name, v in nmi if any(x is not ... for x in v)]
+    if nmi:
+        lines += ["", "| follower | situation NMI with the Leader's goal, learning phases |"]
+        lines.append("|---|---|")
+        lines += [f"| {name} | {_cell(v, 3)} |" for name, v in nmi]
     if all("switching" in s for s in summaries):
-        lines += ["", "| follower | k | success | goal match | purity | delay median | delay p90 |"]
-        lines.append("|---|---|---|---|---|---|---|")
+        lines += [
+            "",
+            "| follower | k | success | goal match | purity | NMI | delay median | delay p90 |",
+        ]
+        lines.append("|---|---|---|---|---|---|---|---|")
         keys = [(e["follower"], e["k"]) for e in summaries[0]["switching"]]
         for name, k in keys:
             got = [
@@ -70,6 +83,7 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
                 f"| {name} | {k} | {_cell([g['success_rate'] for g in got])} "
                 f"| {_cell([g['goal_match'] for g in got])} "
                 f"| {_cell([_applicable(g, 'situation_purity') for g in got], 3)} "
+                f"| {_cell([_applicable(g, 'situation_nmi') for g in got], 3)} "
                 f"| {_cell([_applicable(g, 'detection_delay_median') for g in got], 0)} "
                 f"| {_cell([_applicable(g, 'detection_delay_p90') for g in got], 0)} |"
             )
@@ -95,6 +109,11 @@ def _mean_sd(values: Sequence[float | None], digits: int = 2) -> str:
     )
 
 
+def _nmi_cell(values: Sequence[float | None]) -> str:
+    """NMI over seeds; "-" for a Follower with no situations (None in every seed)."""
+    return "-" if all(v is None for v in values) else _mean_sd(values, 3)
+
+
 def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     """Experiment 2 over seeds: success, detection and false switches per Follower, then how
     the episodes ended and which paths the Leader took, summed over seeds."""
@@ -112,8 +131,8 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         "each: mean ± sample standard deviation [95 % t-interval] (per-seed values).",
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
-        "| delay p90 | false switches / 100 steps |",
-        "|---|---|---|---|---|---|",
+        "| delay p90 | false switches / 100 steps | situation NMI with the move |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name in followers:
         got = [s["followers"][name] for s in summaries]
@@ -122,7 +141,8 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
             f"| {_mean_sd([g['success_rate'] for g in got])} "
             f"| {_mean_sd([g['detection_delay_median'] for g in got], 0)} "
             f"| {_mean_sd([g['detection_delay_p90'] for g in got], 0)} "
-            f"| {_mean_sd([g['false_switch_rate'] for g in got])} |"
+            f"| {_mean_sd([g['false_switch_rate'] for g in got])} "
+            f"| {_nmi_cell([g.get('situation_nmi') for g in got])} |"
         )
     lines += [
         "",
