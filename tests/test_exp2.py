@@ -138,10 +138,13 @@ def test_every_follower_round_trips_exactly(kind, trained_ssrl, tmp_path):
         f = MMRLFollower.from_ssrl(trained_ssrl)
     elif kind == "ssrl":
         f = copy.deepcopy(trained_ssrl)
+    elif kind == "oracle":  # the fair oracle: the trained SSRL's tables, told the move
+        f = exp2.told_oracle_from(trained_ssrl)
     else:
-        f = exp2.make_exp2_follower(kind, GOALS, FollowerConfig(), 5)
+        f = exp2.make_exp2_follower(exp2.EXP2_FOLLOWERS.get(kind, kind), GOALS, FollowerConfig(), 5)
     schedule = [0] * 30 + [1] * 30
-    if kind != "oracle":  # the oracle needs the explicit channel to act
+    oracle = kind in ("oracle", "oracle-own")
+    if not oracle:  # the oracle needs the explicit channel to act
         _drive(f, schedule, seed=4)
     atomic_savez(tmp_path / "f.npz", f.state_dict())
     g = exp2.load_exp2_follower(tmp_path / "f.npz")
@@ -150,7 +153,7 @@ def test_every_follower_round_trips_exactly(kind, trained_ssrl, tmp_path):
     assert a.keys() == b.keys()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    if kind == "oracle":
+    if oracle:
         return
     assert _drive(f, schedule, seed=5).tolist() == _drive(g, schedule, seed=5).tolist()
 
@@ -292,3 +295,24 @@ def test_lattice_follower_shifts_into_the_checkpoint_frame():
     f.end_trial(FollowerObservation(np.array([6.8, 2.0]), 0.0, 0.0, 1), TrialOutcome(1, 1, "x"))
     np.testing.assert_allclose(seen[0], [-0.7, 0.2])
     np.testing.assert_allclose(seen[1], [-0.2, 2.0])  # same frame for the whole segment
+
+
+def test_the_fair_oracle_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_path):
+    ssrl = exp2.make_exp2_follower("ssrl", GOALS, FollowerConfig(), 0)
+    for i, q in enumerate(ssrl.q):  # make the tables tell apart from fresh ones
+        q._values[:] = np.arange(q._values.size).reshape(q._values.shape) * (i + 1)
+    own = exp2.make_exp2_follower("oracle", GOALS, FollowerConfig(), 0)
+    atomic_savez(tmp_path / "follower_ssrl.npz", ssrl.state_dict())
+    atomic_savez(tmp_path / "follower_oracle.npz", own.state_dict())
+    config = exp2.Exp2Config(followers=("oracle", "oracle-own"), from_dir=str(tmp_path))
+    fair = exp2.follower_from_exp1("oracle", tmp_path, config)
+    assert fair.listens and fair.name == "oracle"
+    for a, b in zip(fair.q, ssrl.q, strict=True):
+        np.testing.assert_array_equal(a.values, b.values)
+    fair.q[0]._values[0, 0] += 1.0  # a copy: it learns on its own
+    assert fair.q[0].values[0, 0] != ssrl.q[0].values[0, 0]
+    kept = exp2.follower_from_exp1("oracle-own", tmp_path, config)
+    assert kept.listens
+    for a, b in zip(kept.q, own.q, strict=True):
+        np.testing.assert_array_equal(a.values, b.values)
+    exp2.check_from_dir(config)  # both files found

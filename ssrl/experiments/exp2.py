@@ -63,9 +63,10 @@ from ssrl.followers.base import TrialOutcome
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
 from ssrl.followers.lattice import LatticeFollower
 from ssrl.followers.mmrl import MMRLConfig, MMRLFollower
-from ssrl.followers.modular import FORMAT_VERSION
+from ssrl.followers.modular import FORMAT_VERSION, OracleFollower, _ModularFollower
 from ssrl.followers.registry import FOLLOWERS, build_follower, check_follower_spec, file_label
 from ssrl.leader import PDLeader
+from ssrl.learners.qlearning import QTable
 from ssrl.planner import PlannerConfig, QPlanner
 from ssrl.storage import (
     atomic_savez,
@@ -76,14 +77,19 @@ from ssrl.storage import (
 
 __all__ = ["Exp2Config", "LatticeFollower", "finish_exp2", "run_exp2", "summarize_exp2"]
 
-ALL_FOLLOWERS = ("single", "ssrl", "ssrl-cusum", "mmrl", "oracle")
+ALL_FOLLOWERS = ("single", "ssrl", "ssrl-cusum", "mmrl", "oracle", "oracle-own")
 BASE_FILE = {  # the Exp1 file each of our Exp2 Followers starts from
     "single": "single",
     "ssrl": "ssrl",
-    "oracle": "oracle",
+    # The upper bound: the trained SSRL's Q-tables, told the Leader's move. It differs from
+    # the implicit Followers only in being told.
+    "oracle": "ssrl",
+    "oracle-own": "oracle",  # the oracle of its own Exp1 run, kept for comparison
     "ssrl-cusum": "ssrl",
     "mmrl": "ssrl",
 }
+# Names only Experiment 2 knows, and the kind of Follower each is.
+EXP2_FOLLOWERS = {"oracle-own": "oracle"}
 RECOGNIZERS = ("ssrl", "ssrl-cusum", "mmrl")  # ours that recognise situations
 MOVE_LETTERS = ("U", "UR", "R")
 TRIAL_COLUMNS = (
@@ -139,6 +145,8 @@ class Exp2Config:
         if not self.followers:
             raise ConfigError(f"{o}.followers is empty")
         for name in self.followers:
+            if name in EXP2_FOLLOWERS:
+                continue
             try:
                 check_follower_spec(name)
             except ConfigError as e:
@@ -180,6 +188,19 @@ def load_exp2_follower(path):
     return follower
 
 
+def told_oracle_from(trained: _ModularFollower) -> OracleFollower:
+    """An oracle that acts with a copy of `trained`'s Q-tables (it learns on its own from
+    there): the explicit-communication bound of a Follower trained like `trained`."""
+    if trained.shared_q:
+        raise ValueError(
+            f"{trained.name} shares one Q-table across goals; the oracle has one per goal"
+        )
+    goals = dict(zip(trained.goal_names, trained.goal_xy.tolist(), strict=True))
+    oracle = OracleFollower(goals, trained.config, 0)
+    oracle.q = [QTable.from_state_dict(q.state_dict()) for q in trained.q]
+    return oracle
+
+
 def _exp1_follower_config(exp1_dir: Path) -> FollowerConfig:
     """The FollowerConfig the Exp1 run used (the default where the folder has no config)."""
     if not (exp1_dir / "config.json").exists():
@@ -202,7 +223,7 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
     rng = np.random.default_rng(
         np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
     )
-    if name not in FOLLOWERS:
+    if name not in FOLLOWERS and name not in EXP2_FOLLOWERS:
         from tasks import truck
 
         seed = np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
@@ -215,6 +236,8 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
         follower = CusumSSRLFollower.from_ssrl(base, config.cusum)
     elif name == "mmrl":
         follower = MMRLFollower.from_ssrl(base, config.mmrl)
+    elif name == "oracle":
+        follower = told_oracle_from(base)
     else:
         follower = base
     # Exp2's seed, not the saved stream: seeds must differ in the Follower's exploration too.
@@ -711,7 +734,7 @@ def check_from_dir(config: Exp2Config) -> None:
         return
     from_dir = Path(config.from_dir)
     for n in config.followers:
-        if n not in FOLLOWERS:
+        if n not in FOLLOWERS and n not in EXP2_FOLLOWERS:
             continue  # a user's Follower: its factory says whether it needs a file
         if not (from_dir / f"follower_{base_file(n)}.npz").exists():
             raise FileNotFoundError(
