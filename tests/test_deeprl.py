@@ -303,3 +303,19 @@ def test_exp1_runs_the_policy_and_evaluate_sees_the_same_block_trials(
     with pytest.raises(ValueError, match=r"blocks \['k=7'\]"):
         deeprl.evaluate(out, config, tmp_path / "ev3", blocks=["k=7"])
     assert math.isfinite(summary["blocks"]["k=1"]["success_rate"])
+
+
+@pytest.mark.sb3
+def test_an_exp1_checkpoint_names_the_policy_and_refuses_another(tiny_run, tmp_path):
+    import shutil
+
+    from ssrl.followers.policy import PolicyFollower
+
+    _, out = tiny_run
+    follower = PolicyFollower(out)
+    state = follower.state_dict()
+    follower.load_state_dict(state)  # the same policy: resumes
+    other = tmp_path / "other"
+    shutil.copytree(out, other)
+    with pytest.raises(ValueError, match="written with the policy"):
+        PolicyFollower(other).load_state_dict(state)

@@ -124,6 +124,19 @@ class PolicyFollower:
     def end_trial(self, obs: FollowerObservation, outcome: TrialOutcome) -> None:
         self.state, self.episode_start = None, True
 
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """What an exp1 checkpoint keeps: which policy this is. The policy is frozen and its
+        LSTM state ends with each trial, so nothing else carries from one trial to the next."""
+        return {"env_steps": np.array(self.env_steps), "run_dir": np.array(str(self.run_dir))}
+
+    def load_state_dict(self, state: Mapping[str, np.ndarray]) -> None:
+        saved = (int(state["env_steps"]), str(state["run_dir"]))
+        if saved != (self.env_steps, str(self.run_dir)):
+            raise ValueError(
+                f"the checkpoint was written with the policy {saved[1]} at {saved[0]} env "
+                f"steps, not {self.run_dir} at {self.env_steps} (check {POLICY_ENV})"
+            )
+
     def info(self) -> dict[str, float | int | str]:
         # No goal belief to report: the policy's goal, if any, is implicit in its LSTM state.
         return {"env_steps": self.env_steps}
