@@ -740,7 +740,7 @@ def _parser() -> argparse.ArgumentParser:
 def _pairs(items: Sequence[str], what: str) -> dict[str, str]:
     out = {}
     for item in items:
-        key, sep, value = item.partition("=")
+        key, sep, value = item.rpartition("=")  # the label may hold "=" ("k=10=runs/x")
         if not sep or not key or not value:
             raise SystemExit(f"{what}: expected KEY=FOLDER, got {item!r}")
         out[key] = value
