@@ -150,6 +150,41 @@ def test_the_table_leaves_missing_cells_empty_and_prints_what_is_there(tmp_path)
     assert "| RecurrentPPO | — | — | n/a (no goal variable) | 8,192 |" in text
 
 
+def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
+    exp1 = tmp_path / "exp1"
+    exp1.mkdir()
+    switching = [
+        {"follower": "ssrl", "k": 1, "success_rate": 0.4, "detection_delay_median": 96.0},
+        {"follower": "ssrl", "k": 10, "success_rate": 0.91, "detection_delay_median": 87.0},
+        {"follower": "oracle", "k": 10, "success_rate": 1.0, "detection_delay_median": None},
+    ]
+    (exp1 / "summary.json").write_text(json.dumps({"switching": switching}))
+    _trials_csv(exp1 / "trials.csv", {"ssrl": [0] * 20 + [1] * 200}, steps=100)
+    ev = tmp_path / "ev"
+    ev.mkdir()
+    (ev / "summary.json").write_text(
+        json.dumps(
+            {
+                "env_steps": 8192,
+                "blocks": {
+                    "k=1": {"trials": 150, "success_rate": 0.2},
+                    "k=10": {"trials": 150, "success_rate": 0.3},
+                },
+            }
+        )
+    )
+    run = tmp_path / "rppo"
+    run.mkdir()
+    deeprl.write_curve(run / "curve.csv", [_row(4096, 0.5), _row(8192, 0.6)])
+    summary = deeprl.summarize([exp1], {1: ev, 10: ev}, {10: run})
+    text = deeprl.table(json.loads(json.dumps(summary)))  # as read back from the JSON file
+    # ssrl reaches 0.9 over the last 100 trials at trial 109 (90 successes): 110 trials.
+    assert "| ssrl | 0.40 | 0.91 | 96 / 87 | 11,000 |" in text
+    assert "| oracle | — | 1.00 | — | never |" in text  # no recognizer: no delay
+    assert "| ssrl-cusum | — | — | — | never |" in text
+    assert "| RecurrentPPO | 0.20 | 0.30 | n/a (no goal variable) | not in 8,192 |" in text
+
+
 # -- with PyTorch ---------------------------------------------------------------------------
 
 TINY = {"n_envs": 2, "n_steps": 32, "batch_size": 32, "n_epochs": 1, "checkpoint_every": 64}
