@@ -165,6 +165,7 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
     (ev / "summary.json").write_text(
         json.dumps(
             {
+                "policy": "runs/p",
                 "env_steps": 8192,
                 "blocks": {
                     "k=1": {"trials": 150, "success_rate": 0.2},
@@ -183,6 +184,8 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
     assert "| oracle | — | 1.00 | — | never |" in text  # no recognizer: no delay
     assert "| ssrl-cusum | — | — | — | never |" in text
     assert "| RecurrentPPO | 0.20 | 0.30 | n/a (no goal variable) | not in 8,192 |" in text
+    assert "RecurrentPPO at k = 1: the policy runs/p after 8,192 env steps" in text
+    assert f"RecurrentPPO trained at k = 10: 8,192 env steps in 0.02 h ({run})." in text
 
 
 # -- with PyTorch ---------------------------------------------------------------------------

@@ -622,6 +622,7 @@ def summarize(
         rppo[f"success_k{k}"] = [s["blocks"][f"k={k}"]["success_rate"]]
         rppo[f"trained_env_steps_k{k}"] = s["env_steps"]
         rppo[f"eval_k{k}"] = str(folder)
+        rppo[f"policy_k{k}"] = s["policy"]
     for k, folder in curves.items():
         rows = read_curve(Path(folder) / "curve.csv")
         rppo[f"curve_k{k}"] = str(folder)
@@ -671,6 +672,18 @@ def table(summary: Mapping[str, Any]) -> str:
             f"| {name} | {_cell(f.get('success_k1'), '.2f')} | "
             f"{_cell(f.get('success_k10'), '.2f')} | {delay} | {steps} |"
         )
+    f = summary["followers"].get("RecurrentPPO", {})
+    for k in (1, 10):
+        if f"policy_k{k}" in f:
+            lines.append(
+                f"\nRecurrentPPO at k = {k}: the policy {f[f'policy_k{k}']} after "
+                f"{f[f'trained_env_steps_k{k}']:,} env steps, on the trials in {f[f'eval_k{k}']}."
+            )
+        if f"curve_k{k}" in f:
+            lines.append(
+                f"\nRecurrentPPO trained at k = {k}: {f[f'curve_env_steps_k{k}']:,} env steps in "
+                f"{f[f'curve_wall_s_k{k}'] / 3600:.2f} h ({f[f'curve_k{k}']})."
+            )
     return "\n".join(lines)
 
 
