@@ -188,6 +188,17 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
     assert f"RecurrentPPO trained at k = 10: 8,192 env steps in 0.02 h ({run})." in text
 
 
+def test_the_figure_is_drawn_from_the_curves(tmp_path):
+    run = tmp_path / "rppo"
+    run.mkdir()
+    deeprl.write_curve(run / "curve.csv", [_row(4096, 0.1), _row(8192, 0.4)])
+    out = tmp_path / "fig" / "curve.png"
+    assert deeprl.main(["figure", "--run", f"k=10={run}", "--out", str(out)]) == 0
+    assert out.read_bytes().startswith(b"\x89PNG")
+    with pytest.raises(SystemExit, match="expected KEY=FOLDER"):
+        deeprl.main(["figure", "--run", str(run), "--out", str(out)])
+
+
 # -- with PyTorch ---------------------------------------------------------------------------
 
 TINY = {"n_envs": 2, "n_steps": 32, "batch_size": 32, "n_epochs": 1, "checkpoint_every": 64}
