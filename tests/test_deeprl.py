@@ -159,7 +159,7 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
         {"follower": "oracle", "k": 10, "success_rate": 1.0, "detection_delay_median": None},
     ]
     (exp1 / "summary.json").write_text(json.dumps({"switching": switching}))
-    _trials_csv(exp1 / "trials.csv", {"ssrl": [0] * 20 + [1] * 200}, steps=100)
+    _trials_csv(exp1 / "trials.csv", {"ssrl": [0] * 20 + [1] * 200, "oracle": [0] * 200})
     ev = tmp_path / "ev"
     ev.mkdir()
     (ev / "summary.json").write_text(
@@ -182,7 +182,7 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
     # ssrl reaches 0.9 over the last 100 trials at trial 109 (90 successes): 110 trials.
     assert "| ssrl | 0.40 | 0.91 | 96 / 87 | 11,000 |" in text
     assert "| oracle | — | 1.00 | — | never |" in text  # no recognizer: no delay
-    assert "| ssrl-cusum | — | — | — | never |" in text
+    assert "| ssrl-cusum | — | — | — | — |" in text  # not in the run
     assert "| RecurrentPPO | 0.20 | 0.30 | n/a (no goal variable) | not in 8,192 |" in text
     assert "RecurrentPPO at k = 1: the policy runs/p after 8,192 env steps" in text
     assert f"RecurrentPPO trained at k = 10: 8,192 env steps in 0.02 h ({run})." in text

@@ -187,6 +187,12 @@ def steps_to_success(
     return None
 
 
+def followers_in(trials_csv: str | os.PathLike) -> set[str]:
+    """The Followers an Exp1 trials.csv has rows for."""
+    with open(trials_csv, newline="") as f:
+        return {r["follower"] for r in csv.DictReader(f)}
+
+
 def ssrl_steps_to_success(
     trials_csv: str | os.PathLike,
     follower: str = "ssrl",
@@ -612,8 +618,11 @@ def summarize(
                 delay.append(None if b is None else b.get("detection_delay_median"))
             entry[f"success_k{k}"] = succ
             entry[f"delay_median_k{k}"] = delay
+        # None: never reached; a follower absent from a run gets no entry for it.
         entry["env_steps_to_target"] = [
-            ssrl_steps_to_success(r / "trials.csv", name, target=target) for r in runs
+            ssrl_steps_to_success(r / "trials.csv", name, target=target)
+            for r in runs
+            if name in followers_in(r / "trials.csv")
         ]
         out["followers"][name] = entry
     rppo: dict[str, Any] = {"delay": DELAY_NA}
@@ -664,7 +673,7 @@ def table(summary: Mapping[str, Any]) -> str:
             )
             delay = "—" if d1 == d10 == "—" else f"{d1} / {d10}"
             runs = f.get("env_steps_to_target")
-            if not f.get("runs"):
+            if not runs:
                 steps = "—"
             else:
                 steps = ", ".join("never" if v is None else f"{v:,}" for v in runs)
