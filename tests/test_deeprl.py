@@ -195,6 +195,13 @@ def test_the_figure_is_drawn_from_the_curves(tmp_path):
     out = tmp_path / "fig" / "curve.png"
     assert deeprl.main(["figure", "--run", f"k=10={run}", "--out", str(out)]) == 0
     assert out.read_bytes().startswith(b"\x89PNG")
+    exp1 = tmp_path / "exp1"
+    exp1.mkdir()
+    _trials_csv(exp1 / "trials.csv", {"ssrl": [0] * 20 + [1] * 200}, steps=100)
+    x, y = deeprl.exp1_curve(exp1 / "trials.csv", "ssrl")
+    assert len(x) == len(y) == 220 - 99 and x[0] == 100 * 100 and y[0] == 0.8
+    args = ["figure", "--run", f"k=10={run}", "--exp1", f"ssrl=ssrl@{exp1}", "--out", str(out)]
+    assert deeprl.main(args) == 0
     with pytest.raises(SystemExit, match="expected KEY=FOLDER"):
         deeprl.main(["figure", "--run", str(run), "--out", str(out)])
 

@@ -696,8 +696,31 @@ def table(summary: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def draw_curves(runs: Mapping[str, str | os.PathLike], out: str | os.PathLike) -> None:
-    """The learning curves (env steps vs moving success) of training runs, as a PNG."""
+def exp1_curve(
+    trials_csv: str | os.PathLike, follower: str, window: int = SUCCESS_WINDOW
+) -> tuple[np.ndarray, np.ndarray]:
+    """An Exp1 Follower's learning curve in the deep-RL curve's terms: cumulative env steps
+    after each trial, and the success over the last `window` trials (from the window-th on)."""
+    with open(trials_csv, newline="") as f:
+        rows = sorted(
+            (r for r in csv.DictReader(f) if r["follower"] == follower),
+            key=lambda r: int(r["trial"]),
+        )
+    steps = np.cumsum([int(r["steps"]) for r in rows])
+    succ = np.array([int(r["success"]) for r in rows], dtype=np.float64)
+    if len(succ) < window:
+        return np.zeros(0), np.zeros(0)
+    moving = np.convolve(succ, np.ones(window) / window, mode="valid")
+    return steps[window - 1 :], moving
+
+
+def draw_curves(
+    runs: Mapping[str, str | os.PathLike],
+    out: str | os.PathLike,
+    exp1_runs: Mapping[str, tuple[str | os.PathLike, str]] | None = None,
+) -> None:
+    """The learning curves (env steps vs moving success) of training runs, as a PNG;
+    `exp1_runs` {label: (Exp1 trials.csv, follower)} adds Exp1 Followers' curves."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -707,11 +730,14 @@ def draw_curves(runs: Mapping[str, str | os.PathLike], out: str | os.PathLike) -
     for label, folder in runs.items():
         rows = read_curve(Path(folder) / "curve.csv")
         ax.plot([r["env_steps"] for r in rows], [r["success_rate"] for r in rows], label=label)
+    for label, (trials_csv, follower) in (exp1_runs or {}).items():
+        x, y = exp1_curve(trials_csv, follower)
+        ax.plot(x, y, label=label, lw=0.9)
     ax.axhline(0.9, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("environment steps")
     ax.set_ylabel(f"success (last {SUCCESS_WINDOW} episodes)")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title("RecurrentPPO Follower, Leader goal every k episodes")
+    ax.set_title("Follower learning curves")
     ax.legend()
     fig.tight_layout()
     Path(out).parent.mkdir(parents=True, exist_ok=True)
@@ -756,6 +782,13 @@ def _parser() -> argparse.ArgumentParser:
     f = sub.add_parser("figure", help="draw the learning curves")
     f.add_argument("--run", nargs="+", required=True, help="LABEL=FOLDER of training runs")
     f.add_argument("--out", default="docs/figures/deeprl_curve.png")
+    f.add_argument(
+        "--exp1",
+        nargs="*",
+        default=[],
+        help="LABEL=FOLLOWER@RUN: an Exp1 Follower's curve over its own schedule, e.g. "
+        "'ssrl (Exp1 schedule)=ssrl@runs/exp1-s0'",
+    )
     return p
 
 
@@ -815,7 +848,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif args.command == "table":
         print(table(read_json(args.summary)))
     elif args.command == "figure":
-        draw_curves(_pairs(args.run, "--run"), args.out)
+        exp1 = {}
+        for label, spec in _pairs(args.exp1, "--exp1").items():
+            follower, sep, run = spec.partition("@")
+            if not sep:
+                raise SystemExit(f"--exp1: expected LABEL=FOLLOWER@RUN, got {spec!r}")
+            exp1[label] = (Path(run) / "trials.csv", follower)
+        draw_curves(_pairs(args.run, "--run"), args.out, exp1)
         print(f"wrote {args.out}")
     return 0
 
