@@ -168,7 +168,7 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
                 "policy": "runs/p",
                 "env_steps": 8192,
                 "blocks": {
-                    "k=1": {"trials": 150, "success_rate": 0.2},
+                    "k=1": {"trials": 150, "success_rate": 0.2, "by_goal": {"up": [30, 50]}},
                     "k=10": {"trials": 150, "success_rate": 0.3},
                 },
             }
@@ -185,6 +185,7 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
     assert "| ssrl-cusum | — | — | — | — |" in text  # not in the run
     assert "| RecurrentPPO | 0.20 | 0.30 | n/a (no goal variable) | not in 8,192 |" in text
     assert "RecurrentPPO at k = 1: the policy runs/p after 8,192 env steps" in text
+    assert "(successes per Leader goal: up 30/50)." in text
     assert f"RecurrentPPO trained at k = 10: 8,192 env steps in 0.02 h ({run})." in text
 
 
@@ -354,6 +355,10 @@ def test_exp1_runs_the_policy_and_evaluate_sees_the_same_block_trials(
     for a, b in zip(full, ours, strict=True):
         assert {k: a[k] for k in keys} == {k: b[k] for k in keys}
     assert set(summary["blocks"]) == {"k=1", "k=2", "mid"}
+    for b in summary["blocks"].values():
+        by_goal = b["by_goal"].values()
+        assert sum(n for _, n in by_goal) == b["trials"]
+        assert sum(s for s, _ in by_goal) == round(b["success_rate"] * b["trials"])
     only = deeprl.evaluate(out, config, tmp_path / "ev2", blocks=["k=2"], log=lambda m: None)
     assert list(only["blocks"]) == ["k=2"]
     with pytest.raises(ValueError, match=r"blocks \['k=7'\]"):

@@ -565,6 +565,16 @@ def evaluate(
             b: {
                 "trials": sum(r["block"] == b for r in rows),
                 "success_rate": float(np.mean([r["success"] for r in rows if r["block"] == b])),
+                # [successes, trials] per Leader goal (at the trial's end)
+                "by_goal": {
+                    g: [
+                        sum(
+                            r["success"] for r in rows if r["block"] == b and r["leader_goal"] == g
+                        ),
+                        sum(1 for r in rows if r["block"] == b and r["leader_goal"] == g),
+                    ]
+                    for g in sorted({r["leader_goal"] for r in rows if r["block"] == b})
+                },
             }
             for b in dict.fromkeys(r["block"] for r in rows)
         },
@@ -632,6 +642,7 @@ def summarize(
         rppo[f"trained_env_steps_k{k}"] = s["env_steps"]
         rppo[f"eval_k{k}"] = str(folder)
         rppo[f"policy_k{k}"] = s["policy"]
+        rppo[f"by_goal_k{k}"] = s["blocks"][f"k={k}"].get("by_goal")
     for k, folder in curves.items():
         rows = read_curve(Path(folder) / "curve.csv")
         rppo[f"curve_k{k}"] = str(folder)
@@ -686,7 +697,9 @@ def table(summary: Mapping[str, Any]) -> str:
         if f"policy_k{k}" in f:
             lines.append(
                 f"\nRecurrentPPO at k = {k}: the policy {f[f'policy_k{k}']} after "
-                f"{f[f'trained_env_steps_k{k}']:,} env steps, on the trials in {f[f'eval_k{k}']}."
+                f"{f[f'trained_env_steps_k{k}']:,} env steps, on the trials in {f[f'eval_k{k}']}"
+                + _by_goal(f.get(f"by_goal_k{k}"))
+                + "."
             )
         if f"curve_k{k}" in f:
             lines.append(
@@ -712,6 +725,16 @@ def exp1_curve(
         return np.zeros(0), np.zeros(0)
     moving = np.convolve(succ, np.ones(window) / window, mode="valid")
     return steps[window - 1 :], moving
+
+
+def _by_goal(by_goal: Mapping[str, Sequence[int]] | None) -> str:
+    if not by_goal:
+        return ""
+    return (
+        " (successes per Leader goal: "
+        + ", ".join(f"{g} {s}/{n}" for g, (s, n) in by_goal.items())
+        + ")"
+    )
 
 
 def draw_curves(
