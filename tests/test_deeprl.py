@@ -162,13 +162,20 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
     _trials_csv(exp1 / "trials.csv", {"ssrl": [0] * 20 + [1] * 200, "oracle": [0] * 200})
     ev = tmp_path / "ev"
     ev.mkdir()
+    with open(ev / "trials.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["block", "leader_goal", "success"])
+        w.writeheader()
+        w.writerows(
+            {"block": "k=1", "leader_goal": g, "success": s}
+            for g, s in [("up", 1), ("up", 0), ("right", 0), ("up", 1)]
+        )
     (ev / "summary.json").write_text(
         json.dumps(
             {
                 "policy": "runs/p",
                 "env_steps": 8192,
                 "blocks": {
-                    "k=1": {"trials": 150, "success_rate": 0.2, "by_goal": {"up": [30, 50]}},
+                    "k=1": {"trials": 150, "success_rate": 0.2},
                     "k=10": {"trials": 150, "success_rate": 0.3},
                 },
             }
@@ -185,7 +192,7 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
     assert "| ssrl-cusum | — | — | — | — |" in text  # not in the run
     assert "| RecurrentPPO | 0.20 | 0.30 | n/a (no goal variable) | not in 8,192 |" in text
     assert "RecurrentPPO at k = 1: the policy runs/p after 8,192 env steps" in text
-    assert "(successes per Leader goal: up 30/50)." in text
+    assert "(successes per Leader goal: right 0/1, up 2/3)." in text
     assert f"RecurrentPPO trained at k = 10: 8,192 env steps in 0.02 h ({run})." in text
 
 

@@ -491,6 +491,18 @@ EVAL_COLUMNS += ("situation", "n_situations", "success", "steps", "return", "sta
 EVAL_COLUMNS += ("final_x", "final_y")
 
 
+def by_goal(trials_csv: str | os.PathLike, block: str) -> dict[str, list[int]]:
+    """[successes, trials] per Leader goal (at the trial's end) in one block of a trials.csv."""
+    out: dict[str, list[int]] = {}
+    with open(trials_csv, newline="") as f:
+        for r in csv.DictReader(f):
+            if r["block"] == block:
+                entry = out.setdefault(r["leader_goal"], [0, 0])
+                entry[0] += int(r["success"])
+                entry[1] += 1
+    return dict(sorted(out.items()))
+
+
 def evaluate(
     policy: str | os.PathLike,
     exp1_config,
@@ -566,15 +578,7 @@ def evaluate(
                 "trials": sum(r["block"] == b for r in rows),
                 "success_rate": float(np.mean([r["success"] for r in rows if r["block"] == b])),
                 # [successes, trials] per Leader goal (at the trial's end)
-                "by_goal": {
-                    g: [
-                        sum(
-                            r["success"] for r in rows if r["block"] == b and r["leader_goal"] == g
-                        ),
-                        sum(1 for r in rows if r["block"] == b and r["leader_goal"] == g),
-                    ]
-                    for g in sorted({r["leader_goal"] for r in rows if r["block"] == b})
-                },
+                "by_goal": by_goal(out / "trials.csv", b),
             }
             for b in dict.fromkeys(r["block"] for r in rows)
         },
@@ -642,7 +646,7 @@ def summarize(
         rppo[f"trained_env_steps_k{k}"] = s["env_steps"]
         rppo[f"eval_k{k}"] = str(folder)
         rppo[f"policy_k{k}"] = s["policy"]
-        rppo[f"by_goal_k{k}"] = s["blocks"][f"k={k}"].get("by_goal")
+        rppo[f"by_goal_k{k}"] = by_goal(Path(folder) / "trials.csv", f"k={k}")
     for k, folder in curves.items():
         rows = read_curve(Path(folder) / "curve.csv")
         rppo[f"curve_k{k}"] = str(folder)
