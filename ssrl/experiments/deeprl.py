@@ -870,6 +870,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             _ints(_pairs(args.eval, "--eval"), "--eval"),
             _ints(_pairs(args.curve, "--curve"), "--curve"),
         )
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(args.out, summary)
         print(table(summary))
     elif args.command == "table":
