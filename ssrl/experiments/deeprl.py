@@ -652,6 +652,13 @@ def summarize(
         rppo[f"curve_k{k}"] = str(folder)
         rppo[f"curve_env_steps_k{k}"] = int(rows[-1]["env_steps"]) if rows else 0
         rppo[f"curve_wall_s_k{k}"] = rows[-1]["wall_s"] if rows else 0.0
+        # env steps/s of each rollout-and-update after the first (which has no update yet)
+        rates = [
+            (b["env_steps"] - a["env_steps"]) / (b["wall_s"] - a["wall_s"])
+            for a, b in zip(rows, rows[1:], strict=False)
+            if b["wall_s"] > a["wall_s"]
+        ]
+        rppo[f"curve_rate_k{k}"] = [min(rates), max(rates)] if rates else None
         rppo[f"env_steps_to_target_k{k}"] = steps_to_success(
             [r["env_steps"] for r in rows], [r["success_rate"] for r in rows], target
         )
@@ -708,7 +715,9 @@ def table(summary: Mapping[str, Any]) -> str:
         if f"curve_k{k}" in f:
             lines.append(
                 f"\nRecurrentPPO trained at k = {k}: {f[f'curve_env_steps_k{k}']:,} env steps in "
-                f"{f[f'curve_wall_s_k{k}'] / 3600:.2f} h ({f[f'curve_k{k}']})."
+                f"{f[f'curve_wall_s_k{k}'] / 3600:.2f} h ({f[f'curve_k{k}']})"
+                + _rate(f.get(f"curve_rate_k{k}"))
+                + "."
             )
     return "\n".join(lines)
 
@@ -729,6 +738,16 @@ def exp1_curve(
         return np.zeros(0), np.zeros(0)
     moving = np.convolve(succ, np.ones(window) / window, mode="valid")
     return steps[window - 1 :], moving
+
+
+def _rate(rate: Sequence[float] | None) -> str:
+    if not rate:
+        return ""
+    lo, hi = rate
+    return (
+        f"; {lo:.0f}-{hi:.0f} env steps/s per rollout and update, so 10^6 steps take "
+        f"{1e6 / hi / 3600:.1f}-{1e6 / lo / 3600:.1f} h"
+    )
 
 
 def _by_goal(by_goal: Mapping[str, Sequence[int]] | None) -> str:
