@@ -39,7 +39,8 @@ and reward normalisation (VecNormalize), n_steps 1024 per env, 10 epochs, lr 1e-
 clip 0.2, no entropy bonus, gSDE resampled every 4 steps, ReLU, no orthogonal init, an LSTM of
 64 units for actor and critic with one 64-unit layer each after it. Ours differ in n_envs (8),
 batch size (256, the zoo's for ``MountainCarContinuousNoVel-v0``, its other continuous task
-without velocities; half the updates' cost of SB3's default 128 on these CPUs) and gamma (0.99
+without velocities, chosen over SB3's default 128 for fewer gradient steps per update on
+these CPUs; not measured side by side) and gamma (0.99
 instead of the pendulum's 0.9: a trial is 160 decisions and the goal is reached at its end).
 
 `evaluate` runs a saved policy as a Follower on Experiment 1's switching-block and mid-trial
