@@ -194,6 +194,7 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
     assert "RecurrentPPO at k = 1: the policy runs/p after 8,192 env steps" in text
     assert "(successes per Leader goal: right 0/1, up 2/3)." in text
     assert f"RecurrentPPO trained at k = 10: 8,192 env steps in 0.02 h ({run}); 100-100 env" in text
+    assert "(median 100; wall time, pauses included), so 10^6 steps take about 2.8 h." in text
 
 
 def test_the_figure_is_drawn_from_the_curves(tmp_path):

@@ -660,7 +660,9 @@ def summarize(
             for a, b in zip(rows, rows[1:], strict=False)
             if b["wall_s"] > a["wall_s"]
         ]
-        rppo[f"curve_rate_k{k}"] = [min(rates), max(rates)] if rates else None
+        rppo[f"curve_rate_k{k}"] = (
+            [min(rates), float(np.median(rates)), max(rates)] if rates else None
+        )
         rppo[f"env_steps_to_target_k{k}"] = steps_to_success(
             [r["env_steps"] for r in rows], [r["success_rate"] for r in rows], target
         )
@@ -745,10 +747,10 @@ def exp1_curve(
 def _rate(rate: Sequence[float] | None) -> str:
     if not rate:
         return ""
-    lo, hi = rate
+    lo, mid, hi = rate
     return (
-        f"; {lo:.0f}-{hi:.0f} env steps/s per rollout and update, so 10^6 steps take "
-        f"{1e6 / hi / 3600:.1f}-{1e6 / lo / 3600:.1f} h"
+        f"; {lo:.0f}-{hi:.0f} env steps/s per rollout and update (median {mid:.0f}; wall "
+        f"time, pauses included), so 10^6 steps take about {1e6 / mid / 3600:.1f} h"
     )
 
 
