@@ -125,10 +125,24 @@ def _calibrate(args: argparse.Namespace) -> int:
     return calibrate_main(args.trials, args.seed)
 
 
-def _physics_study(args: argparse.Namespace) -> int:
-    from ssrl.experiments.physics_study import main as study_main
+# Sub-commands that parse their own options: `ssrl NAME ...` runs the module's main(argv).
+PASSTHROUGH = {
+    "physics-study": (
+        "ssrl.experiments.physics_study",
+        "the timestep and contact study: each set-up's cost and fidelity-test errors",
+    ),
+    "deeprl": (
+        "ssrl.experiments.deeprl",
+        "a RecurrentPPO Follower: train, evaluate on exp1's trials, tabulate (needs .[sb3])",
+    ),
+}
 
-    return study_main(args.study_args)
+
+def _passthrough(name: str, argv: list[str]) -> int:
+    import importlib
+
+    module = importlib.import_module(PASSTHROUGH[name][0])
+    return module.main(argv) or 0
 
 
 def _int_list(text: str | None, flag: str) -> tuple[int, ...]:
@@ -349,16 +363,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", help="a finished Experiment 1 or 2 run folder")
     p.set_defaults(func=_summarize)
 
-    p = sub.add_parser(
-        "physics-study",
-        help="the timestep and contact study: each set-up's cost and fidelity-test errors",
-    )
-    p.add_argument(
-        "study_args",
-        nargs=argparse.REMAINDER,
-        help="passed on to the study: --quick, --only INDEX..., --rounds N (see BENCHMARKS.md)",
-    )
-    p.set_defaults(func=_physics_study)
+    for name, (_, text) in PASSTHROUGH.items():
+        p = sub.add_parser(name, help=text, add_help=False)
+        p.add_argument("rest", nargs=argparse.REMAINDER, help=f"the options of `ssrl {name} -h`")
+        p.set_defaults(func=lambda args, name=name: _passthrough(name, args.rest))
 
     p = sub.add_parser("bench", help="costs against raw physics, side by side")
     p.add_argument("--only", nargs="*", help="benchmark rows to run (default: all)")
@@ -371,10 +379,8 @@ def main(argv: list[str] | None = None) -> int:
     """Exit codes: 0 done; 2 bad input (options, config or saved files); 1 the machine failed
     us (disk full, folder in use, a worker died); 128 + N stopped by signal N (130: Ctrl-C)."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["physics-study"]:  # its own options, which argparse cannot pass through
-        from ssrl.experiments.physics_study import main as study_main
-
-        return study_main(argv[1:])
+    if argv[:1] and argv[0] in PASSTHROUGH:  # their own options, which argparse cannot forward
+        return _passthrough(argv[0], argv[1:])
     args = build_parser().parse_args(argv)
     from ssrl.experiments.runlock import RunLockedError
 
