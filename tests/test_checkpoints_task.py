@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ssrl.leader import PDLeader
+from ssrl.experiments.physics_study import drive_path
 from tasks import checkpoints as cp
 from tasks import truck
 
@@ -95,58 +95,26 @@ def test_straight_run_across_seams_stays_level(env):
     assert abs(physics.heading()) < 0.01
 
 
-def _drive_path(env, moves, lag=0):
-    """The Leader with a partner that copies a PD controller toward the Leader's sub-goal, but
-    toward the previous sub-goal for `lag` control steps after each switch (None: forever)."""
-    task, lattice = env.task, env.task.lattice
-    goals = {str(i): xy for i, xy in enumerate(lattice.nodes)}
-    leader, partner = PDLeader(goals), PDLeader(goals)
-    ts = env.reset()
-    node, k, since, previous = 0, 0, 0, None
-    task.set_subgoal(lattice.successors[0][moves[0]])
-    reached, positions = [], []
-    while not ts.last():
-        o = ts.observation
-        h = math.atan2(o["heading"][1], o["heading"][0])
-        th, om = leader.act(o["position"], h, str(task.subgoal))
-        late = previous is not None and (lag is None or since < lag)
-        tf, of = partner.act(o["position"], h, str(previous if late else task.subgoal))
-        ts = env.step([th, om, tf, of])
-        since += 1
-        positions.append(ts.observation["position"].copy())
-        if task.reached is not None and not ts.last():
-            previous = task.reached + 0
-            # The old sub-goal's direction, continued past the checkpoint.
-            d = np.subtract(lattice.nodes[previous], lattice.nodes[node])
-            goals["late"] = tuple(np.add(lattice.nodes[previous], d))
-            partner = PDLeader(goals)
-            previous = "late"
-            node, k, since = task.reached, k + 1, 0
-            reached.append(node)
-            task.set_subgoal(lattice.successors[node][moves[k]])
-    return task.status, reached, np.array(positions)
-
-
 def test_checkpoints_do_not_end_the_episode_and_the_final_goal_does(env):
-    status, reached, _ = _drive_path(env, [0, 2, 2])  # U R R
+    status, reached, _ = drive_path(env, [0, 2, 2])  # U R R
     lattice = env.task.lattice
     assert status == "final_reached"
     assert [lattice.nodes[n] for n in reached] == [(0.0, 7.0), (7.0, 7.0)]
 
 
 def test_right_then_right_falls_into_the_cliff(env):
-    status, reached, positions = _drive_path(env, [2, 2, 0])
+    status, reached, positions = drive_path(env, [2, 2, 0])
     assert status == "cliff" and reached == [env.task.lattice.nodes.index((7.0, 0.0))]
     assert cp.pit_at(positions[-1]) == "A" or positions[-1][0] > cp.PITS["A"][0] - 0.8
 
 
 @pytest.mark.parametrize("moves", [[0, 2, 2], [2, 0, 2]])
 def test_a_follower_that_never_notices_the_turn_is_pulled_into_a_pit(env, moves):
-    status, reached, positions = _drive_path(env, moves, lag=None)
+    status, reached, positions = drive_path(env, moves, lag=None)
     assert status == "cliff" and len(reached) == 1  # on its first turn
     x, y = positions[-1]
     assert (x > 7.5 and y < 2.5) if moves[0] == 2 else (y > 7.5 and x < 2.5)  # pit A / pit B
-    ok, _, _ = _drive_path(env, moves, lag=0)
+    ok, _, _ = drive_path(env, moves, lag=0)
     assert ok == "final_reached"
 
 

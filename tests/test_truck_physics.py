@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from ssrl.experiments.physics_study import step_responses
 from ssrl.experiments.rollout import run_trial
 from ssrl.followers.scripted import ConstantFollower, CopyFollower
 from ssrl.leader import PDLeader
@@ -130,26 +131,6 @@ def test_long_random_run_is_finite_and_warning_free():
     }
 
 
-def _servo_responses(physics, seconds=2.0):
-    """From rest, both agents step their targets at once (steering 0 -> pi/8; separately,
-    wheel speed 0 -> 3 rad/s); the responses at every control step, as fractions of the step."""
-    n_sub = round(truck.CONTROL_TIMESTEP / physics.timestep())
-    out = {}
-    for name, action, read, size in (
-        ("steer", (math.pi / 8, 0.0, math.pi / 8, 0.0), physics.steering_angle, math.pi / 8),
-        ("drive", (0.0, 3.0, 0.0, 3.0), physics.wheel_speed, 3.0),
-    ):
-        physics.set_pose(0.0, 0.0, 0.0)
-        physics.step(round(1.0 / physics.timestep()))  # settle onto the tyres
-        physics.set_control(np.asarray(action))
-        samples = []
-        for _ in range(round(seconds / truck.CONTROL_TIMESTEP)):
-            physics.step(n_sub)
-            samples.append(read() / size)
-        out[name] = np.array(samples)
-    return out
-
-
 def _settling_step(response, band=0.02):
     """How many control steps after the step the response is within `band` of 1 for good."""
     outside = np.flatnonzero(np.abs(response - 1.0) > band)
@@ -167,8 +148,8 @@ def test_servo_step_responses_match_the_converged_simulation(physics):
     """
     root = ET.fromstring(truck.get_model_and_assets()[0])
     root.find("option").set("timestep", "0.001")
-    converged = _servo_responses(truck.Physics.from_xml_string(ET.tostring(root, "unicode")))
-    got = _servo_responses(physics)
+    converged = step_responses(truck.Physics.from_xml_string(ET.tostring(root, "unicode")))
+    got = step_responses(physics)
     for name in ("steer", "drive"):
         np.testing.assert_allclose(got[name], converged[name], rtol=0, atol=0.05, err_msg=name)
         assert _settling_step(got[name]) == _settling_step(converged[name]), name

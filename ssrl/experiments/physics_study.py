@@ -372,14 +372,14 @@ def check_long_run(setup: Setup, steps: int = 100_000) -> Check:
     )
 
 
-def servo_step_responses(setup: Setup, seconds: float = 1.0) -> dict[str, np.ndarray]:
+def step_responses(physics: truck.Physics, seconds: float = 1.0) -> dict[str, np.ndarray]:
     """The steering and wheel-speed servos' step responses seen at every control step.
 
     From rest, both agents step their targets at once: steering 0 -> pi/8 (speed 0), and,
     separately, wheel speed 0 -> 3 rad/s (steering 0). Returns the angle and the speed at
     t = 0.1, 0.2, ... `seconds` as fractions of the step.
     """
-    physics = push_physics(setup)
+    n_sub = round(truck.CONTROL_TIMESTEP / physics.timestep())
     out = {}
     for name, action, read, size in (
         ("steer", (math.pi / 8, 0.0, math.pi / 8, 0.0), physics.steering_angle, math.pi / 8),
@@ -390,10 +390,15 @@ def servo_step_responses(setup: Setup, seconds: float = 1.0) -> dict[str, np.nda
         physics.set_control(np.asarray(action))
         samples = []
         for _ in range(round(seconds / truck.CONTROL_TIMESTEP)):
-            physics.step(setup.substeps)
+            physics.step(n_sub)
             samples.append(read() / size)
         out[name] = np.array(samples)
     return out
+
+
+def servo_step_responses(setup: Setup, seconds: float = 1.0) -> dict[str, np.ndarray]:
+    """`step_responses` of the model built with `setup`."""
+    return step_responses(push_physics(setup), seconds)
 
 
 def settling_time(response: np.ndarray, band: float = 0.02) -> float:
@@ -426,10 +431,10 @@ def _run_raw(physics, action, seconds: float) -> None:
         physics.step()
 
 
-def _drive_path(env, moves, lag=0):
-    """tests/test_checkpoints_task.py's `_drive_path`: the Leader with a partner copying a PD
-    controller toward the Leader's sub-goal, or toward the previous one for `lag` control steps
-    after each switch (None: forever)."""
+def drive_path(env, moves, lag=0):
+    """The Leader with a partner copying a PD controller toward the Leader's sub-goal, or toward
+    the previous one for `lag` control steps after each switch (None: forever). Returns the
+    task's status, the checkpoints reached and the path (tests/test_checkpoints_task.py too)."""
     from ssrl.leader import PDLeader
 
     task, lattice = env.task, env.task.lattice
@@ -475,12 +480,12 @@ def check_pits(setup: Setup) -> Check:
     x, y = physics.position()
     trapped = max(heights) < cp.CLIFF_DEPTH and x0 - 0.8 < x < x1 and y0 < y < y1
     lattice = env.task.lattice
-    status, reached, _ = _drive_path(env, [0, 2, 2])
+    status, reached, _ = drive_path(env, [0, 2, 2])
     urr = status == "final_reached" and [lattice.nodes[n] for n in reached] == [
         (0.0, 7.0),
         (7.0, 7.0),
     ]
-    status, reached, pos = _drive_path(env, [2, 2, 0])
+    status, reached, pos = drive_path(env, [2, 2, 0])
     rr = (
         status == "cliff"
         and reached == [lattice.nodes.index((7.0, 0.0))]
@@ -488,11 +493,11 @@ def check_pits(setup: Setup) -> Check:
     )
     pulled = True
     for moves in ([0, 2, 2], [2, 0, 2]):
-        status, reached, pos = _drive_path(env, moves, lag=None)
+        status, reached, pos = drive_path(env, moves, lag=None)
         x, y = pos[-1]
         side = (x > 7.5 and y < 2.5) if moves[0] == 2 else (y > 7.5 and x < 2.5)
         pulled &= status == "cliff" and len(reached) == 1 and side
-        pulled &= _drive_path(env, moves, lag=0)[0] == "final_reached"
+        pulled &= drive_path(env, moves, lag=0)[0] == "final_reached"
     return Check(
         "Exp2 pits trap; episodes",
         trapped and urr and rr and pulled,
