@@ -46,6 +46,10 @@ from ssrl.storage import WriteError, atomic_savez, load_npz
 # The run the kill and Ctrl-C tests interrupt, as CLI options and as the config they give.
 CLI_ARGS = ["--trials-per-phase", "4", "--schedule", "1,2", "--checkpoint-every", "2"]
 CONFIG = Exp1Config(schedule=("up", "upper_right"), trials_per_phase=4, checkpoint_every=2)
+# The SIGKILL test's run: long enough (about 3.5 s of trials here) that three kills land before
+# it ends even on a machine twice as fast; the 10 ms physics made CONFIG too short for that.
+KILL_ARGS = ["--trials-per-phase", "16", "--schedule", "1,2", "--checkpoint-every", "2"]
+KILL_CONFIG = dataclasses.replace(CONFIG, trials_per_phase=16)
 # A one-Follower run for the tests that only need some checkpoint.
 TINY = Exp1Config(
     schedule=("up", "right"), trials_per_phase=3, checkpoint_every=2, followers=("ssrl",)
@@ -57,6 +61,13 @@ def reference(tmp_path_factory) -> Path:
     """CONFIG run once, uninterrupted: what every interrupted run must end up equal to."""
     out = tmp_path_factory.mktemp("reference")
     run_exp1(CONFIG, out, workers=1, quiet=True, figures=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def kill_reference(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("kill-reference")
+    run_exp1(KILL_CONFIG, out, workers=1, quiet=True, figures=False)
     return out
 
 
@@ -80,9 +91,11 @@ def _as_from_a_terminal() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def start_cli(out: Path, *extra: str, new_session: bool = False) -> subprocess.Popen:
+def start_cli(
+    out: Path, *extra: str, new_session: bool = False, args: list[str] = CLI_ARGS
+) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "ssrl.cli", "exp1", *CLI_ARGS, *extra, "--out", str(out)],
+        [sys.executable, "-m", "ssrl.cli", "exp1", *args, *extra, "--out", str(out)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -141,18 +154,20 @@ def live_processes_in_group(pgid: int, timeout: float = 10.0) -> list[int]:
 # -- resumable runs -------------------------------------------------------------------------
 
 
-def test_sigkill_at_random_points_then_resume_equals_uninterrupted(reference, tmp_path):
+def test_sigkill_at_random_points_then_resume_equals_uninterrupted(kill_reference, tmp_path):
     rng = random.Random(6)
     out = tmp_path / "run"
     kills = 0
     for round_ in range(3):
-        proc = start_cli(out, "--workers", "1")
+        proc = start_cli(out, "--workers", "1", args=KILL_ARGS)
         if round_ == 0:
             time.sleep(rng.uniform(0.2, 1.5))  # anywhere, start-up included
         elif not wait_for_new_checkpoint(proc, out):
             break
         else:
-            time.sleep(rng.uniform(0.0, 0.6))  # mid-trial, mid-write, between followers, ...
+            # A checkpoint comes every ~50 ms, so this lands mid-trial, mid-write, between
+            # Followers, ...
+            time.sleep(rng.uniform(0.0, 0.3))
         if proc.poll() is None:
             proc.kill()
             kills += 1
@@ -160,8 +175,8 @@ def test_sigkill_at_random_points_then_resume_equals_uninterrupted(reference, tm
     assert kills >= 2, "the run finished before it could be killed: make it longer"
     # Resumed in this process, to skip the figures a CLI run draws; the state it resumes from
     # is whatever the kills left.
-    run_exp1(CONFIG, out, workers=1, quiet=True, figures=False)
-    assert_same_results(out, reference)
+    run_exp1(KILL_CONFIG, out, workers=1, quiet=True, figures=False)
+    assert_same_results(out, kill_reference)
 
 
 def test_sigint_stops_after_a_checkpoint_with_exit_130(tmp_path):
