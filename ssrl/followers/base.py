@@ -3,8 +3,12 @@
 A Follower sees only what a sensor on the cart reads (`FollowerObservation`): the cart's
 position, heading and yaw rate. It never sees the Leader's actions. `message` is the explicit
 communication channel of the paper's section 2.2.1: the runner fills it with the Leader's
-current goal only for a Follower whose `listens` is True (the `oracle` upper bound); for
-everyone else it is None.
+current goal only for a Follower whose `listens` is True (the `oracle` upper bound, and
+`single-told`, the baseline with a perfect goal switch); for everyone else it is None.
+
+Optionally, a Follower with a `give_goal(name)` method has one fixed internal goal given by
+the experimenter (`single-given`): Experiment 1 calls it once, with the schedule's first goal,
+before the first trial.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
-"""The learning Followers: `ssrl` (the paper's method), `single` (its baseline), `oracle`.
+"""The learning Followers: `ssrl` (the paper's method), its baseline in three readings
+(`single`, `single-given`, `single-told`), and `oracle`.
 
-All three share the same Q-learning on the same state and reward, and differ only in how the
-current internal goal G^m is chosen:
+All share the same Q-learning on the same state and reward, and differ only in how the
+current internal goal G^m is chosen and in how many Q-tables they learn:
 
 * `SSRLFollower`: a situation recognizer (section 4.1) tracks which subjective dynamics the
   cart shows; a goal-switching network (eqs. 10-11) maps each situation to a goal; one Q-table
@@ -10,6 +11,13 @@ current internal goal G^m is chosen:
   goal-switching module without state predictors"): one situation, so the switching network
   has a single row, and one Q-table shared by every goal. Its state [rho, alpha] is relative
   to whichever goal it has selected.
+* `SingleGivenFollower` (`single-given`): section 5.2's "simple Q-learning with explicitly
+  given internal goals": one Q-table and one internal goal, given by the experimenter and fixed
+  (`give_goal`; Experiment 1 gives the schedule's first goal, Experiment 2 keeps the goal of
+  its Exp1 file), no switching module and no recognizer.
+* `SingleToldFollower` (`single-told`): section 5.3's "single Q-learning architecture and a
+  perfect internal goal switch": told the Leader's goal every step as `oracle` is (the
+  explicit channel, `listens`), but learning every goal into one shared Q-table.
 * `OracleFollower`: explicit communication (section 2.2.1): told the Leader's goal, it uses
   that goal's Q-table. The upper bound for implicit estimation.
 
@@ -388,7 +396,9 @@ class OracleFollower(_ModularFollower):
 
     def _told(self, obs: FollowerObservation) -> int:
         if obs.message is None:
-            raise RuntimeError("the oracle Follower needs the explicit channel (listens=True)")
+            raise RuntimeError(
+                f"the {self.name} Follower needs the explicit channel (listens=True)"
+            )
         return self.goal_names.index(obs.message)
 
     def _select_goal(self, obs: FollowerObservation) -> None:
@@ -398,6 +408,32 @@ class OracleFollower(_ModularFollower):
         m = self._told(obs)
         if m != self.goal:
             self._set_goal(m, obs.position)
+
+
+class SingleGivenFollower(_ModularFollower):
+    """The baseline with an explicitly given internal goal (section 5.2): one Q-table, one
+    fixed goal, no switching module. The goal is the first of `goals` until `give_goal`."""
+
+    name = "single-given"
+    shared_q = True
+
+    def give_goal(self, goal: str) -> None:
+        """Fixes the internal goal to `goal` (one of this Follower's goals); the experiment
+        calls it once, before the first trial."""
+        if goal not in self.goal_names:
+            raise ValueError(f"given goal {goal!r} is not one of {list(self.goal_names)}")
+        self.goal = self.goal_names.index(goal)
+
+    def _select_goal(self, obs: FollowerObservation) -> None:
+        self._set_goal(self.goal, obs.position)
+
+
+class SingleToldFollower(OracleFollower):
+    """The baseline with a perfect goal switch (section 5.3): told the Leader's goal as the
+    oracle is, but one Q-table shared by every goal."""
+
+    name = "single-told"
+    shared_q = True
 
 
 def progress(d_start: float, d_end: float) -> float:
@@ -410,6 +446,8 @@ def progress(d_start: float, d_end: float) -> float:
 FOLLOWERS: dict[str, type[_ModularFollower]] = {
     "ssrl": SSRLFollower,
     "single": SingleFollower,
+    "single-given": SingleGivenFollower,
+    "single-told": SingleToldFollower,
     "oracle": OracleFollower,
 }
 

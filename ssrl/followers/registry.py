@@ -20,7 +20,8 @@ from ssrl.followers.cusum import CusumSSRLFollower
 from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import FOLLOWERS as _MODULAR
 
-# Ours, by name: the paper's three and the two detectors beyond it (Experiment 2).
+# Ours, by name: the paper's method, its baseline in three readings and the oracle
+# (`modular`), and the two detectors beyond it (Experiment 2).
 FOLLOWERS = {**_MODULAR, "ssrl-cusum": CusumSSRLFollower, "mmrl": MMRLFollower}
 
 FollowerFactory = Callable[
