@@ -156,7 +156,7 @@ def _int_list(text: str | None, flag: str) -> tuple[int, ...]:
 
 def format_exp1_summary(summary: dict) -> str:
     lines = [
-        f"{'follower':<8}{'phase':>6} {'leader goal':<12}{'success':>8}{'last100':>8}"
+        f"{'follower':<13}{'phase':>6} {'leader goal':<12}{'success':>8}{'last100':>8}"
         f"{'recovery':>9}{'goal match':>11}{'purity':>8}{'situations':>11}"
     ]
     for name, f in summary["followers"].items():
@@ -164,7 +164,7 @@ def format_exp1_summary(summary: dict) -> str:
             rec = "-" if p["recovery_trials"] is None else str(p["recovery_trials"])
             pur = p.get("situation_purity")
             lines.append(
-                f"{name:<8}{p['phase'] + 1:>6} {p['leader_goal']:<12}{p['success_rate']:>8.2f}"
+                f"{name:<13}{p['phase'] + 1:>6} {p['leader_goal']:<12}{p['success_rate']:>8.2f}"
                 f"{p['success_last100']:>8.2f}{rec:>9}{p['goal_match']:>11.2f}"
                 f"{'-' if pur is None else f'{pur:.3f}':>8}"
                 f"{p.get('n_situations', '-')!s:>11}"
@@ -172,14 +172,14 @@ def format_exp1_summary(summary: dict) -> str:
     for e in summary.get("switching", []):
         if e is summary["switching"][0]:
             lines.append(
-                f"\n{'follower':<8}{'k':>6}{'success':>9}{'goal match':>11}{'purity':>8}"
+                f"\n{'follower':<13}{'k':>6}{'success':>9}{'goal match':>11}{'purity':>8}"
                 f"{'delay median':>14}{'delay p90':>11}"
             )
         pur, med, p90 = (
             e.get(k) for k in ("situation_purity", "detection_delay_median", "detection_delay_p90")
         )
         lines.append(
-            f"{e['follower']:<8}{e['k']!s:>6}{e['success_rate']:>9.2f}{e['goal_match']:>11.2f}"
+            f"{e['follower']:<13}{e['k']!s:>6}{e['success_rate']:>9.2f}{e['goal_match']:>11.2f}"
             f"{'-' if pur is None else f'{pur:.3f}':>8}{'-' if med is None else med:>14}"
             f"{'-' if p90 is None else p90:>11}"
         )
@@ -194,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config
     from ssrl.experiments.exp2 import ALL_FOLLOWERS, Exp2Config
+    from ssrl.followers.registry import FOLLOWERS
 
     e1, e2 = Exp1Config, Exp2Config  # the defaults of every option below are theirs
 
@@ -223,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--followers",
         default=",".join(e1.followers),
-        help="comma list: ssrl, single, oracle, ssrl-cusum, mmrl or package.module:factory "
+        help=f"comma list: {', '.join(FOLLOWERS)} or package.module:factory "
         f"(default {','.join(e1.followers)})",
     )
     p.add_argument("--out", help="run folder (default runs/exp1-seed<SEED>)")

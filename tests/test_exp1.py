@@ -31,11 +31,11 @@ def test_run_folder_contents(small_run):
     out, summary = small_run
     for name in ("config.json", "trials.csv", "summary.json", "trajectories.png", "success.png"):
         assert (out / name).exists(), name
-    for f in ("ssrl", "single", "oracle"):
+    for f in ("ssrl", "single", "single-given", "single-told", "oracle"):
         assert (out / f"follower_{f}.npz").exists()
     lines = (out / "trials.csv").read_text().splitlines()
     assert lines[0].startswith("follower,trial,phase,block,leader_goal,follower_goal,situation")
-    assert len(lines) == 1 + 3 * 6
+    assert len(lines) == 1 + 5 * 6
     cfg = json.loads((out / "config.json").read_text())["config"]
     assert from_dict(Exp1Config, cfg) == Exp1Config(**SMALL)
     phases = summary["followers"]["ssrl"]["phases"]

@@ -142,8 +142,10 @@ def test_every_follower_round_trips_exactly(kind, trained_ssrl, tmp_path):
         f = exp2.told_oracle_from(trained_ssrl)
     else:
         f = exp2.make_exp2_follower(exp2.EXP2_FOLLOWERS.get(kind, kind), GOALS, FollowerConfig(), 5)
+    if hasattr(f, "give_goal"):
+        f.give_goal("right")  # not the default first goal: the saved goal must come back
     schedule = [0] * 30 + [1] * 30
-    oracle = kind in ("oracle", "oracle-own")
+    oracle = f.listens  # oracle, oracle-own, single-told
     if not oracle:  # the oracle needs the explicit channel to act
         _drive(f, schedule, seed=4)
     atomic_savez(tmp_path / "f.npz", f.state_dict())
@@ -232,7 +234,7 @@ def test_a_follower_that_flips_every_10_steps_has_the_rate_counted_by_hand():
 def test_exp2_runs_end_to_end(tmp_path):
     exp1_dir = tmp_path / "exp1"
     exp1_dir.mkdir()
-    for kind in ("ssrl", "single", "oracle"):
+    for kind in dict.fromkeys(exp2.BASE_FILE.values()):
         f = exp2.make_exp2_follower(kind, GOALS, FollowerConfig(), 0)
         atomic_savez(exp1_dir / f"follower_{kind}.npz", f.state_dict())
     out = tmp_path / "run"

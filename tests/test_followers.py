@@ -30,7 +30,7 @@ def test_followers_implement_the_protocol(env):
     for name in FOLLOWERS:
         f = make_follower(name, env.task.goals)
         assert isinstance(f, Follower)
-        assert f.listens == (name == "oracle")
+        assert f.listens == (name in ("oracle", "single-told"))
 
 
 def test_eq19_and_switching_reward():

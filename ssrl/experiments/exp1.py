@@ -117,7 +117,7 @@ class Exp1Config:
     schedule: tuple[str, ...] = GOAL_ORDER
     trials_per_phase: int = 1000
     seed: int = 0
-    followers: tuple[str, ...] = ("ssrl", "single", "oracle")
+    followers: tuple[str, ...] = ("ssrl", "single", "single-given", "single-told", "oracle")
     time_limit: float = 16.0  # s per trial (160 decisions)
     checkpoint_every: int = 100  # trials between resumable checkpoints
     follower: FollowerConfig = field(default_factory=FollowerConfig)
@@ -261,6 +261,10 @@ class Exp1Member:
         leader = PDLeader(goals, control_timestep=self.env.control_timestep())
         seed = follower_seed(config.seed, name)
         self.follower = build_follower(name, goals, config.follower, seed)
+        give_goal = getattr(self.follower, "give_goal", None)
+        if give_goal is not None:
+            # A Follower with an explicitly given goal (single-given): the schedule's first.
+            give_goal(config.schedule[0])
         self.plans = plan_trials(config)
         n_post = config.follower.max_predictors + 1
         capacity = round(config.time_limit / self.env.control_timestep()) + 1

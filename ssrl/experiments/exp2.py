@@ -3,7 +3,7 @@
 The Leader learns, by tabular Q-learning over checkpoints (`ssrl.planner`), which of the three
 Exp1 moves to take at each checkpoint; its PD controller then drives toward the chosen sub-goal.
 The Follower is one trained in Experiment 1 and keeps learning; it is never told the Leader's
-choice (except `oracle`, through the explicit channel).
+choice (except `oracle`, `oracle-own` and `single-told`, through the explicit channel).
 
 `run_exp2(config, out)` runs every Follower with its own Leader (same seed, same start noise per
 episode: common random numbers), one process per Follower, and writes a run folder:
@@ -77,9 +77,23 @@ from ssrl.storage import (
 
 __all__ = ["Exp2Config", "LatticeFollower", "finish_exp2", "run_exp2", "summarize_exp2"]
 
-ALL_FOLLOWERS = ("single", "ssrl", "ssrl-cusum", "mmrl", "oracle", "oracle-own")
+ALL_FOLLOWERS = (
+    "single",
+    "single-given",
+    "single-told",
+    "ssrl",
+    "ssrl-cusum",
+    "mmrl",
+    "oracle",
+    "oracle-own",
+)
 BASE_FILE = {  # the Exp1 file each of our Exp2 Followers starts from
     "single": "single",
+    # The baseline's other two readings, each from its own Exp1 run. single-given keeps the
+    # goal it was given there (the Exp1 schedule's first, "up" by default: the move U) and is
+    # never given another: see `follower_from_exp1`.
+    "single-given": "single-given",
+    "single-told": "single-told",  # told the Leader's move, as the oracle is
     "ssrl": "ssrl",
     # The upper bound: the trained SSRL's Q-tables, told the Leader's move. It differs from
     # the implicit Followers only in being told.
@@ -214,7 +228,14 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
     """The Exp2 Follower `name`, built from an Exp1 run's trained Followers.
 
     ssrl-cusum and mmrl start from the trained ssrl (its predictors, Q-tables and switching
-    network), so they differ from it only in how situations are recognised. A user's Follower
+    network), so they differ from it only in how situations are recognised. `single-given`
+    keeps the internal goal it was given in Experiment 1 (saved in its file: the Exp1
+    schedule's first goal, "up" by default, so it always pushes toward the move U), for
+    three reasons: its one Q-table was learned toward that goal only; a goal fixed by the
+    experimenter for the whole run is what "explicitly given" means in Exp1 too, while a goal
+    taken from the Leader's moves (its first move of each episode, say) would tell it part of
+    the Leader's plan, a partial oracle; and U is a move every legal path holds once (U-R-R,
+    R-U-R, R-R-U), where UR would be a goal the Leader never picks. A user's Follower
     ("package.module:factory", resolved by `followers.registry`) is built by its factory with
     the Exp1 goals and loads its Exp1 state with `load_state_dict`, where it has one.
     """
@@ -830,14 +851,14 @@ def finish_exp2(run_dir: Path, config: Exp2Config, figures: bool = True) -> dict
 
 def format_exp2_summary(summary: dict) -> str:
     lines = [
-        f"{'follower':<11}{'success':>8}{'last100':>8}{'delay med':>10}{'delay p90':>10}"
+        f"{'follower':<13}{'success':>8}{'last100':>8}{'delay med':>10}{'delay p90':>10}"
         f"{'false/100':>10}  paths (last 100)"
     ]
     for name, f in summary["followers"].items():
         med, p90 = f["detection_delay_median"], f["detection_delay_p90"]
         top = ", ".join(f"{k}:{v}" for k, v in list(f["paths_last100"].items())[:3])
         lines.append(
-            f"{name:<11}{f['success_rate']:>8.2f}{f['success_last100']:>8.2f}"
+            f"{name:<13}{f['success_rate']:>8.2f}{f['success_last100']:>8.2f}"
             f"{'-' if med is None else f'{med:g}':>10}{'-' if p90 is None else f'{p90:g}':>10}"
             f"{f['false_switch_rate']:>10.2f}  {top}"
         )

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ssrl.experiments.metrics import moving_average
+from ssrl.followers.registry import FOLLOWERS
 
 GOAL_RADIUS = 1.0
 SMOOTH = 50  # trials in the moving averages of the time-course figures
@@ -119,7 +120,8 @@ def goal_probabilities(
 ) -> None:
     """Fig. 12: share of decision steps with internal goal m selected, over trials."""
     plt = _plt()
-    names = [n for n in rows if n != "oracle"] or list(rows)
+    # Followers told the Leader's goal (oracle, single-told) would only plot the schedule.
+    names = [n for n in rows if not getattr(FOLLOWERS.get(n), "listens", False)] or list(rows)
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.4 * len(names)), squeeze=False)
     for ax, name in zip(axes[:, 0], names, strict=True):
         share = _per_trial_share(steps[name]["goal"], steps[name]["step_offsets"], len(goal_names))
