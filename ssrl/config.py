@@ -106,7 +106,8 @@ class FollowerConfig:
     """Every parameter of the Follower's learners. The paper gives no values: all are ours.
 
     Chosen on this project's MuJoCo cart (see README, "Choosing the parameters"); the same
-    values serve `ssrl`, `single` and `oracle`, which differ only in structure.
+    values serve `ssrl`, `single`, `single-given`, `single-told` and `oracle`, which differ only
+    in structure.
     """
 
     # Situation recognizer (section 4.1, eqs. 4-6).
