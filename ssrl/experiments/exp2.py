@@ -702,6 +702,8 @@ def prepare_run_dir(run_dir: Path, config: Exp2Config, fresh: bool) -> bool:
         lambda data: _check_config(data, run_dir / "config.json"),
         run_kind(),
         lambda d: _finished(d, config),
+        # A folder written before the CUSUM's noise fields existed holds them at their defaults.
+        lambda data: to_dict(from_dict(Exp2Config, data)),
     )
 
 

@@ -130,10 +130,13 @@ def prepare_run_dir(
     check_config: Callable[[dict], None],
     kind: RunKind,
     finished: Callable[[Path], bool] | None = None,
+    normalize: Callable[[dict], dict] | None = None,
 ) -> bool:
     """Creates or reopens a run folder for `experiment`; True if it holds this config's run
     already finished (as `finished(run_dir)` tells). A different config in the folder is
-    refused, and so is `fresh` on a folder that is not this experiment's run (`fresh_delete`)."""
+    refused, and so is `fresh` on a folder that is not this experiment's run (`fresh_delete`).
+    `normalize` maps the folder's config to this version's form before the comparison (a field
+    added since, at its default, is then no difference)."""
     run_dir = Path(run_dir)
     ensure_writable(run_dir)
     existing = run_dir / "config.json"
@@ -149,7 +152,10 @@ def prepare_run_dir(
                 "(one step-record file per Follower), which this version of ssrl reads but "
                 f"does not resume (it writes version {RUN_FORMAT_VERSION}); use another --out"
             )
-        if old.get("config") != config_json:
+        old_config = old.get("config")
+        if normalize is not None and isinstance(old_config, dict):
+            old_config = json_ready(normalize(old_config))
+        if old_config != config_json:
             raise ValueError(
                 f"{run_dir} holds a run with a different config; use --fresh to start over "
                 "or another --out"
