@@ -120,9 +120,16 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
+    if args.mode == "cusum":
+        from ssrl.experiments.calibrate_cusum import calibrate_cusum_main
+
+        if args.from_run is None:
+            raise SystemExit("ssrl calibrate cusum: --from RUN (an Experiment 1 run folder)")
+        trials = 100 if args.trials is None else args.trials
+        return calibrate_cusum_main(args.from_run, trials, args.seed, args.json)
     from ssrl.experiments.calibrate import calibrate_main
 
-    return calibrate_main(args.trials, args.seed)
+    return calibrate_main(30 if args.trials is None else args.trials, args.seed)
 
 
 # Sub-commands that parse their own options: `ssrl NAME ...` runs the module's main(argv).
@@ -354,8 +361,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dirs", nargs="+", help="finished run folders of one experiment")
     p.set_defaults(func=_report)
 
-    p = sub.add_parser("calibrate", help="prediction errors behind the recognizer thresholds")
-    p.add_argument("--trials", type=int, default=30, help="trials per goal")
+    p = sub.add_parser(
+        "calibrate",
+        help="prediction errors behind the recognizer thresholds; `cusum`: the CUSUM's noise "
+        "model fitted from a trained run, its false-alarm bound against the measured rate",
+    )
+    p.add_argument(
+        "mode",
+        nargs="?",
+        choices=("recognizer", "cusum"),
+        default="recognizer",
+        help="recognizer (default): the error matrix; cusum: needs --from",
+    )
+    p.add_argument(
+        "--from",
+        dest="from_run",
+        help="cusum: an Experiment 1 run folder with follower_ssrl.npz (only read)",
+    )
+    p.add_argument(
+        "--json", help="cusum: also write the summary (configs, numbers) to this JSON file"
+    )
+    p.add_argument(
+        "--trials", type=int, default=None, help="trials per goal (default 30; cusum: 100)"
+    )
     p.add_argument("--seed", type=int, default=0, help="start-pose noise seed (default 0)")
     p.set_defaults(func=_calibrate)
 
