@@ -123,8 +123,16 @@ def _calibrate(args: argparse.Namespace) -> int:
     if args.mode == "cusum":
         from ssrl.experiments.calibrate_cusum import calibrate_cusum_main
 
+        if args.summary is not None:
+            from ssrl.experiments.calibrate_cusum import format_summary
+            from ssrl.storage import read_json
+
+            print(format_summary(read_json(args.summary)))
+            return 0
         if args.from_run is None:
-            raise SystemExit("ssrl calibrate cusum: --from RUN (an Experiment 1 run folder)")
+            raise SystemExit(
+                "ssrl calibrate cusum: --from RUN (an Experiment 1 run folder) or --summary JSON"
+            )
         trials = 100 if args.trials is None else args.trials
         return calibrate_cusum_main(args.from_run, trials, args.seed, args.json)
     from ssrl.experiments.calibrate import calibrate_main
@@ -205,7 +213,12 @@ def build_parser() -> argparse.ArgumentParser:
     e1, e2 = Exp1Config, Exp2Config  # the defaults of every option below are theirs
 
     p = sub.add_parser("demo", help="the Leader with a copying, idle and straight partner")
-    p.add_argument("--seed", type=int, default=0, help="start-pose noise seed (default 0)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="start-pose noise seed (default 0; cusum: the i.i.d. resampling seed)",
+    )
     p.set_defaults(func=_demo)
 
     p = sub.add_parser("exp1", help="Experiment 1: the Leader switches goal every phase")
@@ -382,9 +395,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--json", help="cusum: also write the summary (configs, numbers) to this JSON file"
     )
     p.add_argument(
+        "--summary", help="cusum: print the table of a summary written by --json, run nothing"
+    )
+    p.add_argument(
         "--trials", type=int, default=None, help="trials per goal (default 30; cusum: 100)"
     )
-    p.add_argument("--seed", type=int, default=0, help="start-pose noise seed (default 0)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="start-pose noise seed (default 0; cusum: the i.i.d. resampling seed)",
+    )
     p.set_defaults(func=_calibrate)
 
     p = sub.add_parser("summarize", help="recompute summary.json and figures of a finished run")

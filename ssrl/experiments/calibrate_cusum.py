@@ -267,22 +267,23 @@ def format_summary(summary: dict) -> str:
         f"{summary['trials_per_goal']} held-out trials per fixed goal (fit and measurement "
         "sets apart); runs in steps",
         f"{'model':<28}{'sigma':>8}{'nu':>6}{'ar1':>6}{'bound e^h':>11}{'E0[e^LLR]':>11}"
-        f"{'iid run':>9}{'measured':>10}{'95 %':>14}{'alarms':>8}{'within 2x':>10}",
+        f"{'iid run':>9}{'measured':>10}{'95 %':>14}{'alarms':>8}{'measured/bound':>16}",
     ]
     for name, r in summary["models"].items():
         c = r["config"]
         bound, meas = r["wald_bound"], r["measured_arl"]
         lo, hi = r["measured_arl_95"]
-        ok = "yes" if meas is not None and bound / 2 <= meas <= 2 * bound else "no"
+        ratio = "inf" if meas is None else f"{meas / bound:.2f}"
         lines.append(
             f"{name:<28}{c['sigma']:>8.4f}{c['nu']:>6.2f}{c['ar1']:>6.2f}{bound:>11.0f}"
             f"{max(r['mean_exp_llr']):>11.3g}{_fmt(r['iid_arl'], IID_STEPS):>9}{_fmt(meas):>10}"
-            f"{_fmt(lo) + '-' + _fmt(hi):>14}{r['false_alarms']:>8}{ok:>10}"
+            f"{_fmt(lo) + '-' + _fmt(hi):>14}{r['false_alarms']:>8}{ratio:>16}"
         )
     lines.append(
-        "bound e^h: Wald's/Lorden's, per alternative, if the model were the true density and "
-        "the increments i.i.d.; E0[e^LLR]: the largest over alternatives (1 for a true ratio); "
-        f"iid run: the same increments resampled i.i.d. ({IID_STEPS} steps)"
+        "bound e^h: Wald's/Lorden's, per alternative, if the model were the true density and\n"
+        "the increments i.i.d.; E0[e^LLR]: the largest over alternatives (1 for a true ratio);\n"
+        f"iid run: the same increments resampled i.i.d. ({IID_STEPS} steps); measured: mean\n"
+        "steps between false alarms under no change, online, with its 95 % Poisson interval"
     )
     return "\n".join(lines)
 
