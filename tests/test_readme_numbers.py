@@ -54,3 +54,11 @@ def test_each_results_table_is_what_ssrl_report_prints(name):
         + "`:\n"
         + printed
     )
+
+
+def test_the_cusum_calibration_is_what_ssrl_calibrate_cusum_prints():
+    from ssrl.experiments.calibrate_cusum import format_summary
+    from ssrl.storage import read_json
+
+    summary = read_json(RESULTS / "cusum-calibration.json")
+    assert _block_after("ssrl calibrate cusum --summary") == format_summary(summary)
