@@ -213,12 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     e1, e2 = Exp1Config, Exp2Config  # the defaults of every option below are theirs
 
     p = sub.add_parser("demo", help="the Leader with a copying, idle and straight partner")
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="start-pose noise seed (default 0; cusum: the i.i.d. resampling seed)",
-    )
+    p.add_argument("--seed", type=int, default=0, help="start-pose noise seed (default 0)")
     p.set_defaults(func=_demo)
 
     p = sub.add_parser("exp1", help="Experiment 1: the Leader switches goal every phase")
