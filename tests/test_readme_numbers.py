@@ -62,3 +62,14 @@ def test_the_cusum_calibration_is_what_ssrl_calibrate_cusum_prints():
 
     summary = read_json(RESULTS / "cusum-calibration.json")
     assert _block_after("ssrl calibrate cusum --summary") == format_summary(summary)
+
+
+def test_the_short_cusum_calibration_puts_the_student_t_below_the_bound():
+    """The README's caveat: with 20 trials per goal the Student-t's measured run is below e^h."""
+    from ssrl.storage import read_json
+
+    summary = read_json(RESULTS / "cusum-calibration-trials20.json")
+    assert summary["trials_per_goal"] == 20
+    row = summary["models"]["student-t"]
+    assert row["measured_arl"] < row["wald_bound"]
+    assert "the plain Student-t measures a\n  run below e⁸" in README.read_text()
