@@ -109,6 +109,13 @@ def _sweep(args: argparse.Namespace) -> int:
         args.trials_per_phase,
         args.followers,
         fresh=args.fresh,
+        switch_every=args.switch_every,
+        trials_per_k=args.trials_per_k,
+        mid_trial_trials=args.mid_trial_trials,
+        episodes=args.episodes,
+        exp1_followers=args.exp1_followers,
+        from_dir=args.from_dir,
+        exp1_sweep=args.exp1_sweep,
     )
 
 
@@ -321,9 +328,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, help="default: real time (10 fps)")
     p.set_defaults(func=_video)
 
-    p = sub.add_parser("sweep", help="one experiment per seed, aggregated over seeds")
-    # No choices=: an experiment not sweepable yet gets the sweep's own message.
-    p.add_argument("experiment", help="the experiment to sweep: exp1")
+    p = sub.add_parser(
+        "sweep",
+        help="one experiment per seed, aggregated over seeds",
+        description="exp1: Experiment 1 per seed in <out>/seed<N>. exp2: per seed, that seed's "
+        "own Experiment 1 (in <out>/seed<N>/exp1, or <exp1-sweep>/seed<N>), then Experiment 2 "
+        "on it in <out>/seed<N>; --from shares one trained Exp1 run instead.",
+    )
+    # No choices=: an unknown experiment gets the sweep's own message.
+    p.add_argument("experiment", help="the experiment to sweep: exp1 or exp2")
     p.add_argument("--seeds", required=True, help="e.g. 0-15, 0,3,7 or 0-3,8")
     p.add_argument(
         "--backend",
@@ -335,18 +348,50 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="sweep folder (default runs/sweep-<EXPERIMENT>)")
     p.add_argument("--workers", type=int, help="seeds at once (default: one per core)")
     p.add_argument(
-        "--trials-per-phase",
-        type=int,
-        help=f"default: the experiment's ({e1.trials_per_phase})",
+        "--followers",
+        help=f"comma-separated, the swept experiment's (default: its own; exp1 "
+        f"{','.join(e1.followers)}, exp2 {','.join(e2.followers)})",
     )
-    p.add_argument(
-        "--followers", help=f"comma-separated (default: the experiment's, {','.join(e1.followers)})"
+    g = p.add_argument_group(
+        "Experiment 1 (exp1, and the per-seed Exp1 of exp2; default: Exp1Config's own, or "
+        "with --exp1-sweep that sweep's)"
+    )
+    g.add_argument(
+        "--trials-per-phase", type=int, help=f"trials per goal (default {e1.trials_per_phase})"
+    )
+    g.add_argument(
+        "--switch-every",
+        help="after the schedule, blocks where the goal changes every k trials (comma list)",
+    )
+    g.add_argument(
+        "--trials-per-k", type=int, help=f"trials in each such block (default {e1.trials_per_k})"
+    )
+    g.add_argument(
+        "--mid-trial-trials",
+        type=int,
+        help=f"then trials with a mid-trial goal switch (default {e1.mid_trial_trials})",
+    )
+    g = p.add_argument_group("Experiment 2 (exp2 only)")
+    g.add_argument("--episodes", type=int, help=f"Leader episodes per seed (default {e2.episodes})")
+    g.add_argument(
+        "--exp1-followers",
+        help=f"the per-seed Exp1's followers (default {','.join(e1.followers)})",
+    )
+    g.add_argument(
+        "--exp1-sweep",
+        help="an exp1 sweep folder: seed N's Exp1 is DIR/seed<N>, reused when finished, "
+        "trained (or resumed) there otherwise",
+    )
+    g.add_argument(
+        "--from",
+        dest="from_dir",
+        help="one finished Exp1 run folder shared by every seed (no Exp1 is trained)",
     )
     p.add_argument(
         "--fresh",
         action="store_true",
         help="start over: delete what an earlier sweep of this experiment wrote in --out "
-        "(refused for a folder that is not one)",
+        "(refused for a folder that is not one; never touches --exp1-sweep or --from)",
     )
     p.set_defaults(func=_sweep)
 

@@ -1,13 +1,17 @@
-"""`ssrl report RUN_DIR...`: Markdown tables of Experiment 1 over seeds, from summary.json.
+"""`ssrl report RUN_DIR...`: Markdown tables of Experiments 1 and 2 over seeds.
 
-Each cell is the mean over the runs given, with the range (min-max) across them, so a README
-table is printed from the measured files rather than copied by hand.
+From per-seed run folders (their summary.json): Experiment 1's cells are the mean over the runs
+given with the range (min-max) across them; Experiment 2's the mean ± sample sd [95 % t interval]
+with the per-seed values. From a sweep folder (or its sweep.json): `sweep_report`, the mean ±
+sample sd [95 % t interval] that the sweep computed, with the seeds counted. Every table is a
+pure function of the loaded JSON, so a README table is printed from the measured files rather
+than copied by hand (tests/test_readme_numbers.py regenerates them).
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -168,8 +172,197 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     return "\n".join(lines)
 
 
+# -- sweeps: the tables of a sweep.json --------------------------------------------------------
+
+
+def _fmt(x: float, digits: int) -> str:
+    return f"{x:.{digits}f}"
+
+
+def _stat(s: Mapping | None, digits: int = 2, n_seeds: int | None = None, null: str = "") -> str:
+    """Mean ± sample sd [95 % t interval] of one metric over seeds; "(n=k)" where fewer seeds
+    than the sweep's have a value. A null value (`null` names its meaning, e.g. an undetected
+    switch's order statistic) gives "— in k of n" instead of a mean over the other seeds."""
+    if s is None:
+        return "-"
+    nulls = s.get(null, 0) if null else 0
+    if nulls:
+        return f"— in {nulls} of {s['n'] + nulls}"
+    if s["mean"] is None:
+        return "-"
+    if s["std"] is None:
+        text = _fmt(s["mean"], digits)
+    else:
+        text = (
+            f"{_fmt(s['mean'], digits)} ± {_fmt(s['std'], digits)} "
+            f"[{_fmt(s['ci_low'], digits)}, {_fmt(s['ci_high'], digits)}]"
+        )
+    if n_seeds is not None and s["n"] != n_seeds:
+        text += f" (n={s['n']})"
+    return text
+
+
+def _measured(s: Mapping | None, null: str) -> Mapping | None:
+    """A metric that only some Followers measure (purity, NMI: None in every seed for one
+    without situations) as "-" rather than "— in n of n"."""
+    if s is None or s["n"] == 0:
+        return None
+    return s
+
+
+def _header(sweep: Mapping, what: str) -> str:
+    from ssrl.experiments.progress import compact_seeds
+
+    done = sweep["completed_seeds"]
+    text = (
+        f"{what}, {len(done)} seeds ({compact_seeds(done)}): mean ± sample standard deviation "
+        "[95 % Student-t interval] over seeds"
+    )
+    if sweep.get("failed_seeds"):
+        text += f"; failed seeds left out: {', '.join(sweep['failed_seeds'])}"
+    return text + "."
+
+
+def exp1_sweep_tables(sweep: Mapping) -> str:
+    """An Experiment 1 sweep: the learning phases, NMI over them, and the switching blocks."""
+    n = len(sweep["completed_seeds"])
+    followers = sweep["followers"]
+    lines = [_header(sweep, "Experiment 1"), ""]
+    lines.append(
+        "| follower | phase | Leader goal | success_last100 | recovery_trials (never) "
+        "| goal_match | situation_purity |"
+    )
+    lines.append("|---|---|---|---|---|---|---|")
+    for name, f in followers.items():
+        for p in f.get("phases", ()):
+            rec = p.get("recovery_trials")
+            rec_text = "-"
+            if rec is not None:
+                rec_text = (
+                    "never" if rec["mean"] is None else _stat(rec, 0, n)
+                ) + f" ({rec['never_recovered']})"
+            lines.append(
+                f"| `{name}` | {p['phase'] + 1} | {p['leader_goal']} "
+                f"| {_stat(p.get('success_last100'), 2, n)} | {rec_text} "
+                f"| {_stat(p.get('goal_match'), 2, n)} "
+                f"| {_stat(_measured(p.get('situation_purity'), ''), 3, n)} |"
+            )
+    overall = [(name, f["overall"]) for name, f in followers.items() if "overall" in f]
+    nmi = [(name, o) for name, o in overall if _measured(o.get("situation_nmi"), "")]
+    if nmi:
+        lines += [
+            "",
+            "| follower | situation purity, all phases | situation NMI with the Leader's goal |",
+            "|---|---|---|",
+        ]
+        for name, o in nmi:
+            lines.append(
+                f"| `{name}` | {_stat(o.get('situation_purity'), 3, n)} "
+                f"| {_stat(o.get('situation_nmi'), 3, n)} |"
+            )
+    switching = [(name, e) for name, f in followers.items() for e in f.get("switching", ())]
+    if switching:
+        lines += [
+            "",
+            "| follower | k | success | goal match | purity | NMI | delay median | delay p90 "
+            "| switches (undetected), mean per seed |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for name, e in switching:
+            recognizes = "n_switches" in e  # only a recognizer's switches are timed
+            med = e.get("detection_delay_median") if recognizes else None
+            p90 = e.get("detection_delay_p90") if recognizes else None
+            sw = "-"
+            if recognizes and e["n_switches"]["mean"] is not None:
+                und = e.get("undetected_switches") or {"mean": None}
+                sw = f"{e['n_switches']['mean']:.1f}"
+                if und["mean"] is not None:
+                    sw += f" ({und['mean']:.1f})"
+            lines.append(
+                f"| `{name}` | {e['k']} | {_stat(e.get('success_rate'), 2, n)} "
+                f"| {_stat(e.get('goal_match'), 2, n)} "
+                f"| {_stat(_measured(e.get('situation_purity'), ''), 3, n)} "
+                f"| {_stat(_measured(e.get('situation_nmi'), ''), 3, n)} "
+                f"| {_stat(med, 0, n, 'undetected')} | {_stat(p90, 0, n, 'undetected')} | {sw} |"
+            )
+    return "\n".join(lines)
+
+
+def _shares(entries: Mapping[str, Mapping], top: int = 3) -> str:
+    """The largest mean shares, as percentages: mean ± sd."""
+    ranked = sorted(entries.items(), key=lambda kv: -(kv[1]["mean"] or 0.0))[:top]
+    parts = []
+    for k, s in ranked:
+        text = f"{k or '(none)'} {100 * s['mean']:.0f}"
+        if s["std"] is not None:
+            text += f" ± {100 * s['std']:.0f}"
+        parts.append(text + " %")
+    return ", ".join(parts) or "-"
+
+
+def exp2_sweep_tables(sweep: Mapping) -> str:
+    """An Experiment 2 sweep: success, detection and false switches per Follower, then how the
+    episodes ended (total over seeds) and the Leader's paths (share of each seed's last 100)."""
+    n = len(sweep["completed_seeds"])
+    episodes = sweep.get("config", {}).get("exp2", {}).get("episodes")
+    what = "Experiment 2" + (f", {episodes} Leader episodes per seed" if episodes else "")
+    lines = [
+        _header(sweep, what),
+        "",
+        "| follower | success_last100 | success, all episodes | detection delay median "
+        "| delay p90 | false switches / 100 steps | situation NMI with the move |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    rows = [(name, f["overall"]) for name, f in sweep["followers"].items() if "overall" in f]
+    for name, o in rows:
+        lines.append(
+            f"| `{name}` | {_stat(o.get('success_last100'), 2, n)} "
+            f"| {_stat(o.get('success_rate'), 2, n)} "
+            f"| {_stat(o.get('detection_delay_median'), 0, n, 'undetected')} "
+            f"| {_stat(o.get('detection_delay_p90'), 0, n, 'undetected')} "
+            f"| {_stat(o.get('false_switch_rate'), 2, n)} "
+            f"| {_stat(_measured(o.get('situation_nmi'), ''), 3, n)} |"
+        )
+    lines += [
+        "",
+        "| follower | how the episodes ended (total over seeds) | Leader's paths, last 100 "
+        "episodes: mean share ± sd over seeds |",
+        "|---|---|---|",
+    ]
+    for name, o in rows:
+        ends = o.get("status_counts", {})
+        end_text = ", ".join(f"{k} {v['total']}" for k, v in ends.items()) or "-"
+        lines.append(f"| `{name}` | {end_text} | {_shares(o.get('paths_last100', {}))} |")
+    return "\n".join(lines)
+
+
+def sweep_report(sweep: Mapping) -> str:
+    """The tables of a sweep.json (as loaded), by its experiment."""
+    tables = {"exp1": exp1_sweep_tables, "exp2": exp2_sweep_tables}
+    kind = sweep.get("experiment")
+    if kind not in tables:
+        raise ValueError(f"not a sweep of {' or '.join(tables)}: experiment {kind!r}")
+    return tables[kind](sweep)
+
+
+def _sweep_file(path: str | os.PathLike) -> Path | None:
+    """A sweep.json, or a folder holding one and no summary.json; None for a run folder."""
+    path = Path(path)
+    if path.is_file() and path.name == "sweep.json":
+        return path
+    if (path / "sweep.json").exists() and not (path / "summary.json").exists():
+        return path / "sweep.json"
+    return None
+
+
 def report(run_dirs: Sequence[str | os.PathLike]) -> str:
-    """The tables of `ssrl report`: Experiment 1 or Experiment 2 runs, by their summary.json."""
+    """The tables of `ssrl report`: Experiment 1 or Experiment 2 runs, by their summary.json,
+    or sweeps (a sweep folder or its sweep.json), one after the other."""
+    sweeps = [_sweep_file(d) for d in run_dirs]
+    if any(sweeps):
+        if not all(sweeps):
+            raise ValueError("ssrl report takes run folders or sweep folders, not a mix")
+        return "\n\n".join(sweep_report(read_json(f)) for f in sweeps)
     kinds = {read_json(Path(d) / "summary.json").get("experiment", "exp1") for d in run_dirs}
     if len(kinds) > 1:
         raise ValueError(f"ssrl report takes runs of one experiment, got {sorted(kinds)}")

@@ -4,9 +4,10 @@
 in its own run folder ``<out>/seed<N>`` (so each seed resumes from its checkpoints when the
 sweep is run again), and writes:
 
-  sweep.json         per follower and phase: mean and 95 % interval over seeds of each metric
-  sweep.csv          the same, one row per (follower, phase, metric)
-  sweep_success.png  success over trials per follower: mean over seeds with a 95 % band
+  sweep.json         per follower and table (exp1: phases, switching blocks, overall; exp2:
+                     overall): mean, sample sd, 95 % interval and per-seed values of each metric
+  sweep.csv          the same, one row per (follower, table, group, metric[, key])
+  sweep_success.png  success over trials (episodes) per follower: mean over seeds, 95 % band
   sweep_errors.log   full tracebacks of failed attempts (only when a seed failed)
 
 Intervals are two-sided Student-t intervals over seeds, mean +- t(0.975, n - 1) s / sqrt(n) with
@@ -20,9 +21,14 @@ one machine to a cluster. Each seed's experiment itself runs in one process: the
 across seeds. A failed seed is retried once; a seed that fails twice is reported in sweep.json
 and the others are aggregated without it.
 
+`run_sweep("exp2", seeds="0-7", exp1_sweep="runs/sweep-exp1")` runs Experiment 2 per seed on
+that seed's own trained Experiment 1: ``<exp1_sweep>/seed<N>`` (an exp1 sweep's seed folder,
+reused untouched when finished, trained or resumed there otherwise), by default
+``<out>/seed<N>/exp1``; `from_dir` shares one trained Exp1 run across all seeds instead.
+
 A new experiment joins by adding an `Experiment` (how to build its config for a seed, run it in
-one process, read its summary's cells and success curves, and which metrics to aggregate) to
-`EXPERIMENTS`.
+one process, read its summary's cells and success curves, and which metrics of which tables to
+aggregate) to `EXPERIMENTS`.
 """
 
 from __future__ import annotations
@@ -123,18 +129,41 @@ def parse_seeds(text: str | Sequence[int]) -> tuple[int, ...]:
 
 @dataclass(frozen=True)
 class Metric:
-    """A per-cell number of an experiment's summary to aggregate over seeds.
+    """A per-cell field of an experiment's summary to aggregate over seeds.
 
     `none_means`: what a null value says (e.g. "never_recovered"); such seeds are counted under
-    that name and left out of the mean.
+    that name and left out of the mean. `kind`: "value" (a number), "counts" (a mapping of
+    counts, e.g. how the episodes ended: each key's count over seeds, a missing key counting 0,
+    and its total) or "shares" (the same, each seed's counts divided by that seed's sum first).
     """
 
     name: str
     none_means: str = "n_null"
+    kind: str = "value"
+
+
+@dataclass(frozen=True)
+class Table:
+    """One kind of cell of a summary: `followers[<name>][<table>]` in sweep.json holds a list
+    of rows (one per group) or, with no group columns, one row."""
+
+    name: str
+    group_columns: tuple[str, ...]
+    metrics: tuple[Metric, ...]
 
 
 def _followers_of(config: Any) -> tuple[str, ...]:
     return tuple(config.followers)
+
+
+def _identity(config_json: dict) -> dict:
+    return config_json
+
+
+def _without_seed(config_json: dict) -> dict:
+    out = dict(config_json)
+    out.pop("seed", None)
+    return out
 
 
 @dataclass(frozen=True)
@@ -146,26 +175,41 @@ class Experiment:
     """
 
     name: str
-    build_config: Callable[[int, int | None, tuple[str, ...] | None], Any]  # seed, scale
-    load_config: Callable[[Mapping[str, Any]], Any]  # inverse of ssrl.config.to_dict
+    # (seed, options, the seed's run folder) -> its config; options: the sweep's, not None
+    build_config: Callable[[int, Mapping[str, Any], Path], Any]
+    load_config: Callable[[Mapping[str, Any]], Any]  # inverse of `to_json`
     run: Callable[[Any, Path], dict]  # one seed in one process, quietly -> its summary
-    cells: Callable[[Mapping], Iterator[tuple[str, tuple, dict]]]  # (follower, group, values)
+    cells: Callable[[Mapping], Iterator[tuple[str, str, tuple, dict]]]  # table, follower, group
     curves: Callable[[Path], dict[str, dict[str, list]]]  # follower -> success, phase per trial
-    group_columns: tuple[str, ...]
-    metrics: tuple[Metric, ...]
+    tables: tuple[Table, ...]
+    options: frozenset[str]  # the sweep options it takes
     followers: Callable[[Any], tuple[str, ...]] = field(default=_followers_of)
     run_kind: Callable[[], runs.RunKind] | None = None  # its run folders, for --fresh
+    to_json: Callable[[Any], dict] = field(default=to_dict)
+    # config json -> [(folder, the run config its config.json must hold)], checked up front
+    folders: Callable[[dict, Path], list[tuple[Path, dict]]] = lambda c, d: [(d, c)]
+    shared_config: Callable[[dict], dict] = field(default=_without_seed)  # -> sweep config
+    check: Callable[[Any], None] = lambda config: None  # more checks before anything runs
+    unit: str = "trial"  # of the success curves
+
+    def table(self, name: str) -> Table:
+        return next(t for t in self.tables if t.name == name)
 
 
-def _exp1_build(seed: int, trials_per_phase: int | None, followers: tuple[str, ...] | None):
+EXP1_OPTIONS = ("trials_per_phase", "switch_every", "trials_per_k", "mid_trial_trials")
+
+
+def _exp1_config(seed: int, options: Mapping[str, Any], followers_key: str):
     from ssrl.experiments.exp1 import Exp1Config
 
-    kwargs: dict[str, Any] = {"seed": seed}
-    if trials_per_phase is not None:
-        kwargs["trials_per_phase"] = trials_per_phase
-    if followers is not None:
-        kwargs["followers"] = tuple(followers)
-    return Exp1Config(**kwargs)
+    kwargs: dict[str, Any] = {k: options[k] for k in EXP1_OPTIONS if k in options}
+    if followers_key in options:
+        kwargs["followers"] = tuple(options[followers_key])
+    return Exp1Config(seed=seed, **kwargs)
+
+
+def _exp1_build(seed: int, options: Mapping[str, Any], run_dir: Path):
+    return _exp1_config(seed, options, "followers")
 
 
 def _exp1_load(data: Mapping[str, Any]):
@@ -174,9 +218,23 @@ def _exp1_load(data: Mapping[str, Any]):
     return from_dict(Exp1Config, data)
 
 
+def _exp1_finished(config, run_dir: Path) -> bool:
+    """A finished run of exactly this config: what a sweep reuses without touching a file."""
+    from ssrl.experiments.exp1 import _finished
+
+    try:
+        old = read_json(run_dir / "config.json").get("config")
+    except (OSError, ValueError, AttributeError):
+        return False
+    config_json = json.loads(json.dumps(to_dict(config)))
+    return old == config_json and _finished(run_dir, config_json)
+
+
 def _exp1_run(config, run_dir: Path) -> dict:
     from ssrl.experiments.exp1 import run_exp1
 
+    if _exp1_finished(config, run_dir):  # e.g. an exp1 sweep's seed reused by an exp2 sweep
+        return read_json(run_dir / "summary.json")
     # Per-seed figures are left out: the sweep draws its own across seeds.
     return run_exp1(config, run_dir, workers=1, fresh=False, figures=False, quiet=True)
 
@@ -187,10 +245,13 @@ def _exp1_kind() -> runs.RunKind:
     return RUN_KIND
 
 
-def _exp1_cells(summary: Mapping) -> Iterator[tuple[str, tuple, dict]]:
+def _exp1_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
     for name, f in summary["followers"].items():
+        yield "overall", name, (), f
         for p in f["phases"]:
-            yield name, (p["phase"], p["leader_goal"]), p
+            yield "phases", name, (p["phase"], p["leader_goal"]), p
+    for e in summary.get("switching", ()):
+        yield "switching", e["follower"], (e["k"],), e
 
 
 def _exp1_curves(run_dir: Path) -> dict[str, dict[str, list]]:
@@ -203,6 +264,130 @@ def _exp1_curves(run_dir: Path) -> dict[str, dict[str, list]]:
     }
 
 
+# -- Experiment 2: each seed's own trained Experiment 1 (or one shared), then Experiment 2 ----
+
+EXP2_OPTIONS = frozenset(
+    {"episodes", "followers", "exp1_followers", "from_dir", "exp1_sweep", *EXP1_OPTIONS}
+)
+
+
+@dataclass(frozen=True)
+class Exp2Seed:
+    """One seed of an Experiment 2 sweep: the Exp1 to train first (None: `exp2.from_dir` is a
+    finished run given by --from) and the Exp2 run on its Followers."""
+
+    exp2: Any  # Exp2Config, from_dir set
+    exp1: Any = None  # Exp1Config to train (or reuse, when finished) in exp2.from_dir
+
+
+def _exp2_build(seed: int, options: Mapping[str, Any], run_dir: Path) -> Exp2Seed:
+    from ssrl.experiments.exp2 import Exp2Config
+
+    kwargs: dict[str, Any] = {"seed": seed}
+    if "episodes" in options:
+        kwargs["episodes"] = options["episodes"]
+    if "followers" in options:
+        kwargs["followers"] = tuple(options["followers"])
+    if "from_dir" in options:
+        return Exp2Seed(Exp2Config(from_dir=str(Path(options["from_dir"]).resolve()), **kwargs))
+    exp1 = _exp1_config(seed, options, "exp1_followers")
+    if "exp1_sweep" in options:
+        exp1_dir = Path(options["exp1_sweep"]) / f"seed{seed}"
+    else:
+        exp1_dir = run_dir / "exp1"
+    return Exp2Seed(Exp2Config(from_dir=str(exp1_dir.resolve()), **kwargs), exp1)
+
+
+def _exp2_to_json(config: Exp2Seed) -> dict:
+    return {
+        "exp2": to_dict(config.exp2),
+        "exp1": None if config.exp1 is None else to_dict(config.exp1),
+    }
+
+
+def _exp2_load(data: Mapping[str, Any]) -> Exp2Seed:
+    from ssrl.experiments.exp1 import Exp1Config
+    from ssrl.experiments.exp2 import Exp2Config
+
+    exp1 = None if data["exp1"] is None else from_dict(Exp1Config, data["exp1"])
+    return Exp2Seed(from_dict(Exp2Config, data["exp2"]), exp1)
+
+
+def _exp2_folders(config_json: dict, run_dir: Path) -> list[tuple[Path, dict]]:
+    out = [(run_dir, config_json["exp2"])]
+    if config_json["exp1"] is not None:
+        out.append((Path(config_json["exp2"]["from_dir"]), config_json["exp1"]))
+    return out
+
+
+def _exp2_shared(config_json: dict) -> dict:
+    exp2 = {k: v for k, v in config_json["exp2"].items() if k not in ("seed", "from_dir")}
+    exp1 = config_json["exp1"]
+    return {"exp2": exp2, "exp1": None if exp1 is None else _without_seed(exp1)}
+
+
+def _exp2_check(config: Exp2Seed) -> None:
+    """Refuses, before anything runs, an Exp1 that would not train a Follower Exp2 needs."""
+    from ssrl.experiments.exp2 import EXP2_FOLLOWERS, base_file, check_from_dir
+    from ssrl.followers.registry import FOLLOWERS, file_label
+
+    if config.exp1 is None:
+        try:
+            check_from_dir(config.exp2)
+        except FileNotFoundError as e:
+            raise SweepError(f"--from {e}") from None
+        return
+    trained = {file_label(n) for n in config.exp1.followers}
+    needed = [n for n in config.exp2.followers if (n in FOLLOWERS or n in EXP2_FOLLOWERS)]
+    missing = sorted({base_file(n) for n in needed} - trained)
+    if missing:
+        raise SweepError(
+            f"Experiment 2's followers start from Exp1's {', '.join(missing)}, which the Exp1 "
+            f"follower list ({', '.join(config.exp1.followers)}) does not train"
+        )
+
+
+def _exp2_run(config: Exp2Seed, run_dir: Path) -> dict:
+    from ssrl.experiments.exp2 import run_exp2
+
+    if config.exp1 is not None:  # trains it, resumes it, or finds it finished and reads nothing
+        _exp1_run(config.exp1, Path(config.exp2.from_dir))
+    return run_exp2(config.exp2, run_dir, workers=1, fresh=False, figures=False, quiet=True)
+
+
+def _exp2_followers(config: Exp2Seed) -> tuple[str, ...]:
+    return tuple(config.exp2.followers)
+
+
+def _exp2_kind() -> runs.RunKind:
+    from ssrl.experiments.exp2 import run_kind
+
+    return run_kind()
+
+
+def _exp2_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
+    for name, f in summary["followers"].items():
+        yield "overall", name, (), f
+
+
+def _exp2_curves(run_dir: Path) -> dict[str, dict[str, list]]:
+    from ssrl.experiments.exp2 import read_trials
+
+    rows = read_trials(run_dir / "trials.csv")
+    return {
+        name: {"success": [r["success"] for r in r_], "phase": [0] * len(r_)}
+        for name, r_ in rows.items()
+    }
+
+
+_PURITY = Metric("situation_purity", none_means="not_measured")
+_NMI = Metric("situation_nmi", none_means="not_measured")
+_DELAYS = tuple(
+    Metric(f"{kind}_delay_{q}", none_means="undetected")
+    for kind in ("detection", "majority", "goal")
+    for q in ("median", "p90")
+)
+
 EXPERIMENTS: dict[str, Experiment] = {
     "exp1": Experiment(
         name="exp1",
@@ -211,29 +396,91 @@ EXPERIMENTS: dict[str, Experiment] = {
         run=_exp1_run,
         cells=_exp1_cells,
         curves=_exp1_curves,
-        group_columns=("phase", "leader_goal"),
+        options=frozenset({"followers", *EXP1_OPTIONS}),
         run_kind=_exp1_kind,
-        metrics=(
-            Metric("success_last100"),
-            Metric("recovery_trials", none_means="never_recovered"),
-            Metric("situation_purity", none_means="not_measured"),
-            Metric("success_rate"),
-            Metric("goal_match"),
+        tables=(
+            Table(
+                "phases",
+                ("phase", "leader_goal"),
+                (
+                    Metric("success_last100"),
+                    Metric("recovery_trials", none_means="never_recovered"),
+                    _PURITY,
+                    Metric("success_rate"),
+                    Metric("goal_match"),
+                    Metric("n_situations"),
+                    Metric("situations_used"),
+                ),
+            ),
+            Table(
+                "switching",
+                ("k",),
+                (
+                    Metric("success_rate"),
+                    Metric("goal_match"),
+                    _PURITY,
+                    _NMI,
+                    *_DELAYS[:2],
+                    Metric("n_switches"),
+                    Metric("undetected_switches"),
+                    Metric("situations_used_per_goal", kind="counts"),
+                ),
+            ),
+            Table(
+                "overall",
+                (),
+                (
+                    Metric("success_rate"),
+                    Metric("goal_match"),
+                    _PURITY,
+                    _NMI,
+                    Metric("n_situations"),
+                    Metric("unstable_trials"),
+                ),
+            ),
         ),
     ),
-}
-# Experiment 2 needs a trained Experiment 1 (--from) per sweep, which the sweep cannot pass yet.
-_NOT_YET = {
-    "exp2": "Experiment 2 is not registered for sweeps yet (it needs --from an Exp1 run): "
-    "run `ssrl exp2 --from RUN --seed N` per seed"
+    "exp2": Experiment(
+        name="exp2",
+        build_config=_exp2_build,
+        load_config=_exp2_load,
+        run=_exp2_run,
+        cells=_exp2_cells,
+        curves=_exp2_curves,
+        options=EXP2_OPTIONS,
+        followers=_exp2_followers,
+        run_kind=_exp2_kind,
+        to_json=_exp2_to_json,
+        folders=_exp2_folders,
+        shared_config=_exp2_shared,
+        check=_exp2_check,
+        unit="episode",
+        tables=(
+            Table(
+                "overall",
+                (),
+                (
+                    Metric("success_last100"),
+                    Metric("success_rate"),
+                    *_DELAYS,
+                    Metric("n_switches"),
+                    Metric("undetected_switches"),
+                    Metric("false_switch_rate"),
+                    _NMI,
+                    Metric("unstable_episodes"),
+                    Metric("status_counts", kind="counts"),
+                    Metric("paths_last100", kind="shares"),
+                ),
+            ),
+        ),
+    ),
 }
 
 
 def get_experiment(name: str) -> Experiment:
     if name in EXPERIMENTS:
         return EXPERIMENTS[name]
-    why = _NOT_YET.get(name, f"unknown experiment {name!r}")
-    raise SweepError(f"{why}; sweeps run: {', '.join(sorted(EXPERIMENTS))}")
+    raise SweepError(f"unknown experiment {name!r}; sweeps run: {', '.join(sorted(EXPERIMENTS))}")
 
 
 def run_seed(experiment: str, config: Mapping[str, Any], run_dir: str) -> dict:
@@ -288,51 +535,101 @@ def _band(curves: np.ndarray, confidence: float = CONFIDENCE) -> tuple[np.ndarra
     return mean, mean - half, mean + half
 
 
+def _value_stats(values: Mapping[int, Any], none_means: str) -> dict[str, Any]:
+    stats = t_interval(list(values.values()))
+    stats[none_means] = sum(v is None for v in values.values())
+    stats["values"] = {str(s): v for s, v in values.items()}  # per seed, in seed order
+    return stats
+
+
+def _mapping_stats(values: Mapping[int, Mapping], shares: bool) -> dict[str, dict]:
+    """Per key of the seeds' mappings: its count (or share) over seeds, 0 where a seed lacks
+    it, with the total count over seeds; keys by total, largest first."""
+    keys: dict[str, int] = {}
+    for v in values.values():
+        for k, c in (v or {}).items():
+            keys[k] = keys.get(k, 0) + c
+    out: dict[str, dict] = {}
+    for k in sorted(keys, key=lambda k: (-keys[k], k)):
+        per_seed = {}
+        for s, v in values.items():
+            v = v or {}
+            total = sum(v.values())
+            c = v.get(k, 0)
+            per_seed[s] = (c / total if total else None) if shares else c
+        entry = t_interval(list(per_seed.values()))
+        entry["total"] = keys[k]
+        entry["values"] = {str(s): x for s, x in per_seed.items()}
+        out[k] = entry
+    return out
+
+
 def aggregate(
     experiment: Experiment,
     summaries: Mapping[int, Mapping],
     followers: Sequence[str],
 ) -> dict[str, dict]:
-    """Per follower, per group (exp1: phase and Leader goal): each metric's stats over seeds."""
-    cells: dict[str, dict[tuple, dict[str, list]]] = {name: {} for name in followers}
+    """Per follower, per table (exp1: phases, switching blocks, overall), per group (exp1's
+    phases: phase and Leader goal; switching: k): each metric's stats over seeds."""
+    # cells[follower][table][group][metric] = {seed: value}; groups in the order first seen
+    cells: dict[str, dict[str, dict[tuple, dict[str, dict]]]] = {
+        name: {t.name: {} for t in experiment.tables} for name in followers
+    }
+    tables = {t.name: t for t in experiment.tables}
     for seed in sorted(summaries):
-        for name, group, values in experiment.cells(summaries[seed]):
-            slot = cells.setdefault(name, {}).setdefault(tuple(group), {})
-            for m in experiment.metrics:
+        for table, name, group, values in experiment.cells(summaries[seed]):
+            by_table = cells.setdefault(name, {t: {} for t in tables})
+            slot = by_table[table].setdefault(tuple(group), {})
+            for m in tables[table].metrics:
                 if m.name in values:  # absent: the metric does not apply to this follower
-                    slot.setdefault(m.name, []).append(values[m.name])
+                    slot.setdefault(m.name, {})[seed] = values[m.name]
     out: dict[str, dict] = {}
-    for name, groups in cells.items():
-        rows = []
-        for group in sorted(groups):
-            entry: dict[str, Any] = dict(zip(experiment.group_columns, group, strict=True))
-            for m in experiment.metrics:
-                if m.name not in groups[group]:
-                    continue
-                vals = groups[group][m.name]
-                stats = t_interval(vals)
-                stats[m.none_means] = sum(v is None for v in vals)
-                entry[m.name] = stats
-            rows.append(entry)
-        out[name] = {"phases": rows}
+    for name, by_table in cells.items():
+        out[name] = {}
+        for table, groups in by_table.items():
+            t = tables[table]
+            rows = []
+            for group, got in groups.items():
+                entry: dict[str, Any] = dict(zip(t.group_columns, group, strict=True))
+                for m in t.metrics:
+                    if m.name not in got:
+                        continue
+                    if m.kind == "value":
+                        entry[m.name] = _value_stats(got[m.name], m.none_means)
+                    else:
+                        entry[m.name] = _mapping_stats(got[m.name], m.kind == "shares")
+                rows.append(entry)
+            if t.group_columns:
+                out[name][table] = rows
+            elif rows:
+                out[name][table] = rows[0]
     return out
 
 
 def _csv(experiment: Experiment, followers: Mapping[str, dict]) -> str:
-    cols = ("follower", *experiment.group_columns, "metric", "n", "mean", "std")
+    """One row per (follower, table, group, metric[, key]): group as `column=value` pairs."""
+    cols = ("follower", "table", "group", "metric", "key", "n", "mean", "std")
     cols += ("ci95_low", "ci95_high", "n_null")
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
     for name, f in followers.items():
-        for entry in f["phases"]:
-            group = [entry[c] for c in experiment.group_columns]
-            for m in experiment.metrics:
-                s = entry.get(m.name)
-                if s is None:
-                    continue
-                vals = [s["n"], s["mean"], s["std"], s["ci_low"], s["ci_high"], s[m.none_means]]
-                w.writerow([name, *group, m.name, *("" if v is None else v for v in vals)])
+        for t in experiment.tables:
+            rows = f.get(t.name)
+            if rows is None:
+                continue
+            for entry in rows if t.group_columns else [rows]:
+                group = " ".join(f"{c}={entry[c]}" for c in t.group_columns)
+                for m in t.metrics:
+                    s = entry.get(m.name)
+                    if s is None:
+                        continue
+                    items = [("", s)] if m.kind == "value" else list(s.items())
+                    for key, st in items:
+                        nulls = st.get(m.none_means, "") if m.kind == "value" else ""
+                        vals = [st["n"], st["mean"], st["std"], st["ci_low"], st["ci_high"]]
+                        vals = ["" if v is None else v for v in vals]
+                        w.writerow([name, t.name, group, m.name, key, *vals, nulls])
     return buf.getvalue()
 
 
@@ -341,6 +638,7 @@ def _success_figure(
     curves: Mapping[int, Mapping[str, Mapping[str, list]]],
     followers: Sequence[str],
     phase_labels: Mapping[int, str] | None = None,
+    unit: str = "trial",
 ) -> None:
     # Figure + Agg canvas directly: no pyplot, so the caller's matplotlib backend is untouched.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -375,8 +673,8 @@ def _success_figure(
             if label:
                 ax.annotate(label, (k + 1, 1.0), xytext=(3, -12), textcoords="offset points")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("trial")
-    ax.set_ylabel(f"success (moving average of {SMOOTH} trials)")
+    ax.set_xlabel(unit)
+    ax.set_ylabel(f"success (moving average of {SMOOTH} {unit}s)")
     ax.set_title(f"Success over trials: mean over {n_seeds} seeds, 95% t-interval band")
     ax.legend(loc="lower right", fontsize=8)
     fig.savefig(path, dpi=110)
@@ -497,6 +795,28 @@ def sweep_kind(exp: Experiment) -> runs.RunKind:
     )
 
 
+def _exp1_sweep_defaults(exp1_sweep: Path) -> dict[str, Any]:
+    """The Exp1 options of an existing exp1 sweep folder (its config.json), so an exp2 sweep
+    pointed at it with --exp1-sweep reuses its seeds without repeating them."""
+    path = exp1_sweep / "config.json"
+    if not path.exists():
+        return {}
+    try:
+        data = read_json(path)
+    except ValueError as e:
+        raise SweepError(f"{path}: {e}") from None
+    if data.get("experiment") != "sweep-exp1":
+        raise SweepError(
+            f"--exp1-sweep {exp1_sweep} holds {data.get('experiment')!r} (its config.json), not "
+            "an exp1 sweep"
+        )
+    config = data.get("config", {})
+    out = {k: config[k] for k in EXP1_OPTIONS if k in config}
+    if "followers" in config:
+        out["exp1_followers"] = tuple(config["followers"])
+    return out
+
+
 def run_sweep(
     experiment: str = "exp1",
     seeds: str | Sequence[int] = "0-15",
@@ -511,14 +831,30 @@ def run_sweep(
     retries: int = 1,
     stream=None,
     fresh: bool = False,
+    *,
+    switch_every: Sequence[int] | None = None,
+    trials_per_k: int | None = None,
+    mid_trial_trials: int | None = None,
+    episodes: int | None = None,
+    exp1_followers: Sequence[str] | None = None,
+    from_dir: str | os.PathLike | None = None,
+    exp1_sweep: str | os.PathLike | None = None,
 ) -> dict:
     """Runs `experiment` once per seed into ``<out>/seed<N>`` and aggregates over seeds.
 
     Returns what it writes to ``<out>/sweep.json``. Bad input raises `SweepError` (a
     ValueError) before any seed starts; a failing seed never does (see ``failed_seeds``).
-    `trials_per_phase` and `followers` default to the experiment's own defaults. `fresh`
-    deletes what an earlier sweep of this experiment wrote there first (`runs.fresh_delete`:
-    refused, deleting nothing, for a folder that is not such a sweep).
+    Options left None are the experiment's own defaults. `fresh` deletes what an earlier sweep
+    of this experiment wrote there first (`runs.fresh_delete`: refused, deleting nothing, for a
+    folder that is not such a sweep).
+
+    Experiment 1 takes `trials_per_phase`, `followers`, `switch_every`, `trials_per_k` and
+    `mid_trial_trials`. Experiment 2 takes `episodes` and `followers` (its own), and per seed
+    first trains that seed's Experiment 1 (`Exp1Config(seed=N)` with the Exp1 options above and
+    `exp1_followers`: the same run an exp1 sweep of those options makes for seed N) into
+    ``<out>/seed<N>/exp1``, or into ``<exp1_sweep>/seed<N>`` (reused untouched when finished,
+    trained or resumed there otherwise; the Exp1 options default to that sweep's own), or
+    shares one finished Exp1 run `from_dir` across all seeds.
     """
     exp = get_experiment(experiment)
     seed_list = parse_seeds(seeds)
@@ -533,13 +869,41 @@ def run_sweep(
     if retries < 0:
         raise SweepError(f"retries must be >= 0, got {retries}")
     out_dir = Path(out if out is not None else f"runs/sweep-{experiment}")
-    followers = None if followers is None else tuple(followers)
+    given = {
+        "trials_per_phase": trials_per_phase,
+        "followers": None if followers is None else tuple(followers),
+        "switch_every": None if switch_every is None else tuple(switch_every),
+        "trials_per_k": trials_per_k,
+        "mid_trial_trials": mid_trial_trials,
+        "episodes": episodes,
+        "exp1_followers": None if exp1_followers is None else tuple(exp1_followers),
+        "from_dir": None if from_dir is None else str(from_dir),
+        "exp1_sweep": None if exp1_sweep is None else str(exp1_sweep),
+    }
+    options = {k: v for k, v in given.items() if v is not None}
+    wrong = sorted(set(options) - exp.options)
+    if wrong:
+        raise SweepError(f"a sweep of {exp.name} does not take {', '.join(wrong)}")
+    if "from_dir" in options:
+        if "exp1_sweep" in options:
+            raise SweepError("--from and --exp1-sweep both name the trained Exp1; give one")
+        exp1_given = sorted(set(options) & {"exp1_followers", *EXP1_OPTIONS})
+        if exp1_given:
+            raise SweepError(
+                f"--from shares a trained Exp1 run; {', '.join(exp1_given)} would train another"
+            )
+    if "exp1_sweep" in options:
+        exp1_sweep_dir = Path(options["exp1_sweep"])
+        if exp1_sweep_dir.resolve() == out_dir.resolve():
+            raise SweepError("--exp1-sweep must be another folder than --out")
+        options = {**_exp1_sweep_defaults(exp1_sweep_dir), **options}
 
-    configs = {s: exp.build_config(s, trials_per_phase, followers) for s in seed_list}
+    configs = {s: exp.build_config(s, options, out_dir / f"seed{s}") for s in seed_list}
     base = configs[seed_list[0]]
+    exp.check(base)
     names = exp.followers(base)
     _check_followers_import(names)
-    config_json = {s: to_dict(c) for s, c in configs.items()}
+    config_json = {s: json.loads(json.dumps(exp.to_json(c))) for s, c in configs.items()}
     runs.ensure_writable(out_dir)
     kind = sweep_kind(exp)
     if fresh:
@@ -547,15 +911,29 @@ def run_sweep(
     else:
         _check_sweep_folder(out_dir, kind)
     for s in seed_list:
-        _check_seed_folder(out_dir / f"seed{s}", config_json[s])
-    base_json = dict(config_json[seed_list[0]])
-    base_json.pop("seed", None)
+        for folder, run_config in exp.folders(config_json[s], out_dir / f"seed{s}"):
+            _check_seed_folder(folder, run_config)
+    base_json = exp.shared_config(config_json[seed_list[0]])
+    if "exp1_sweep" in options:  # where the Exp1 runs are, as the user named it
+        base_json["exp1_sweep"] = options["exp1_sweep"]
+        if not (exp1_sweep_dir / "config.json").exists():  # so `ssrl sweep exp1` knows it
+            runs.ensure_writable(exp1_sweep_dir)
+            atomic_write_json(
+                exp1_sweep_dir / "config.json",
+                {
+                    "experiment": "sweep-exp1",
+                    "format_version": SWEEP_FORMAT_VERSION,
+                    "config": base_json["exp1"],
+                },
+            )
+    if "from_dir" in options:
+        base_json["from"] = options["from_dir"]
     atomic_write_json(
         out_dir / "config.json",
         {
             "experiment": kind.experiment,
             "format_version": SWEEP_FORMAT_VERSION,
-            "config": json.loads(json.dumps(base_json)),
+            "config": base_json,
         },
     )
     tasks = {
@@ -600,11 +978,11 @@ def run_sweep(
     atomic_write_text(out_dir / "sweep.csv", _csv(exp, sweep["followers"]))
     if figures and done:
         labels = None
-        if {"phase", "leader_goal"} <= set(exp.group_columns):
+        if exp.name == "exp1":
             first = next(iter(sweep["followers"].values()))["phases"]
             labels = {p["phase"]: p["leader_goal"] for p in first}
         curves = {s: results[s]["curves"] for s in done}
-        _success_figure(out_dir / "sweep_success.png", curves, names, labels)
+        _success_figure(out_dir / "sweep_success.png", curves, names, labels, exp.unit)
     return sweep
 
 
@@ -679,34 +1057,32 @@ def _drive(
 
 
 def format_sweep(sweep: Mapping) -> str:
-    """A table of the sweep's main metrics: mean [95% interval] over seeds."""
+    """The sweep's tables (`ssrl report`'s, of its sweep.json), then its failed seeds."""
+    from ssrl.experiments.report import sweep_report
 
-    def cell(s: Mapping | None) -> str:
-        if s is None or s["mean"] is None:
-            return "-"
-        if s["ci_low"] is None:
-            return f"{s['mean']:.2f}"
-        return f"{s['mean']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
-
-    lines = [
-        f"{'follower':<10}{'phase':>6} {'leader goal':<12}{'success_last100':>22}"
-        f"{'recovery (never)':>28}{'purity':>22}"
-    ]
-    for name, f in sweep["followers"].items():
-        for p in f["phases"]:
-            rec = p.get("recovery_trials")
-            rec_text = "-" if rec is None else f"{cell(rec)} ({rec['never_recovered']})"
-            lines.append(
-                f"{name:<10}{p['phase'] + 1:>6} {p['leader_goal']:<12}"
-                f"{cell(p.get('success_last100')):>22}{rec_text:>28}"
-                f"{cell(p.get('situation_purity')):>22}"
-            )
-    n = len(sweep["completed_seeds"])
-    lines.append(f"mean [95% t-interval] over {n} seed(s); recovery in trials, (never recovered)")
+    lines = [sweep_report(sweep)]
     if sweep["failed_seeds"]:
         failed = ", ".join(f"{s} ({v['error']})" for s, v in sweep["failed_seeds"].items())
         lines.append(f"failed seeds: {failed}")
     return "\n".join(lines)
+
+
+def _names(text: str | None, flag: str) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    names = tuple(f.strip() for f in text.split(",") if f.strip())
+    if not names:
+        raise SweepError(f"no followers in {flag} {text!r}")
+    return names
+
+
+def _ints(text: str | None, flag: str) -> tuple[int, ...] | None:
+    if text is None:
+        return None
+    try:
+        return tuple(int(k) for k in text.split(",") if k.strip())
+    except ValueError:
+        raise SweepError(f"{flag} takes a comma list of integers, got {text!r}") from None
 
 
 def sweep_main(
@@ -719,14 +1095,16 @@ def sweep_main(
     trials_per_phase: int | None,
     followers: str | None,
     fresh: bool = False,
+    switch_every: str | None = None,
+    trials_per_k: int | None = None,
+    mid_trial_trials: int | None = None,
+    episodes: int | None = None,
+    exp1_followers: str | None = None,
+    from_dir: str | None = None,
+    exp1_sweep: str | None = None,
 ) -> int:
     """`ssrl sweep`: 0 if every seed finished, 3 if some failed (the rest are aggregated), 1 if
     all failed. Bad input raises a ValueError (the CLI's exit 2)."""
-    names = None
-    if followers is not None:
-        names = tuple(f.strip() for f in followers.split(",") if f.strip())
-        if not names:
-            raise SweepError(f"no followers in {followers!r}")
     out = out or f"runs/sweep-{experiment}"
     sweep = run_sweep(
         experiment,
@@ -736,8 +1114,15 @@ def sweep_main(
         address=address,
         workers=workers,
         trials_per_phase=trials_per_phase,
-        followers=names,
+        followers=_names(followers, "--followers"),
         fresh=fresh,
+        switch_every=_ints(switch_every, "--switch-every"),
+        trials_per_k=trials_per_k,
+        mid_trial_trials=mid_trial_trials,
+        episodes=episodes,
+        exp1_followers=_names(exp1_followers, "--exp1-followers"),
+        from_dir=from_dir,
+        exp1_sweep=exp1_sweep,
     )
     print(f"sweep folder: {out}")
     print(format_sweep(sweep))
