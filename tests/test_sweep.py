@@ -120,11 +120,7 @@ def test_exit_codes():
 
 
 def test_bad_input_is_refused_before_anything_runs(tmp_path):
-    with pytest.raises(
-        SweepError, match="Experiment 2 is not registered for sweeps yet.*sweeps run: exp1"
-    ):
-        run_sweep("exp2", "0-1", tmp_path)
-    with pytest.raises(SweepError, match="unknown experiment 'exp9'"):
+    with pytest.raises(SweepError, match="unknown experiment 'exp9'.*sweeps run: exp1, exp2"):
         run_sweep("exp9", "0-1", tmp_path)
     with pytest.raises(SweepError, match="unknown backend 'dask'"):
         run_sweep("exp1", "0", tmp_path, backend="dask")
@@ -136,6 +132,18 @@ def test_bad_input_is_refused_before_anything_runs(tmp_path):
         run_sweep("exp1", "0", tmp_path, followers=("no_such_module:make",))
     with pytest.raises(ValueError, match="trials_per_phase = 0"):
         run_sweep("exp1", "0", tmp_path, trials_per_phase=0)
+    with pytest.raises(SweepError, match="a sweep of exp1 does not take episodes, from_dir"):
+        run_sweep("exp1", "0", tmp_path, episodes=3, from_dir=tmp_path)
+    with pytest.raises(SweepError, match="--from and --exp1-sweep both"):
+        run_sweep("exp2", "0", tmp_path / "a", from_dir=tmp_path, exp1_sweep=tmp_path / "b")
+    with pytest.raises(SweepError, match="--from shares a trained Exp1 run; trials_per_phase"):
+        run_sweep("exp2", "0", tmp_path / "a", from_dir=tmp_path, trials_per_phase=3)
+    with pytest.raises(SweepError, match=r"--from .*no trained follower_ssrl\.npz"):
+        run_sweep("exp2", "0", tmp_path / "a", from_dir=tmp_path, followers=("ssrl",))
+    with pytest.raises(SweepError, match="start from Exp1's single, which the Exp1 follower"):
+        run_sweep("exp2", "0", tmp_path / "a", followers=("single",), exp1_followers=("ssrl",))
+    with pytest.raises(SweepError, match="cannot import 'no_such_module'"):
+        run_sweep("exp2", "0", tmp_path / "a", followers=("ssrl", "no_such_module:make"))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -170,8 +178,11 @@ def test_sweep_writes_seed_folders_and_aggregates(local_sweep):
     assert "situation_purity" in sweep["followers"]["ssrl"]["phases"][0]
     assert "situation_purity" not in sweep["followers"]["oracle"]["phases"][0]
     lines = (out / "sweep.csv").read_text().splitlines()
-    assert lines[0] == "follower,phase,leader_goal,metric,n,mean,std,ci95_low,ci95_high,n_null"
-    assert len(lines) == 1 + 3 * 5 + 3 * 4  # ssrl: 5 metrics per phase, oracle: 4
+    assert lines[0] == "follower,table,group,metric,key,n,mean,std,ci95_low,ci95_high,n_null"
+    phases = [line for line in lines if ",phases," in line]
+    assert len(phases) == 3 * 7 + 3 * 4  # ssrl: 7 metrics per phase; oracle: no situations
+    assert "ssrl,phases,phase=0 leader_goal=up,success_rate,,2," in (out / "sweep.csv").read_text()
+    assert not [line for line in lines if ",switching," in line]  # no switching blocks run
     assert "2/2 done, 0 running" in progress and "0 failed" in progress
 
 
@@ -259,8 +270,14 @@ def test_the_cli_refuses_bad_sweeps(capsys, tmp_path):
         build_parser().parse_args(["sweep", "exp1", "--seeds", "0"])
     except SystemExit:
         pytest.skip("`ssrl sweep` is not wired into the CLI yet")
-    assert main(["sweep", "exp2", "--seeds", "0-3", "--out", str(tmp_path)]) == 2
-    assert "Experiment 2 is not registered for sweeps yet" in capsys.readouterr().err
+    assert main(["sweep", "exp9", "--seeds", "0-3", "--out", str(tmp_path)]) == 2
+    assert "unknown experiment 'exp9'" in capsys.readouterr().err
+    argv = ["sweep", "exp1", "--seeds", "0", "--episodes", "3", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    assert "a sweep of exp1 does not take episodes" in capsys.readouterr().err
+    argv = ["sweep", "exp2", "--seeds", "0", "--switch-every", "1,x", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    assert "--switch-every takes a comma list of integers" in capsys.readouterr().err
     assert main(["sweep", "exp1", "--seeds", "3-1", "--out", str(tmp_path)]) == 2
     assert "runs backwards" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
@@ -288,3 +305,260 @@ def test_bench_sweep_reports_a_speed_up():
     row = bench_sweep(n_seeds=2, trials_per_phase=1, rounds=1)
     assert row.unit == "seeds/min" and row.measured > 0 and row.baseline > 0
     assert row.ratio == pytest.approx(row.measured / row.baseline)
+
+
+# -- aggregation of every table, by hand ------------------------------------------------------
+
+SD_3 = math.sqrt(((0.2 - 0.5) ** 2 + (0.4 - 0.5) ** 2 + (0.9 - 0.5) ** 2) / 2)  # ddof = 1
+HALF_3 = T_975_2 * SD_3 / math.sqrt(3)
+
+
+def _exp2_summary(success, delay, statuses, paths):
+    follower = {
+        "success_last100": success,
+        "success_rate": success / 2,
+        "detection_delay_median": delay,
+        "detection_delay_p90": None,
+        "false_switch_rate": 1.0,
+        "situation_nmi": None,
+        "status_counts": statuses,
+        "paths_last100": paths,
+        "learning_curve": [0.0, 1.0],  # per block: not aggregated
+    }
+    return {"experiment": "exp2", "followers": {"ssrl": follower}}
+
+
+def test_aggregate_exp2_by_hand():
+    summaries = {
+        0: _exp2_summary(0.2, 4.0, {"final": 3, "cliff": 1}, {"U-R": 3, "R": 1}),
+        1: _exp2_summary(0.4, None, {"final": 2}, {"U-R": 2}),
+        2: _exp2_summary(0.9, 6.0, {"cliff": 4}, {"R": 4}),
+    }
+    o = aggregate(EXPERIMENTS["exp2"], summaries, ["ssrl"])["ssrl"]["overall"]
+    s = o["success_last100"]
+    assert (s["n"], s["mean"], s["std"]) == (3, pytest.approx(0.5), pytest.approx(SD_3))
+    assert (s["ci_low"], s["ci_high"]) == pytest.approx((0.5 - HALF_3, 0.5 + HALF_3))
+    assert s["values"] == {"0": 0.2, "1": 0.4, "2": 0.9} and s["n_null"] == 0
+    d = o["detection_delay_median"]
+    assert (d["n"], d["mean"], d["undetected"], d["std"]) == (
+        2,
+        5.0,
+        1,
+        pytest.approx(math.sqrt(2)),
+    )
+    assert o["detection_delay_p90"]["undetected"] == 3 and o["detection_delay_p90"]["n"] == 0
+    assert o["situation_nmi"]["not_measured"] == 3
+    assert o["false_switch_rate"]["std"] == 0.0
+    assert "learning_curve" not in o
+    # counts: a status a seed lacks counts 0 there; keys by total
+    ends = o["status_counts"]
+    assert list(ends) == ["cliff", "final"]  # totals 5 and 5: by name on a tie
+    assert ends["final"]["values"] == {"0": 3, "1": 2, "2": 0} and ends["final"]["total"] == 5
+    assert ends["final"]["mean"] == pytest.approx(5 / 3)
+    assert ends["final"]["std"] == pytest.approx(np.std([3, 2, 0], ddof=1))
+    # shares: each seed's counts over its own total
+    paths = o["paths_last100"]
+    assert paths["U-R"]["values"] == {"0": 0.75, "1": 1.0, "2": 0.0}
+    assert paths["U-R"]["mean"] == pytest.approx(1.75 / 3)
+    assert paths["R"]["values"] == {"0": 0.25, "1": 0.0, "2": 1.0}
+
+
+def _switch(k, follower, success, delay):
+    entry = {"k": k, "follower": follower, "trials": 3, "success_rate": success, "goal_match": 1.0}
+    if follower == "ssrl":
+        entry.update(
+            situation_purity=0.9,
+            situation_nmi=0.5,
+            detection_delay_median=delay,
+            detection_delay_p90=delay,
+            situations_used_per_goal={"up": 2, "right": 1},
+            n_switches=3,
+            undetected_switches=0 if delay is not None else 3,
+        )
+    else:
+        entry.update(situation_purity=None, situation_nmi=None, detection_delay_median=None)
+    return entry
+
+
+def test_aggregate_exp1_switching_blocks_by_hand():
+    def summary(success, delay):
+        phases = [{"phase": 0, "leader_goal": "up", "success_rate": success}]
+        return {
+            "followers": {
+                "ssrl": {"phases": phases, "success_rate": success, "situation_nmi": 0.7},
+                "single": {"phases": phases, "success_rate": success, "situation_nmi": None},
+            },
+            "switching": [
+                _switch(k, f, success, delay) for f in ("ssrl", "single") for k in (1, 10, "mid")
+            ],
+        }
+
+    summaries = {0: summary(0.2, 10.0), 1: summary(0.4, 20.0), 2: summary(0.9, None)}
+    agg = aggregate(EXPERIMENTS["exp1"], summaries, ["ssrl", "single"])
+    rows = agg["ssrl"]["switching"]
+    assert [r["k"] for r in rows] == [1, 10, "mid"]  # the summary's order (ints and "mid")
+    r = rows[0]
+    assert r["success_rate"]["mean"] == pytest.approx(0.5)
+    assert r["success_rate"]["ci_high"] == pytest.approx(0.5 + HALF_3)
+    assert r["detection_delay_median"]["mean"] == 15.0
+    assert r["detection_delay_median"]["undetected"] == 1
+    assert r["undetected_switches"]["mean"] == pytest.approx(1.0)
+    assert r["situations_used_per_goal"]["up"]["total"] == 6
+    single = agg["single"]["switching"][2]
+    assert single["k"] == "mid" and single["situation_purity"]["not_measured"] == 3
+    assert "n_switches" not in single
+    assert agg["ssrl"]["overall"]["situation_nmi"]["mean"] == pytest.approx(0.7)
+    assert agg["single"]["overall"]["situation_nmi"]["n"] == 0
+
+
+# -- Experiment 2 sweeps: each seed's own Exp1, an exp1 sweep's, or one shared --------------
+
+EXP1_TINY = dict(
+    trials_per_phase=2, switch_every=(1,), trials_per_k=2, mid_trial_trials=1
+)  # the full switching run, in miniature
+EXP2_TINY = dict(followers=("ssrl", "single"), episodes=2)
+
+
+def _files(folder: Path) -> dict[str, int]:
+    return {
+        str(p.relative_to(folder)): p.stat().st_mtime_ns
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def exp2_sweeps(tmp_path_factory):
+    """An exp1 switching sweep; an exp2 sweep on its seed folders; an exp2 sweep that trains
+    its own Exp1 per seed with the same options."""
+    root = tmp_path_factory.mktemp("exp2sweep")
+    e1 = run_sweep(
+        "exp1", "0-1", root / "e1", workers=2, quiet=True, figures=False,
+        followers=("ssrl", "single"), **EXP1_TINY,
+    )  # fmt: skip
+    before = _files(root / "e1")
+    on_e1 = run_sweep(
+        "exp2", "0-1", root / "on-e1", workers=2, quiet=True, exp1_sweep=root / "e1", **EXP2_TINY
+    )
+    after = _files(root / "e1")
+    own = run_sweep(
+        "exp2", "0-1", root / "own", workers=2, quiet=True, figures=False,
+        exp1_followers=("ssrl", "single"), **EXP1_TINY, **EXP2_TINY,
+    )  # fmt: skip
+    return root, e1, on_e1, own, (before, after)
+
+
+def test_an_exp2_sweep_trains_each_seed_s_own_exp1_then_runs_exp2(exp2_sweeps):
+    root, e1, _, own, _ = exp2_sweeps
+    out = root / "own"
+    assert own["experiment"] == "exp2" and own["completed_seeds"] == [0, 1]
+    assert own == json.loads((out / "sweep.json").read_text())
+    for s in (0, 1):
+        exp1_cfg = json.loads((out / f"seed{s}/exp1/config.json").read_text())["config"]
+        assert exp1_cfg["seed"] == s and exp1_cfg["switch_every"] == [1]
+        assert exp1_cfg["mid_trial_trials"] == 1
+        exp2_cfg = json.loads((out / f"seed{s}/config.json").read_text())["config"]
+        assert exp2_cfg["seed"] == s and exp2_cfg["episodes"] == 2
+        assert exp2_cfg["from_dir"] == str((out / f"seed{s}/exp1").resolve())
+        # The same Exp1 an exp1 sweep of those options runs for that seed, to the byte.
+        assert (out / f"seed{s}/exp1/trials.csv").read_text() == (
+            root / f"e1/seed{s}/trials.csv"
+        ).read_text()
+    assert (out / "seed0/trials.csv").read_text() != (out / "seed1/trials.csv").read_text()
+    per_seed = [json.loads((out / f"seed{s}/summary.json").read_text()) for s in (0, 1)]
+    for name in EXP2_TINY["followers"]:
+        o = own["followers"][name]["overall"]
+        for metric in ("success_rate", "false_switch_rate"):
+            vals = [p["followers"][name][metric] for p in per_seed]
+            assert o[metric]["values"] == {"0": vals[0], "1": vals[1]}
+            assert o[metric]["mean"] == pytest.approx(np.mean(vals))
+            assert o[metric]["std"] == pytest.approx(np.std(vals, ddof=1))
+        ends = sum(o["status_counts"][k]["total"] for k in o["status_counts"])
+        assert ends == 2 * EXP2_TINY["episodes"]
+        shares = [sum(v["values"][str(s)] for v in o["paths_last100"].values()) for s in (0, 1)]
+        assert shares == pytest.approx([1.0, 1.0])
+    assert "situation_nmi" in own["followers"]["ssrl"]["overall"]
+    assert (out / "sweep.csv").read_text().startswith("follower,table,group,metric,key,")
+    size = (out / "sweep.json").stat().st_size
+    assert size < 30_000, f"sweep.json is {size} bytes: per-step data in it?"
+    # The exp1 sweep aggregates its switching blocks, and the per-seed Exp1s' are the same.
+    ks = [r["k"] for r in e1["followers"]["ssrl"]["switching"]]
+    assert ks == [1, "mid"]
+    assert e1["followers"]["ssrl"]["switching"][0]["success_rate"]["n"] == 2
+
+
+def test_an_exp2_sweep_on_an_exp1_sweep_reuses_its_seeds_without_training(exp2_sweeps):
+    root, e1, on_e1, own, (before, after) = exp2_sweeps
+    assert after == before  # not one file of the exp1 sweep written again, none added
+    assert on_e1["config"]["exp1_sweep"] == str(root / "e1")
+    assert on_e1["config"]["exp1"] == {k: v for k, v in e1["config"].items()}
+    for s in (0, 1):
+        cfg = json.loads((root / f"on-e1/seed{s}/config.json").read_text())["config"]
+        assert cfg["from_dir"] == str((root / f"e1/seed{s}").resolve())
+        assert not (root / f"on-e1/seed{s}/exp1").exists()
+        assert (root / f"on-e1/seed{s}/trials.csv").read_text() == (
+            root / f"own/seed{s}/trials.csv"
+        ).read_text()
+    assert on_e1["followers"] == own["followers"]  # the same Exp1 per seed: the same Exp2
+    assert (root / "on-e1/sweep_success.png").read_bytes()[:4] == b"\x89PNG"
+    # Other Exp1 options than the exp1 sweep's are refused before anything runs.
+    with pytest.raises(SweepError, match="seed0 holds a run with a different config"):
+        run_sweep(
+            "exp2", "0", root / "other", exp1_sweep=root / "e1", trials_per_phase=3, **EXP2_TINY
+        )
+    assert not (root / "other").exists()
+
+
+def test_an_exp2_sweep_with_from_shares_one_trained_exp1(exp2_sweeps, tmp_path):
+    root, _, _, own, _ = exp2_sweeps
+    shared = root / "e1/seed0"
+    before = _files(shared)
+    sweep = run_sweep(
+        "exp2", "0-1", tmp_path, workers=2, quiet=True, figures=False, from_dir=shared, **EXP2_TINY
+    )
+    assert _files(shared) == before
+    assert sweep["config"]["exp1"] is None and sweep["config"]["from"] == str(shared)
+    for s in (0, 1):
+        cfg = json.loads((tmp_path / f"seed{s}/config.json").read_text())["config"]
+        assert cfg["from_dir"] == str(shared.resolve()) and cfg["seed"] == s
+        assert not (tmp_path / f"seed{s}/exp1").exists()
+    # Seed 0 has seed 0's Exp1 either way; seed 1 here runs on seed 0's Followers.
+    assert (tmp_path / "seed0/trials.csv").read_text() == (
+        root / "own/seed0/trials.csv"
+    ).read_text()
+    s1 = sweep["followers"]["ssrl"]["overall"]["false_switch_rate"]["values"]["1"]
+    assert s1 is not None
+
+
+def test_an_interrupted_exp2_sweep_resumes_to_the_uninterrupted_one(exp2_sweeps, tmp_path):
+    """Stopped with seed 0's Exp1 done and its Exp2 one episode in, seed 1's Exp1 two trials
+    in: run again, the sweep finishes both to the same files and numbers."""
+    from ssrl.config import to_dict
+    from ssrl.experiments import exp1, exp2
+
+    root, _, _, own, _ = exp2_sweeps
+    options = dict(exp1_followers=("ssrl", "single"), **EXP1_TINY, **EXP2_TINY)
+    exp = EXPERIMENTS["exp2"]
+    seed0 = exp.build_config(0, options, tmp_path / "seed0")
+    seed1 = exp.build_config(1, options, tmp_path / "seed1")
+    run_exp1(seed0.exp1, seed0.exp2.from_dir, workers=1, quiet=True, figures=False)
+    exp2.prepare_run_dir(tmp_path / "seed0", seed0.exp2, fresh=False)
+    exp2.run_follower(seed0.exp2, "ssrl", seed0.exp2.from_dir, tmp_path / "seed0", stop_after=1)
+    exp1_dir = Path(seed1.exp2.from_dir)
+    exp1.prepare_run_dir(exp1_dir, to_dict(seed1.exp1), fresh=False)
+    exp1.run_follower(seed1.exp1, "ssrl", exp1_dir, stop_after=2)
+    assert not (exp1_dir / "summary.json").exists()
+    assert not (tmp_path / "seed0/summary.json").exists()
+
+    sweep = run_sweep("exp2", "0-1", tmp_path, workers=2, quiet=True, figures=False, **options)
+    assert sweep["completed_seeds"] == [0, 1]
+    assert sweep["followers"] == own["followers"]
+    for s in (0, 1):
+        for name in ("trials.csv", "exp1/trials.csv", "exp1/summary.json"):
+            assert (tmp_path / f"seed{s}" / name).read_text() == (
+                root / f"own/seed{s}" / name
+            ).read_text(), (s, name)
+        a, b = (
+            json.loads((d / f"seed{s}/summary.json").read_text()) for d in (tmp_path, root / "own")
+        )
+        assert a.pop("from_dir") != b.pop("from_dir") and a == b  # the Exp1 folders differ

@@ -191,6 +191,7 @@ class Experiment:
     shared_config: Callable[[dict], dict] = field(default=_without_seed)  # -> sweep config
     check: Callable[[Any], None] = lambda config: None  # more checks before anything runs
     unit: str = "trial"  # of the success curves
+    resolve_followers: bool = True  # resolve `followers(config)` up front (exp2: in `check`)
 
     def table(self, name: str) -> Table:
         return next(t for t in self.tables if t.name == name)
@@ -331,6 +332,8 @@ def _exp2_check(config: Exp2Seed) -> None:
     from ssrl.experiments.exp2 import EXP2_FOLLOWERS, base_file, check_from_dir
     from ssrl.followers.registry import FOLLOWERS, file_label
 
+    # Exp2's own names (oracle-own) are no registry's; the rest are resolved as in any sweep.
+    _check_followers_import([n for n in config.exp2.followers if n not in EXP2_FOLLOWERS])
     if config.exp1 is None:
         try:
             check_from_dir(config.exp2)
@@ -455,6 +458,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         shared_config=_exp2_shared,
         check=_exp2_check,
         unit="episode",
+        resolve_followers=False,
         tables=(
             Table(
                 "overall",
@@ -902,17 +906,22 @@ def run_sweep(
     base = configs[seed_list[0]]
     exp.check(base)
     names = exp.followers(base)
-    _check_followers_import(names)
+    if exp.resolve_followers:
+        _check_followers_import(names)
     config_json = {s: json.loads(json.dumps(exp.to_json(c))) for s, c in configs.items()}
-    runs.ensure_writable(out_dir)
     kind = sweep_kind(exp)
-    if fresh:
-        runs.fresh_delete(out_dir, kind)
-    else:
-        _check_sweep_folder(out_dir, kind)
-    for s in seed_list:
-        for folder, run_config in exp.folders(config_json[s], out_dir / f"seed{s}"):
+    folders = [f for s in seed_list for f in exp.folders(config_json[s], out_dir / f"seed{s}")]
+    if fresh:  # what --fresh keeps (an --exp1-sweep's folders) is checked before it deletes
+        outside = [(f, c) for f, c in folders if not f.resolve().is_relative_to(out_dir.resolve())]
+        for folder, run_config in outside:
             _check_seed_folder(folder, run_config)
+        runs.ensure_writable(out_dir)
+        runs.fresh_delete(out_dir, kind)
+    else:  # refused before anything is created
+        _check_sweep_folder(out_dir, kind)
+        for folder, run_config in folders:
+            _check_seed_folder(folder, run_config)
+        runs.ensure_writable(out_dir)
     base_json = exp.shared_config(config_json[seed_list[0]])
     if "exp1_sweep" in options:  # where the Exp1 runs are, as the user named it
         base_json["exp1_sweep"] = options["exp1_sweep"]
