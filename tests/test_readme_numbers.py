@@ -54,3 +54,20 @@ def test_each_results_table_is_what_ssrl_report_prints(name):
         + "`:\n"
         + printed
     )
+
+
+# Committed sweeps (docs/results/<sweep>/sweep.json): each one's `ssrl report` is in the README
+# verbatim, and the file stays small enough to commit (aggregates and per-seed values only).
+SWEEPS = sorted(RESULTS.glob("*/sweep.json"))
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=[p.parent.name for p in SWEEPS])
+def test_each_sweep_table_is_what_ssrl_report_prints(path):
+    from ssrl.experiments.report import report
+
+    assert path.stat().st_size < 200_000, f"{path} is too large to be aggregates only"
+    printed = report([path.parent])
+    assert printed in README.read_text(), (
+        f"the README's tables of {path.parent.name} differ from `ssrl report "
+        f"{path.parent.relative_to(README.parent)}`:\n" + printed
+    )

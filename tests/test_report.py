@@ -47,3 +47,114 @@ def test_report_refuses_a_mix_of_experiments(tmp_path):
     b = _write(tmp_path, "b", {"experiment": "exp1", "seed": 0, "followers": {}})
     with pytest.raises(ValueError, match="one experiment"):
         report([a, b])
+
+
+# -- sweeps: the tables of a sweep.json -------------------------------------------------------
+
+
+def _sweep(experiment: str, followers: dict, seeds=(0, 1, 2)) -> dict:
+    return {
+        "experiment": experiment,
+        "seeds": list(seeds),
+        "completed_seeds": list(seeds),
+        "failed_seeds": {},
+        "config": {"exp2": {"episodes": 4}} if experiment == "exp2" else {},
+        "followers": followers,
+    }
+
+
+def _exp2_sweep() -> dict:
+    from ssrl.experiments.sweep import EXPERIMENTS, aggregate
+
+    def summary(success, delay, statuses, paths):
+        f = _exp2_summary(0, success, delay)["followers"]["ssrl"]
+        f.update(status_counts=statuses, paths_last100=paths, situation_nmi=0.5)
+        return {"followers": {"ssrl": f}}
+
+    summaries = {
+        0: summary(0.2, 4.0, {"final_goal": 3, "cliff": 1}, {"U-R": 3, "R": 1}),
+        1: summary(0.4, 6.0, {"final_goal": 4}, {"U-R": 4}),
+        2: summary(0.9, None, {"cliff": 4}, {"R": 4}),
+    }
+    return _sweep("exp2", aggregate(EXPERIMENTS["exp2"], summaries, ["ssrl"]))
+
+
+def test_an_exp2_sweep_report_gives_mean_sample_sd_and_t_interval():
+    from ssrl.experiments.report import sweep_report
+
+    text = sweep_report(_exp2_sweep())
+    assert text.startswith("Experiment 2, 4 Leader episodes per seed, 3 seeds (0-2): mean ±")
+    # 0.2, 0.4, 0.9: mean 0.5, s = sqrt(0.13 / 1) ... = 0.3606, t(0.975, 2) = 4.3027:
+    # half width 4.3027 * 0.3606 / sqrt 3 = 0.8957
+    assert "| `ssrl` | 0.50 ± 0.36 [-0.40, 1.40] | 0.25 ± 0.18 [-0.20, 0.70] |" in text
+    assert "| — in 1 of 3 | — in 3 of 3 |" in text  # one seed's median undetected: no mean
+    assert "| 1.00 ± 0.00 [1.00, 1.00] | 0.500 ± 0.000 [0.500, 0.500] |" in text
+    # Episode ends summed over seeds; path shares of each seed's own total, mean ± sd:
+    # U-R 0.75, 1, 0 -> 58 ± 52 %; R 0.25, 0, 1 -> 42 ± 52 %
+    assert "| `ssrl` | final_goal 7, cliff 5 | U-R 58 ± 52 %, R 42 ± 52 % |" in text
+
+
+def test_an_exp1_sweep_report_has_phases_nmi_and_switching_blocks():
+    from ssrl.experiments.report import sweep_report
+    from ssrl.experiments.sweep import EXPERIMENTS, aggregate
+
+    def summary(success, recovery, delay):
+        phase = {
+            "phase": 0,
+            "leader_goal": "up",
+            "success_rate": success,
+            "success_last100": success,
+            "recovery_trials": recovery,
+            "goal_match": 1.0,
+            "situation_purity": 0.9,
+        }
+        block = {
+            "k": "mid",
+            "follower": "ssrl",
+            "success_rate": success,
+            "goal_match": 1.0,
+            "situation_purity": 0.8,
+            "situation_nmi": 0.4,
+            "detection_delay_median": delay,
+            "detection_delay_p90": 2 * delay,
+            "n_switches": 10,
+            "undetected_switches": 1,
+        }
+        plain = {"k": "mid", "follower": "single", "success_rate": success, "goal_match": 0.5}
+        plain.update(situation_purity=None, situation_nmi=None, detection_delay_median=None)
+        follower = {"phases": [phase], "situation_purity": 0.9, "situation_nmi": 0.7}
+        return {"followers": {"ssrl": follower}, "switching": [block, plain]}
+
+    summaries = {0: summary(0.2, 10, 20.0), 1: summary(0.4, None, 30.0), 2: summary(0.9, 30, 40.0)}
+    agg = aggregate(EXPERIMENTS["exp1"], summaries, ["ssrl", "single"])
+    text = sweep_report(_sweep("exp1", agg))
+    # recovery over the 2 seeds that recovered: 10, 30 -> s = 14.14, t(0.975, 1) = 12.706,
+    # half width 12.706 * 14.14 / sqrt 2 = 127: 20 ± 14 [-107, 147], 1 never
+    assert (
+        "| `ssrl` | 1 | up | 0.50 ± 0.36 [-0.40, 1.40] | 20 ± 14 [-107, 147] (n=2), 1 never "
+        "| 1.00 ± 0.00 [1.00, 1.00] | 0.900 ± 0.000 [0.900, 0.900] |"
+    ) in text
+    assert "| `ssrl` | 0.900 ± 0.000 [0.900, 0.900] | 0.700 ± 0.000 [0.700, 0.700] |" in text
+    # delays 20, 30, 40: 30 ± 10 [5, 55]; p90 60 ± 20 [10, 110]
+    assert (
+        "| `ssrl` | mid | 0.50 ± 0.36 [-0.40, 1.40] | 1.00 ± 0.00 [1.00, 1.00] "
+        "| 0.800 ± 0.000 [0.800, 0.800] | 0.400 ± 0.000 [0.400, 0.400] | 30 ± 10 [5, 55] "
+        "| 60 ± 20 [10, 110] | 10.0 (1.0) |"
+    ) in text
+    assert "| `single` | mid | 0.50 ± 0.36 [-0.40, 1.40] | 0.50 ± 0.00 [0.50, 0.50] " in text
+    assert text.rstrip().endswith("| - | - | - | - | - |")  # single: no situations, no delays
+
+
+def test_report_renders_a_sweep_folder_or_its_sweep_json(tmp_path):
+    sweep = _exp2_sweep()
+    d = tmp_path / "sweep"
+    d.mkdir()
+    atomic_write_json(d / "sweep.json", sweep)
+    from ssrl.experiments.report import sweep_report
+
+    assert report([d]) == sweep_report(sweep) == report([d / "sweep.json"])
+    run = _write(tmp_path, "a", _exp2_summary(0, 0.5, 4.0))
+    with pytest.raises(ValueError, match="not a mix"):
+        report([d, run])
+    with pytest.raises(ValueError, match="not a sweep of exp1 or exp2"):
+        sweep_report({**sweep, "experiment": "exp9"})

@@ -229,7 +229,7 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
     followers = sweep["followers"]
     lines = [_header(sweep, "Experiment 1"), ""]
     lines.append(
-        "| follower | phase | Leader goal | success_last100 | recovery_trials (never) "
+        "| follower | phase | Leader goal | success_last100 | recovery_trials "
         "| goal_match | situation_purity |"
     )
     lines.append("|---|---|---|---|---|---|---|")
@@ -237,10 +237,11 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
         for p in f.get("phases", ()):
             rec = p.get("recovery_trials")
             rec_text = "-"
-            if rec is not None:
-                rec_text = (
-                    "never" if rec["mean"] is None else _stat(rec, 0, n)
-                ) + f" ({rec['never_recovered']})"
+            if rec is not None:  # the mean over the seeds that recovered; the others counted
+                never = rec["never_recovered"]
+                rec_text = "never" if rec["mean"] is None else _stat(rec, 0, n)
+                if never and rec["mean"] is not None:
+                    rec_text += f", {never} never"
             lines.append(
                 f"| `{name}` | {p['phase'] + 1} | {p['leader_goal']} "
                 f"| {_stat(p.get('success_last100'), 2, n)} | {rec_text} "
