@@ -109,6 +109,7 @@ def _sweep(args: argparse.Namespace) -> int:
         args.trials_per_phase,
         args.followers,
         fresh=args.fresh,
+        schedule=args.schedule,
         switch_every=args.switch_every,
         trials_per_k=args.trials_per_k,
         mid_trial_trials=args.mid_trial_trials,
@@ -355,6 +356,10 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group(
         "Experiment 1 (exp1, and the per-seed Exp1 of exp2; default: Exp1Config's own, or "
         "with --exp1-sweep that sweep's)"
+    )
+    g.add_argument(
+        "--schedule",
+        help=f"Leader goals per phase, 1-3 or {', '.join(GOAL_ORDER)} (default {schedule})",
     )
     g.add_argument(
         "--trials-per-phase", type=int, help=f"trials per goal (default {e1.trials_per_phase})"

@@ -413,9 +413,9 @@ def test_aggregate_exp1_switching_blocks_by_hand():
 
 # -- Experiment 2 sweeps: each seed's own Exp1, an exp1 sweep's, or one shared --------------
 
-EXP1_TINY = dict(
-    trials_per_phase=2, switch_every=(1,), trials_per_k=2, mid_trial_trials=1
-)  # the full switching run, in miniature
+EXP1_TINY = dict(  # the full switching run, in miniature
+    schedule="1,3,1", trials_per_phase=2, switch_every=(1,), trials_per_k=2, mid_trial_trials=1
+)
 EXP2_TINY = dict(followers=("ssrl", "single"), episodes=2)
 
 
@@ -437,9 +437,12 @@ def exp2_sweeps(tmp_path_factory):
         followers=("ssrl", "single"), **EXP1_TINY,
     )  # fmt: skip
     before = _files(root / "e1")
-    on_e1 = run_sweep(
-        "exp2", "0-1", root / "on-e1", workers=2, quiet=True, exp1_sweep=root / "e1", **EXP2_TINY
-    )
+    from ssrl.cli import main  # through the CLI: its options reach the sweep
+
+    argv = ["sweep", "exp2", "--seeds", "0-1", "--out", str(root / "on-e1"), "--workers", "2"]
+    argv += ["--exp1-sweep", str(root / "e1"), "--followers", "ssrl,single", "--episodes", "2"]
+    assert main(argv) == EXIT_OK
+    on_e1 = json.loads((root / "on-e1/sweep.json").read_text())
     after = _files(root / "e1")
     own = run_sweep(
         "exp2", "0-1", root / "own", workers=2, quiet=True, figures=False,
@@ -456,6 +459,7 @@ def test_an_exp2_sweep_trains_each_seed_s_own_exp1_then_runs_exp2(exp2_sweeps):
     for s in (0, 1):
         exp1_cfg = json.loads((out / f"seed{s}/exp1/config.json").read_text())["config"]
         assert exp1_cfg["seed"] == s and exp1_cfg["switch_every"] == [1]
+        assert exp1_cfg["schedule"] == ["up", "right", "up"]
         assert exp1_cfg["mid_trial_trials"] == 1
         exp2_cfg = json.loads((out / f"seed{s}/config.json").read_text())["config"]
         assert exp2_cfg["seed"] == s and exp2_cfg["episodes"] == 2

@@ -197,7 +197,7 @@ class Experiment:
         return next(t for t in self.tables if t.name == name)
 
 
-EXP1_OPTIONS = ("trials_per_phase", "switch_every", "trials_per_k", "mid_trial_trials")
+EXP1_OPTIONS = ("schedule", "trials_per_phase", "switch_every", "trials_per_k", "mid_trial_trials")
 
 
 def _exp1_config(seed: int, options: Mapping[str, Any], followers_key: str):
@@ -821,6 +821,15 @@ def _exp1_sweep_defaults(exp1_sweep: Path) -> dict[str, Any]:
     return out
 
 
+def _schedule(schedule: str | Sequence[str]) -> tuple[str, ...]:
+    from ssrl.experiments.exp1 import parse_schedule
+
+    try:
+        return parse_schedule(schedule)
+    except ConfigError as e:
+        raise SweepError(str(e)) from None
+
+
 def run_sweep(
     experiment: str = "exp1",
     seeds: str | Sequence[int] = "0-15",
@@ -836,6 +845,7 @@ def run_sweep(
     stream=None,
     fresh: bool = False,
     *,
+    schedule: str | Sequence[str] | None = None,
     switch_every: Sequence[int] | None = None,
     trials_per_k: int | None = None,
     mid_trial_trials: int | None = None,
@@ -852,13 +862,13 @@ def run_sweep(
     of this experiment wrote there first (`runs.fresh_delete`: refused, deleting nothing, for a
     folder that is not such a sweep).
 
-    Experiment 1 takes `trials_per_phase`, `followers`, `switch_every`, `trials_per_k` and
-    `mid_trial_trials`. Experiment 2 takes `episodes` and `followers` (its own), and per seed
-    first trains that seed's Experiment 1 (`Exp1Config(seed=N)` with the Exp1 options above and
-    `exp1_followers`: the same run an exp1 sweep of those options makes for seed N) into
-    ``<out>/seed<N>/exp1``, or into ``<exp1_sweep>/seed<N>`` (reused untouched when finished,
-    trained or resumed there otherwise; the Exp1 options default to that sweep's own), or
-    shares one finished Exp1 run `from_dir` across all seeds.
+    Experiment 1 takes `schedule`, `trials_per_phase`, `followers`, `switch_every`,
+    `trials_per_k` and `mid_trial_trials`. Experiment 2 takes `episodes` and `followers` (its
+    own), and per seed first trains that seed's Experiment 1 (`Exp1Config(seed=N)` with the
+    Exp1 options above and `exp1_followers`: the same run an exp1 sweep of those options makes
+    for seed N) into ``<out>/seed<N>/exp1``, or into ``<exp1_sweep>/seed<N>`` (reused untouched
+    when finished, trained or resumed there otherwise; the Exp1 options default to that
+    sweep's own), or shares one finished Exp1 run `from_dir` across all seeds.
     """
     exp = get_experiment(experiment)
     seed_list = parse_seeds(seeds)
@@ -874,6 +884,7 @@ def run_sweep(
         raise SweepError(f"retries must be >= 0, got {retries}")
     out_dir = Path(out if out is not None else f"runs/sweep-{experiment}")
     given = {
+        "schedule": None if schedule is None else _schedule(schedule),
         "trials_per_phase": trials_per_phase,
         "followers": None if followers is None else tuple(followers),
         "switch_every": None if switch_every is None else tuple(switch_every),
@@ -1104,6 +1115,7 @@ def sweep_main(
     trials_per_phase: int | None,
     followers: str | None,
     fresh: bool = False,
+    schedule: str | None = None,
     switch_every: str | None = None,
     trials_per_k: int | None = None,
     mid_trial_trials: int | None = None,
@@ -1125,6 +1137,7 @@ def sweep_main(
         trials_per_phase=trials_per_phase,
         followers=_names(followers, "--followers"),
         fresh=fresh,
+        schedule=schedule,
         switch_every=_ints(switch_every, "--switch-every"),
         trials_per_k=trials_per_k,
         mid_trial_trials=mid_trial_trials,
