@@ -566,3 +566,24 @@ def test_an_interrupted_exp2_sweep_resumes_to_the_uninterrupted_one(exp2_sweeps,
             json.loads((d / f"seed{s}/summary.json").read_text()) for d in (tmp_path, root / "own")
         )
         assert a.pop("from_dir") != b.pop("from_dir") and a == b  # the Exp1 folders differ
+
+
+def broken(goals, config, seed):
+    raise RuntimeError("broken on purpose")
+
+
+def test_fresh_starts_over_an_exp2_sweep_whose_seeds_died_training_their_exp1(tmp_path):
+    """A seed that stops in its Exp1 stage has its Exp2 folder's config.json already, so the
+    sweep folder is one that --fresh recognises (and deletes, per-seed Exp1s included)."""
+    tiny = dict(trials_per_phase=1, followers=("ssrl",), episodes=1, workers=2, quiet=True)
+    sweep = run_sweep("exp2", "0-1", tmp_path, exp1_followers=("ssrl", "test_sweep:broken"), **tiny)
+    assert sweep["completed_seeds"] == [] and sorted(sweep["failed_seeds"]) == ["0", "1"]
+    assert "broken on purpose" in sweep["failed_seeds"]["0"]["error"]
+    for s in (0, 1):
+        assert json.loads((tmp_path / f"seed{s}/config.json").read_text())["experiment"] == "exp2"
+        assert (tmp_path / f"seed{s}/exp1/config.json").exists()
+    sweep = run_sweep("exp2", "0-1", tmp_path, exp1_followers=("ssrl",), fresh=True, **tiny)
+    assert sweep["completed_seeds"] == [0, 1] and sweep["failed_seeds"] == {}
+    assert not (tmp_path / "sweep_errors.log").exists()
+    exp1_cfg = json.loads((tmp_path / "seed0/exp1/config.json").read_text())["config"]
+    assert exp1_cfg["followers"] == ["ssrl"]

@@ -351,9 +351,16 @@ def _exp2_check(config: Exp2Seed) -> None:
 
 
 def _exp2_run(config: Exp2Seed, run_dir: Path) -> dict:
-    from ssrl.experiments.exp2 import run_exp2
+    from ssrl.experiments.exp2 import prepare_run_dir, run_exp2
+    from ssrl.experiments.runlock import run_lock
 
-    if config.exp1 is not None:  # trains it, resumes it, or finds it finished and reads nothing
+    if config.exp1 is not None:
+        # The Exp2 folder's config.json first: a seed stopped while its Exp1 trains (in
+        # seed<N>/exp1) is then a run folder that --fresh recognises and a resume checks.
+        runs.ensure_writable(run_dir)
+        with run_lock(run_dir).acquire():
+            prepare_run_dir(run_dir, config.exp2, fresh=False)
+        # Trains the Exp1, resumes it, or finds it finished and writes nothing.
         _exp1_run(config.exp1, Path(config.exp2.from_dir))
     return run_exp2(config.exp2, run_dir, workers=1, fresh=False, figures=False, quiet=True)
 
