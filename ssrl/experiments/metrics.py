@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -320,4 +322,27 @@ def summarize_switching(
                 entry["n_switches"] = stats["n_switches"]
                 entry["undetected_switches"] = stats["undetected"]
             out.append(entry)
+    return out
+
+
+# -- over seeds --------------------------------------------------------------------------------
+
+CONFIDENCE = 0.95  # of the sweeps' and reports' intervals
+
+
+def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> dict[str, Any]:
+    """Mean, sample std and the two-sided Student-t interval of the mean over `values`."""
+    from scipy import stats
+
+    x = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    n = int(x.size)
+    out: dict[str, Any] = {"n": n, "mean": None, "std": None, "ci_low": None, "ci_high": None}
+    if n == 0:
+        return out
+    mean = float(x.mean())
+    out["mean"] = mean
+    if n >= 2:
+        std = float(x.std(ddof=1))
+        half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * std / math.sqrt(n)
+        out.update(std=std, ci_low=mean - half, ci_high=mean + half)
     return out

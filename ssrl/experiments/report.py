@@ -98,7 +98,7 @@ def _mean_sd(values: Sequence[float | None], digits: int = 2) -> str:
     """Mean ± sample standard deviation [95 % Student-t interval] over seeds, then the per-seed
     values in seed order. A seed whose value is None (an order statistic that falls on an
     undetected switch) is shown as "—", and then no mean is given."""
-    from ssrl.experiments.sweep import t_interval
+    from ssrl.experiments.metrics import t_interval
 
     per_seed = ", ".join("—" if v is None else f"{v:.{digits}f}" for v in values)
     undetected = sum(v is None for v in values)

@@ -51,13 +51,13 @@ import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
 from ssrl.experiments import runs
+from ssrl.experiments.metrics import CONFIDENCE, t_interval
 from ssrl.experiments.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
 from ssrl.experiments.progress import SeedProgress, compact_seeds
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
 
 SEED_MAX = 2**32 - 1  # Exp1Config.seed's range
 MAX_SEEDS = 100_000  # a typo guard: "0-1000000" is not a sweep anyone means
-CONFIDENCE = 0.95
 SMOOTH = 50  # trials in the per-seed moving average of the success figure
 INTERVAL_DEFINITION = (
     "two-sided 95% Student-t interval over seeds: mean +- t(0.975, n-1) * s / sqrt(n), s the "
@@ -514,24 +514,6 @@ def run_seed(experiment: str, config: Mapping[str, Any], run_dir: str) -> dict:
 
 
 # -- statistics ------------------------------------------------------------------------------
-
-
-def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> dict[str, Any]:
-    """Mean, sample std and the two-sided Student-t interval of the mean over `values`."""
-    from scipy import stats
-
-    x = np.asarray([v for v in values if v is not None], dtype=np.float64)
-    n = int(x.size)
-    out: dict[str, Any] = {"n": n, "mean": None, "std": None, "ci_low": None, "ci_high": None}
-    if n == 0:
-        return out
-    mean = float(x.mean())
-    out["mean"] = mean
-    if n >= 2:
-        std = float(x.std(ddof=1))
-        half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * std / math.sqrt(n)
-        out.update(std=std, ci_low=mean - half, ci_high=mean + half)
-    return out
 
 
 def _band(curves: np.ndarray, confidence: float = CONFIDENCE) -> tuple[np.ndarray, ...]:
