@@ -223,8 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--followers",
         default=",".join(e1.followers),
-        help="comma list: ssrl, single, oracle, ssrl-cusum, mmrl or package.module:factory "
-        f"(default {','.join(e1.followers)})",
+        help="comma list: ssrl, single, oracle, ssrl-cusum, ssrl-bocpd, mmrl or "
+        f"package.module:factory (default {','.join(e1.followers)})",
     )
     p.add_argument("--out", help="run folder (default runs/exp1-seed<SEED>)")
     p.add_argument("--workers", type=int, help="parallel processes (default: one per core)")

@@ -60,6 +60,7 @@ from ssrl.experiments.runlock import follower_lock, run_lock
 from ssrl.experiments.runs import RunInterrupted, json_ready
 from ssrl.experiments.stepper import UNSTABLE, StepBuffer, Stepper, follower_observation
 from ssrl.followers.base import TrialOutcome
+from ssrl.followers.bocpd import BocpdConfig, BocpdSSRLFollower
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
 from ssrl.followers.lattice import LatticeFollower
 from ssrl.followers.mmrl import MMRLConfig, MMRLFollower
@@ -86,11 +87,12 @@ BASE_FILE = {  # the Exp1 file each of our Exp2 Followers starts from
     "oracle": "ssrl",
     "oracle-own": "oracle",  # the oracle of its own Exp1 run, kept for comparison
     "ssrl-cusum": "ssrl",
+    "ssrl-bocpd": "ssrl",
     "mmrl": "ssrl",
 }
 # Names only Experiment 2 knows, and the kind of Follower each is.
 EXP2_FOLLOWERS = {"oracle-own": "oracle"}
-RECOGNIZERS = ("ssrl", "ssrl-cusum", "mmrl")  # ours that recognise situations
+RECOGNIZERS = ("ssrl", "ssrl-cusum", "ssrl-bocpd", "mmrl")  # ours that recognise situations
 MOVE_LETTERS = ("U", "UR", "R")
 TRIAL_COLUMNS = (
     "follower",
@@ -127,6 +129,7 @@ class Exp2Config:
     checkpoint_every: int = 20  # episodes between resumable checkpoints
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     cusum: CusumConfig = field(default_factory=CusumConfig)
+    bocpd: BocpdConfig = field(default_factory=BocpdConfig)
     mmrl: MMRLConfig = field(default_factory=MMRLConfig)
 
     def __post_init__(self) -> None:
@@ -153,7 +156,12 @@ class Exp2Config:
                 raise ConfigError(f"{o}.followers: {e}") from None
         if len(set(self.followers)) != len(self.followers):
             raise ConfigError(f"{o}.followers lists a follower twice: {list(self.followers)}")
-        for name, cls in (("planner", PlannerConfig), ("cusum", CusumConfig), ("mmrl", MMRLConfig)):
+        for name, cls in (
+            ("planner", PlannerConfig),
+            ("cusum", CusumConfig),
+            ("bocpd", BocpdConfig),
+            ("mmrl", MMRLConfig),
+        ):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(
                     f"{o}.{name} must be a {cls.__name__} (a mapping of its fields in a file), "
@@ -234,6 +242,8 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
     base = load_exp2_follower(path)
     if name == "ssrl-cusum":
         follower = CusumSSRLFollower.from_ssrl(base, config.cusum)
+    elif name == "ssrl-bocpd":
+        follower = BocpdSSRLFollower.from_ssrl(base, config.bocpd)
     elif name == "mmrl":
         follower = MMRLFollower.from_ssrl(base, config.mmrl)
     elif name == "oracle":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Mapping, Sequence
 
@@ -196,7 +197,8 @@ def summarize_exp1(
             "situation stands for the new goal (the goal the Follower selects most often in "
             "that situation over the run); undetected if the goal changes again (mid-trial: "
             "the trial ends) first. Purity in these blocks: share of steps whose situation "
-            "stands for the Leader's goal."
+            "stands for the Leader's goal. false_switch_rate: changes of the selected situation "
+            "between consecutive steps of the block that are not a detection, per 100 steps."
         )
     return out
 
@@ -233,6 +235,21 @@ def detection_delays(
     `mapping[new goal]` (goal -> situation); see `delays_until_correct`."""
     target = np.array([mapping.get(int(g), -2) for g in leader_goal])
     return delays_until_correct(situation == target, step_trial, switch_steps, same_trial_only)
+
+
+def false_switches(
+    selected: np.ndarray, switch_steps: Sequence[int], delays: Sequence[float]
+) -> int:
+    """Changes of `selected` between consecutive steps that are not a detection: the step
+    `switch + delay` of a detected switch (`delays_until_correct`, same order as
+    `switch_steps`). A Follower that changes exactly when the Leader does has none."""
+    sel = np.asarray(selected)
+    changed = np.zeros(sel.size, bool)
+    changed[1:] = sel[1:] != sel[:-1]
+    for start, d in zip(sorted(switch_steps), delays, strict=True):
+        if math.isfinite(d):
+            changed[start + int(d)] = False
+    return int(changed.sum())
 
 
 def goal_of_situation(situation: np.ndarray, goal: np.ndarray) -> dict[int, int]:
@@ -319,5 +336,7 @@ def summarize_switching(
                 entry["detection_delay_p90"] = stats["p90"]
                 entry["n_switches"] = stats["n_switches"]
                 entry["undetected_switches"] = stats["undetected"]
+                n_false = false_switches(sit, switch_steps, delays)
+                entry["false_switch_rate"] = 100.0 * n_false / max(b - a, 1)
             out.append(entry)
     return out
