@@ -131,6 +131,10 @@ PASSTHROUGH = {
         "ssrl.experiments.physics_study",
         "the timestep and contact study: each set-up's cost and fidelity-test errors",
     ),
+    "detect-sweep": (
+        "ssrl.experiments.detect_sweep",
+        "median detection delay against false switches per knob of each detector (a replay)",
+    ),
     "deeprl": (
         "ssrl.experiments.deeprl",
         "a RecurrentPPO Follower: train, evaluate on exp1's trials, tabulate (needs .[sb3])",
