@@ -131,6 +131,10 @@ PASSTHROUGH = {
         "ssrl.experiments.physics_study",
         "the timestep and contact study: each set-up's cost and fidelity-test errors",
     ),
+    "identifiability": (
+        "ssrl.experiments.identifiability",
+        "identifiability delays of the Leader's switches at tol/10, tol, 10 tol, and their cost",
+    ),
     "deeprl": (
         "ssrl.experiments.deeprl",
         "a RecurrentPPO Follower: train, evaluate on exp1's trials, tabulate (needs .[sb3])",

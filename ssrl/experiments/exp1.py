@@ -36,6 +36,7 @@ import numpy as np
 
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
 from ssrl.experiments import records, runs
+from ssrl.experiments.identifiability import SwitchProbe
 from ssrl.experiments.parallel import StopRequest, WorkerDied, run_members
 from ssrl.experiments.progress import Progress
 from ssrl.experiments.rollout import UNSTABLE, play_trial, record_columns
@@ -266,6 +267,23 @@ class Exp1Member:
         capacity = round(config.time_limit / self.env.control_timestep()) + 1
         self.buffer = StepBuffer(**record_columns(n_post), capacity=capacity)
         self.stepper = Stepper(self.env, leader, self.buffer)
+        # The switching blocks fork the physics after each switch (`identifiability`).
+        switching = any(p.block != "learn" for p in self.plans)
+        self.probe = SwitchProbe(self.env) if switching else None
+
+    def identify(self, trial: int) -> tuple[int, str] | None:
+        """(step, old goal) of the Leader's switch in a switching-block trial, else None: a
+        mid-trial switch, or a trial whose goal differs from the one the last trial ended on."""
+        plan = self.plans[trial]
+        if plan.block == "learn":
+            return None
+        if plan.switch is not None:
+            return plan.switch[0], plan.goal
+        if trial == 0:
+            return None
+        last = self.plans[trial - 1]
+        previous = last.switch[1] if last.switch is not None else last.goal
+        return (0, previous) if previous != plan.goal else None
 
     def state_dict(self) -> dict[str, np.ndarray] | None:
         if not hasattr(self.follower, "state_dict"):
@@ -283,7 +301,16 @@ class Exp1Member:
     def run_trial(self, trial: int) -> tuple[dict, dict[str, np.ndarray]]:
         plan = self.plans[trial]
         self.env.task.random.seed(trial_seed(self.config.seed, trial))
-        r = play_trial(self.stepper, self.follower, plan.goal, trial, plan.switch, self.goal_index)
+        r = play_trial(
+            self.stepper,
+            self.follower,
+            plan.goal,
+            trial,
+            plan.switch,
+            self.goal_index,
+            probe=self.probe,
+            identify=self.identify(trial),
+        )
         end = r.end_info
         row = {
             "trial": trial,

@@ -48,6 +48,7 @@ import numpy as np
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
 from ssrl.experiments import records, runs
 from ssrl.experiments.exp1 import trial_seed
+from ssrl.experiments.identifiability import SwitchProbe
 from ssrl.experiments.metrics import (
     delay_stats,
     detection_delays,
@@ -253,6 +254,9 @@ STEP_COLUMNS = {
     "situation_goal": ("i1", 0),  # the switching network's greedy goal of the situation
     "leader_move": ("i1", 0),
     "segment": ("i1", 0),  # segment number inside the episode
+    # 1 at the step whose next observation first told the Leader's previous move from its new
+    # one after a switch (`identifiability`), else 0.
+    "identified": ("i1", 0),
 }
 
 
@@ -267,13 +271,19 @@ class EpisodeResult:
     fault: str | None = None
 
 
-def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) -> EpisodeResult:
+def run_episode(
+    stepper: Stepper, follower: LatticeFollower, planner: QPlanner, probe=None
+) -> EpisodeResult:
     """One episode: the Leader picks sub-goals until the final goal, a cliff or a failure.
 
     The per-step records go to the stepper's buffer (`STEP_COLUMNS`). A physics fault ends the
-    episode as "unstable"; the Leader's planner learns nothing from that segment.
+    episode as "unstable"; the Leader's planner learns nothing from that segment. With a
+    `probe` (`identifiability.SwitchProbe`), each segment whose move differs from the previous
+    one forks the physics from its start until the previous move's Leader command (toward the
+    new checkpoint + that move's offset) would change the next observation; the run itself is
+    unchanged.
     """
-    from tasks.checkpoints import MOVE_NAMES
+    from tasks.checkpoints import MOVE_NAMES, MOVES
 
     task = stepper.env.task
     lattice = task.lattice
@@ -298,6 +308,7 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
     lists = buf.lists
     situations, situation_goals, goals = (lists[k] for k in ("situation", "situation_goal", "goal"))
     leader_moves, segments = lists["leader_move"], lists["segment"]
+    flags = lists.get("identified")
     step = 0  # control steps inside the segment
     status = None
     while True:
@@ -317,9 +328,14 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
         goals[t] = goal_index.get(info.get("goal"), -1)
         leader_moves[t] = move
         segments[t] = len(moves) - 1
+        if probe is not None:
+            probe.before_step(obs, action)
         if not stepper.step(obs, str(target), action):
             status = UNSTABLE
             break
+        hit = probe is not None and probe.after_step(stepper.timestep)
+        if flags is not None:
+            flags[t] = int(hit)
         step += 1
         if task.reached is not None and not stepper.last():
             # A checkpoint: the Follower's trial ends, the Leader picks the next sub-goal.
@@ -337,6 +353,12 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
             moves.append(move)
             task.set_subgoal(target)
             stepper.leader.reset()
+            if probe is not None:
+                probe.stop()
+                if move != moves[-2]:
+                    dx, dy = MOVES[MOVE_NAMES[moves[-2]]]
+                    x, y = lattice.nodes[node]
+                    probe.start(stepper.leader, (x + dx, y + dy))
             follower.begin_trial(0)
             step = 0
     if status == UNSTABLE:
@@ -350,6 +372,8 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
         planner.update(node, move, outcome)
         follower.end_trial(obs, TrialOutcome(status == "final_reached", step, status))
     planner.end_episode()
+    if probe is not None:
+        probe.stop()
     buf.steps = stepper.steps
     return EpisodeResult(
         success=status == "final_reached",
@@ -396,6 +420,7 @@ class Exp2Member:
         )
         self.buffer = StepBuffer(STEP_COLUMNS, capacity=1024)
         self.stepper = Stepper(self.env, leader, self.buffer)
+        self.probe = SwitchProbe(self.env)  # identifiability of each switch
 
     def state_dict(self) -> dict[str, np.ndarray] | None:
         if not hasattr(self.inner, "state_dict"):
@@ -414,7 +439,7 @@ class Exp2Member:
     def run_trial(self, episode: int) -> tuple[dict, dict[str, np.ndarray]]:
         self.env.task.random.seed(trial_seed(self.config.seed, episode))
         epsilon = self.planner.epsilon
-        rec = run_episode(self.stepper, self.follower, self.planner)
+        rec = run_episode(self.stepper, self.follower, self.planner, self.probe)
         arrays = self.buffer.view()
         arrays["path"] = arrays["path"].astype(np.float32)
         final = arrays["path"][-1]
@@ -491,7 +516,9 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
     selected situation (selected goal) inside an episode at any step other than a detection
     step (the first step with the right belief after a switch, a delay of 0 included); the
     rate is per 100 control steps. So a Follower that changes exactly when the Leader does has
-    none, and one that never changes has none and every switch undetected.
+    none, and one that never changes has none and every switch undetected. Where the records
+    hold the `identified` flag, the identifiability and excess delays are given per switch as
+    in Exp1 (`metrics.IDENTIFIABILITY_DEFINITION`; window: the segment).
     """
     so = steps["step_offsets"]
     move = steps["leader_move"].astype(np.int64)
@@ -507,7 +534,8 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
     starts = np.flatnonzero(seg_start)
     ends = np.append(starts[1:], n)
     selected = steps["goal"].astype(np.int64)
-    delays, majority_delays, goal_delays = [], [], []
+    flags = steps.get("identified")
+    delays, majority_delays, goal_delays, ident = [], [], [], []
     detection_step = np.zeros(n, bool)
     for a, b in zip(starts, ends, strict=True):
         if seg[a] == 0 or move[a] == move[a - 1]:
@@ -522,10 +550,26 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
         )
         if math.isfinite(d):
             detection_step[a + int(d)] = True
+        if flags is not None:
+            hit = np.flatnonzero(flags[a:b])
+            ident.append(float(hit[0]) + 1.0 if hit.size else math.inf)
     changed = np.zeros(n, bool)
     changed[1:] = (chosen[1:] != chosen[:-1]) & (episode[1:] == episode[:-1])
     false_changes = int(np.sum(changed & ~detection_step))
     stats, mstats, gstats = (delay_stats(x) for x in (delays, majority_delays, goal_delays))
+    out_ident = {}
+    if flags is not None:
+        istats = delay_stats(ident)
+        excess = delay_stats(
+            [d - i for d, i in zip(delays, ident, strict=True) if math.isfinite(i)]
+        )
+        out_ident = {
+            "identifiability_delay_median": istats["median"],
+            "identifiability_delay_p90": istats["p90"],
+            "unidentifiable_switches": istats["undetected"],
+            "excess_delay_median": excess["median"],
+            "excess_delay_p90": excess["p90"],
+        }
     return {
         "detection_delay_median": stats["median"],
         "detection_delay_p90": stats["p90"],
@@ -539,7 +583,7 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
         # Ground truth beside the fitted map: NMI of the chosen situation (goal) with the move.
         "situation_nmi": normalized_mutual_information(chosen, move) if recognizes else None,
         "situation_map": {MOVE_LETTERS[g]: int(s) for g, s in sorted(majority.items())},
-    }
+    } | out_ident
 
 
 def summarize_exp2(

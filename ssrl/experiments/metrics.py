@@ -188,7 +188,8 @@ def summarize_exp1(
                 st["situation"][keep], st["leader_goal"][keep]
             )
         out["followers"][name] = f
-    switching = summarize_switching(goal_names, rows, steps, mappings, recognizes)
+    believes = {n: bool(getattr(resolve_follower(n), "believes_goal", False)) for n in rows}
+    switching = summarize_switching(goal_names, rows, steps, mappings, recognizes, believes)
     if switching:
         out["switching"] = switching
         out["detection_delay_definition"] = (
@@ -198,6 +199,7 @@ def summarize_exp1(
             "the trial ends) first. Purity in these blocks: share of steps whose situation "
             "stands for the Leader's goal."
         )
+        out["identifiability_delay_definition"] = IDENTIFIABILITY_DEFINITION
     return out
 
 
@@ -264,14 +266,64 @@ def delay_stats(delays: Sequence[float]) -> dict:
     }
 
 
+IDENTIFIABILITY_DEFINITION = (
+    "decision steps from the Leader's switch to the first decision made on an observation that "
+    "tells its old goal from its new one: t* - switch + 1, where t* is the first step at which "
+    "one control step simulated from the run's state with the Follower's actual action and the "
+    "old goal's Leader command gives a next (x, y, heading, yaw rate) that differs from the "
+    "run's by more than the tolerance (1e-4 m, 1e-4 m, 1e-4 rad, 1e-3 rad/s; "
+    "ssrl.experiments.identifiability); 'never' if no step of the switch's trial (Exp2: "
+    "segment) does. excess_delay: detection delay minus identifiability delay, per "
+    "identifiable switch; an undetected switch stays 'never'."
+)
+
+
+def identifiability_entry(
+    identified: np.ndarray,
+    step_trial: np.ndarray,
+    switch_steps: Sequence[int],
+    same_trial_only: bool,
+    detection: Sequence[float] | None,
+) -> dict:
+    """Identifiability and excess delays of one block's switches (`identifiability`).
+
+    `identified` is the per-step flag the run records (1 at t*, the step whose next observation
+    first told the Leader's old goal from its new one); the identifiability delay of a switch at
+    s is t* - s + 1, inf ('never') where no step of its window was flagged. The excess delay is
+    the detection delay minus the identifiability delay, per identifiable switch (an undetected
+    switch stays 'never'). Median and p90 by `delay_stats`."""
+    flags = np.asarray(identified).astype(bool)
+    ident = [
+        d + 1.0 for d in delays_until_correct(flags, step_trial, switch_steps, same_trial_only)
+    ]
+    stats = delay_stats(ident)
+    out = {
+        "identifiability_delay_median": stats["median"],
+        "identifiability_delay_p90": stats["p90"],
+        "unidentifiable_switches": stats["undetected"],
+        "excess_delay_median": None,
+        "excess_delay_p90": None,
+    }
+    if detection is not None:
+        ex = delay_stats([d - i for d, i in zip(detection, ident, strict=True) if np.isfinite(i)])
+        out["excess_delay_median"] = ex["median"]
+        out["excess_delay_p90"] = ex["p90"]
+    return out
+
+
 def summarize_switching(
     goal_names: Sequence[str],
     rows: Mapping[str, list[dict]],
     steps: Mapping[str, dict],
     mappings: Mapping[str, Mapping[int, int]],
     recognizes: Mapping[str, bool],
+    believes_goal: Mapping[str, bool] | None = None,
 ) -> list[dict]:
-    """The evaluation blocks after the schedule: per block (k or mid) and Follower."""
+    """The evaluation blocks after the schedule: per block (k or mid) and Follower.
+
+    `believes_goal`: Followers without a recognizer whose selected goal is their belief about
+    the Leader's (the ideal observer): their detection delay is on the selected goal."""
+    believes_goal = believes_goal or {}
     out = []
     for name, r in rows.items():
         st = steps[name]
@@ -295,8 +347,16 @@ def summarize_switching(
                 "detection_delay_median": None,
                 "detection_delay_p90": None,
             }
+            idx = np.arange(a, b)
+            prev = np.maximum(idx - 1, 0)
+            changed = (st["leader_goal"][idx] != st["leader_goal"][prev]) & (idx > 0)
+            if block == "mid":  # only the switches inside a trial
+                changed &= step_trial[idx] == step_trial[prev]
+            switch_steps = np.flatnonzero(changed).tolist()
+            lg = st["leader_goal"][a:b].astype(np.int64)
+            delays = None
             if recognizes.get(name):
-                sit, lg = st["situation"][a:b], st["leader_goal"][a:b].astype(np.int64)
+                sit = st["situation"][a:b]
                 means = goal_of_situation(st["situation"], st["goal"])
                 stands_for = np.array([means.get(int(x), -2) for x in sit])
                 correct = stands_for == lg
@@ -305,12 +365,11 @@ def summarize_switching(
                 entry["situations_used_per_goal"] = {
                     goal_names[int(g)]: situations_used(sit[lg == g]) for g in np.unique(lg)
                 }
-                idx = np.arange(a, b)
-                prev = np.maximum(idx - 1, 0)
-                changed = (st["leader_goal"][idx] != st["leader_goal"][prev]) & (idx > 0)
-                if block == "mid":  # only the switches inside a trial
-                    changed &= step_trial[idx] == step_trial[prev]
-                switch_steps = np.flatnonzero(changed).tolist()
+            elif believes_goal.get(name):
+                correct = st["goal"][a:b].astype(np.int64) == lg  # its belief is its goal
+            else:
+                correct = None
+            if correct is not None:
                 delays = delays_until_correct(
                     correct, step_trial[a:b], switch_steps, same_trial_only=block == "mid"
                 )
@@ -319,5 +378,11 @@ def summarize_switching(
                 entry["detection_delay_p90"] = stats["p90"]
                 entry["n_switches"] = stats["n_switches"]
                 entry["undetected_switches"] = stats["undetected"]
+            if "identified" in st:
+                entry.update(
+                    identifiability_entry(
+                        st["identified"][a:b], step_trial[a:b], switch_steps, block == "mid", delays
+                    )
+                )
             out.append(entry)
     return out

@@ -14,6 +14,14 @@ import numpy as np
 
 from ssrl.storage import read_json
 
+IDENT_KEYS = (
+    "identifiability_delay_median",
+    "identifiability_delay_p90",
+    "excess_delay_median",
+    "excess_delay_p90",
+)
+IDENT_HEAD = " identifiable median | identifiable p90 | excess median | excess p90 |"
+
 
 def _cell(values: Sequence, digits: int = 2) -> str:
     """Mean (min-max); None counts as "never" (e.g. no recovery), a missing key as "-"."""
@@ -68,11 +76,13 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         lines.append("|---|---|")
         lines += [f"| {name} | {_cell(v, 3)} |" for name, v in nmi]
     if all("switching" in s for s in summaries):
-        lines += [
-            "",
-            "| follower | k | success | goal match | purity | NMI | delay median | delay p90 |",
-        ]
-        lines.append("|---|---|---|---|---|---|---|---|")
+        # Runs that measured it (issue 15) add the identifiability and excess delays.
+        ident = any(IDENT_KEYS[0] in e for s in summaries for e in s["switching"])
+        head = "| follower | k | success | goal match | purity | NMI | delay median | delay p90 |"
+        if ident:
+            head += IDENT_HEAD
+        lines += ["", head]
+        lines.append("|---" * (8 + 4 * ident) + "|")
         keys = [(e["follower"], e["k"]) for e in summaries[0]["switching"]]
         for name, k in keys:
             got = [
@@ -86,6 +96,14 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
                 f"| {_cell([_applicable(g, 'situation_nmi') for g in got], 3)} "
                 f"| {_cell([_applicable(g, 'detection_delay_median') for g in got], 0)} "
                 f"| {_cell([_applicable(g, 'detection_delay_p90') for g in got], 0)} |"
+                + (
+                    "".join(f" {_cell([g.get(k, ...) for g in got], 0)} |" for k in IDENT_KEYS[:2])
+                    + "".join(
+                        f" {_cell([_applicable(g, k) for g in got], 0)} |" for k in IDENT_KEYS[2:]
+                    )
+                    if ident
+                    else ""
+                )
             )
     return "\n".join(lines)
 
@@ -134,15 +152,20 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         "| delay p90 | false switches / 100 steps | situation NMI with the move |",
         "|---|---|---|---|---|---|---|",
     ]
+    ident = any(IDENT_KEYS[0] in f for s in summaries for f in s["followers"].values())
+    if ident:  # runs that measured it (issue 15)
+        lines[-2] += IDENT_HEAD
+        lines[-1] += "---|" * 4
     for name in followers:
         got = [s["followers"][name] for s in summaries]
+        extra = "".join(f" {_mean_sd([g.get(k) for g in got], 0)} |" for k in IDENT_KEYS if ident)
         lines.append(
             f"| `{name}` | {_mean_sd([g['success_last100'] for g in got])} "
             f"| {_mean_sd([g['success_rate'] for g in got])} "
             f"| {_mean_sd([g['detection_delay_median'] for g in got], 0)} "
             f"| {_mean_sd([g['detection_delay_p90'] for g in got], 0)} "
             f"| {_mean_sd([g['false_switch_rate'] for g in got])} "
-            f"| {_nmi_cell([g.get('situation_nmi') for g in got])} |"
+            f"| {_nmi_cell([g.get('situation_nmi') for g in got])} |" + extra
         )
     lines += [
         "",

@@ -48,6 +48,9 @@ def record_columns(n_posterior: int) -> dict[str, dict[str, tuple[str, int]]]:
             "situation": ("i2", 0),
             "goal": ("i2", 0),  # the Follower's selected goal, index into the task's goals
             "leader_goal": ("i1", 0),
+            # 1 at the step whose next observation first told the Leader's old goal from its
+            # new one after a switch (`identifiability`; switching blocks only), else 0.
+            "identified": ("i1", 0),
         },
         "rows": {"posterior": ("f4", n_posterior)},  # P(situation j), zero-padded
     }
@@ -66,6 +69,9 @@ class TrialResult:
     end_info: Mapping[str, float | int | str]  # the Follower's info() at its last step
     switch_step: int | None = None
     fault: str | None = None  # what went wrong when status is "unstable"
+    # With a probe: the first step whose next observation told the old goal from the new
+    # (`identifiability`), None if none did before the trial ended.
+    identified_step: int | None = None
 
 
 Decision = Callable[[int, Mapping, tuple[float, float], str], None]
@@ -79,6 +85,8 @@ def play_trial(
     switch: tuple[int, str] | None = None,
     goal_index: Mapping[str, int] | None = None,
     on_decision: Decision | None = None,
+    probe=None,
+    identify: tuple[int, str] | None = None,
 ) -> TrialResult:
     """Runs one trial to its end on `stepper` (its task's active goal is set here).
 
@@ -88,6 +96,10 @@ def play_trial(
       goal_index: goal name -> index; given, the Follower's decisions are recorded in the
         stepper's buffer (`record_columns`), else only the path is.
       on_decision: called as (step, info, action, leader goal) after each Follower decision.
+      probe, identify: an `identifiability.SwitchProbe` and (step, old goal): from that step
+        on the physics is forked until the old goal's Leader command would change the next
+        observation (`TrialResult.identified_step`; recorded as the per-step flag
+        `identified` where the buffer has that column). The run itself is unchanged.
     """
     task = stepper.env.task
     task.set_goal(goal)
@@ -116,6 +128,10 @@ def play_trial(
         actions, situations = lists["action"], lists["situation"]
         goals, leader_goals = lists["goal"], lists["leader_goal"]
         width = buf.rows["posterior"].shape[1]
+    flags = buf.lists.get("identified") if buf is not None else None
+    if identify is None:
+        probe = None
+    identified_step = None
     current = goal
     info: Mapping = {}
     end_info: Mapping = {}
@@ -140,8 +156,17 @@ def play_trial(
                 buf.rows["posterior"][step, : len(p)] = p[:width]
         if on_decision is not None:
             on_decision(step, info, action, current)
+        if probe is not None and step == identify[0]:
+            probe.start(stepper.leader, stepper.leader.goals[identify[1]])
+        if probe is not None:
+            probe.before_step(obs, action)
         if not stepper.step(obs, current, action):
             break  # the step never completed: it is not recorded, and the trial ends here
+        hit = probe is not None and probe.after_step(stepper.timestep)
+        if hit:
+            identified_step = step
+        if flags is not None:
+            flags[step] = int(hit)
         end_info = info
         step += 1
     if stepper.fault is not None:
@@ -150,6 +175,8 @@ def play_trial(
         status = task.status if task.status != "running" else "time_limit"
     outcome = TrialOutcome(success=status == "goal_reached", steps=step, status=status)
     follower.end_trial(obs, outcome)
+    if probe is not None:
+        probe.stop()
     return TrialResult(
         current,
         outcome.success,
@@ -160,6 +187,7 @@ def play_trial(
         end_info,
         switch_step,
         stepper.fault,
+        identified_step,
     )
 
 
@@ -180,6 +208,7 @@ class TrialRecord:
     actions: np.ndarray | None = None  # (steps, 2) the Follower's (theta_F, omega_F)
     posteriors: list[np.ndarray] = field(default_factory=list)  # P(situation) per step
     fault: str | None = None  # what went wrong when status is "unstable"
+    identified_step: int | None = None  # with a probe: see `TrialResult`
 
 
 def run_trial(
@@ -190,6 +219,8 @@ def run_trial(
     trial: int = 0,
     switch: tuple[int, str] | None = None,
     record: bool = False,
+    probe=None,
+    identify: tuple[int, str] | None = None,
 ) -> TrialRecord:
     """Runs one trial to its end (`play_trial`); `record` keeps the path and the Follower's
     per-step `info()`, actions and P(situation)."""
@@ -208,7 +239,17 @@ def run_trial(
         if posterior_of is not None:
             posteriors.append(np.array(posterior_of(), dtype=np.float64))
 
-    r = play_trial(stepper, follower, goal, trial, switch, None, on_decision if record else None)
+    r = play_trial(
+        stepper,
+        follower,
+        goal,
+        trial,
+        switch,
+        None,
+        on_decision if record else None,
+        probe,
+        identify,
+    )
     if record:
         for kept in (infos, goals, actions, posteriors):
             del kept[r.steps :]  # a faulted step's decision is not part of the trial
@@ -226,4 +267,5 @@ def run_trial(
         actions=np.array(actions, dtype=np.float64).reshape(-1, 2) if record else None,
         posteriors=posteriors,
         fault=r.fault,
+        identified_step=r.identified_step,
     )
