@@ -36,7 +36,7 @@ import numpy as np
 
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
 from ssrl.experiments import records, runs
-from ssrl.experiments.identifiability import SwitchProbe
+from ssrl.experiments.identifiability import SwitchProbe, attach_physics
 from ssrl.experiments.parallel import StopRequest, WorkerDied, run_members
 from ssrl.experiments.progress import Progress
 from ssrl.experiments.rollout import UNSTABLE, play_trial, record_columns
@@ -262,6 +262,7 @@ class Exp1Member:
         leader = PDLeader(goals, control_timestep=self.env.control_timestep())
         seed = follower_seed(config.seed, name)
         self.follower = build_follower(name, goals, config.follower, seed)
+        attach_physics(self.follower, self.env)  # the ideal observer's predictor
         self.plans = plan_trials(config)
         n_post = config.follower.max_predictors + 1
         capacity = round(config.time_limit / self.env.control_timestep()) + 1

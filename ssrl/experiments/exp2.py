@@ -48,7 +48,7 @@ import numpy as np
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
 from ssrl.experiments import records, runs
 from ssrl.experiments.exp1 import trial_seed
-from ssrl.experiments.identifiability import SwitchProbe
+from ssrl.experiments.identifiability import SwitchProbe, attach_physics
 from ssrl.experiments.metrics import (
     delay_stats,
     detection_delays,
@@ -62,6 +62,7 @@ from ssrl.experiments.runs import RunInterrupted, json_ready
 from ssrl.experiments.stepper import UNSTABLE, StepBuffer, Stepper, follower_observation
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
+from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.lattice import LatticeFollower
 from ssrl.followers.mmrl import MMRLConfig, MMRLFollower
 from ssrl.followers.modular import FORMAT_VERSION, OracleFollower, _ModularFollower
@@ -88,6 +89,9 @@ BASE_FILE = {  # the Exp1 file each of our Exp2 Followers starts from
     "oracle-own": "oracle",  # the oracle of its own Exp1 run, kept for comparison
     "ssrl-cusum": "ssrl",
     "mmrl": "ssrl",
+    # The implicit bound: the exact posterior over moves from the physics, acting with a copy
+    # of the trained SSRL's Q-tables as `oracle` does (followers.ideal).
+    "ideal-observer": "ssrl",
 }
 # Names only Experiment 2 knows, and the kind of Follower each is.
 EXP2_FOLLOWERS = {"oracle-own": "oracle"}
@@ -239,6 +243,8 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
         follower = MMRLFollower.from_ssrl(base, config.mmrl)
     elif name == "oracle":
         follower = told_oracle_from(base)
+    elif name == "ideal-observer":
+        follower = IdealObserverFollower.from_trained(base)
     else:
         follower = base
     # Exp2's seed, not the saved stream: seeds must differ in the Follower's exploration too.
@@ -411,6 +417,7 @@ class Exp2Member:
         lattice = self.env.task.lattice
         self.inner = follower_from_exp1(name, exp1_dir, config)
         self.follower = LatticeFollower(self.inner, lattice.nodes)
+        attach_physics(self.inner, self.env)  # the ideal observer's predictor
         leader = PDLeader(
             {str(i): xy for i, xy in enumerate(lattice.nodes)},
             control_timestep=self.env.control_timestep(),

@@ -100,6 +100,34 @@ class PhysicsFork:
         return [self.predict((tl, wl, tf, wf)) for tl, wl in leader_commands]
 
 
+def observation_predictor(env):
+    """The ideal observer's predictor (`followers.ideal.Predictor`): for each Leader command
+    with the Follower's action, one control step forked from the run's present state, as
+    (dx, dy, dheading, yaw rate) from the present reading (so it holds in any frame the
+    Follower's positions are shifted to)."""
+    fork = PhysicsFork(env)
+
+    def predict(commands, follower_action):
+        now = sense_observation(env.task.get_observation(env.physics))
+        out = []
+        for p in fork.predict_many(commands, follower_action):
+            if p is not None:
+                dh = (p[2] - now[2] + math.pi) % (2 * math.pi) - math.pi
+                p = np.array([p[0] - now[0], p[1] - now[1], dh, p[3]])
+            out.append(p)
+        return out
+
+    predict.fork = fork
+    return predict
+
+
+def attach_physics(follower, env) -> None:
+    """Gives a Follower that asks for it (the ideal observer) its predictor of the physics."""
+    attach = getattr(follower, "attach_predictor", None)
+    if attach is not None:
+        attach(observation_predictor(env))
+
+
 def shadow_leader(leader: PDLeader, old_goal: Sequence[float]) -> PDLeader:
     """A Leader toward `old_goal` (x, y) with `leader`'s gains and derivative memory."""
     shadow = PDLeader({"old": old_goal}, leader.gains, leader.dt)

@@ -40,8 +40,12 @@ def _cell(values: Sequence, digits: int = 2) -> str:
 
 
 def _applicable(entry: dict, key: str):
-    # Only Followers with a recognizer have purity and delays (they carry n_switches).
-    return entry.get(key) if "n_switches" in entry else ...
+    # Only Followers with a recognizer have purity and delays (they carry n_switches); one
+    # whose belief is its goal (the ideal observer) has delays but no purity (None there).
+    if "n_switches" not in entry:
+        return ...
+    value = entry.get(key)
+    return ... if value is None and key.startswith("situation_") else value
 
 
 def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:

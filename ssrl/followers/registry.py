@@ -17,11 +17,18 @@ import numpy as np
 from ssrl.config import ConfigError, FollowerConfig
 from ssrl.followers.base import Follower
 from ssrl.followers.cusum import CusumSSRLFollower
+from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import FOLLOWERS as _MODULAR
 
 # Ours, by name: the paper's three and the two detectors beyond it (Experiment 2).
-FOLLOWERS = {**_MODULAR, "ssrl-cusum": CusumSSRLFollower, "mmrl": MMRLFollower}
+FOLLOWERS = {
+    **_MODULAR,
+    "ssrl-cusum": CusumSSRLFollower,
+    "mmrl": MMRLFollower,
+    # The implicit upper bound; needs the physics predictor an experiment attaches.
+    "ideal-observer": IdealObserverFollower,
+}
 
 FollowerFactory = Callable[
     [Mapping[str, Sequence[float]], FollowerConfig, np.random.SeedSequence], Follower
