@@ -125,10 +125,12 @@ def test_a_change_to_an_identical_goal_is_never_identifiable(scale):
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_very_different_goals_are_identifiable_at_once(seed):
-    r, _ = _identified("up", "right", seed)
-    assert r.identified_step == 0  # identifiability delay 1
-    r, _ = _identified("up", "right", seed, switch=30)
+@pytest.mark.parametrize("scale", [0.1, 1.0, 10.0])
+def test_very_different_goals_are_identifiable_at_once(seed, scale):
+    tol = TOLERANCE * scale
+    r, _ = _identified("up", "right", seed, tolerance=tol)
+    assert r.identified_step == 0  # identifiability delay 1, at tol/10, tol and 10 tol
+    r, _ = _identified("up", "right", seed, tolerance=tol, switch=30)
     assert r.identified_step in (30, 31)
 
 

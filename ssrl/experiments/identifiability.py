@@ -257,6 +257,64 @@ def tolerance_study(
     return out
 
 
+def compare_at_k1(exp1_dir, trials: int = 100, seed: int = 0) -> dict:
+    """A k = 1 block (a new random goal every trial, learning on) played by `oracle` and
+    `ideal-observer`, both acting with copies of the trained SSRL's Q-tables of `exp1_dir`
+    (as in Exp2), and by that SSRL itself: success and detection/identifiability delays."""
+    import zlib
+    from pathlib import Path
+
+    from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env, trial_seed
+    from ssrl.experiments.exp2 import load_exp2_follower, told_oracle_from
+    from ssrl.experiments.rollout import play_trial
+    from ssrl.experiments.stepper import Stepper
+    from ssrl.followers.ideal import IdealObserverFollower
+    from ssrl.leader import GoalSchedule
+
+    trained = load_exp2_follower(Path(exp1_dir) / "follower_ssrl.npz")
+    rng = np.random.default_rng([seed, zlib.crc32(b"ident-k1")])
+    schedule = GoalSchedule.every(1, GOAL_ORDER, trials + 1, rng)
+    out = {}
+    for name in ("oracle", "ideal-observer", "ssrl"):
+        env = make_env(Exp1Config())
+        base = load_exp2_follower(Path(exp1_dir) / "follower_ssrl.npz")
+        if name == "oracle":
+            follower = told_oracle_from(trained)
+        elif name == "ideal-observer":
+            follower = IdealObserverFollower.from_trained(trained)
+            attach_physics(follower, env)
+        else:
+            follower = base
+        follower.rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+        stepper = Stepper(env, PDLeader(env.task.goals, control_timestep=env.control_timestep()))
+        probe = SwitchProbe(env)
+        success, detect, ident = [], [], []
+        for t in range(1, trials + 1):
+            env.task.random.seed(trial_seed(seed, t))
+            goals = []
+
+            def note(step, info, action, current, goals=goals):
+                goals.append(info.get("goal"))
+
+            r = play_trial(
+                stepper,
+                follower,
+                schedule[t],
+                t,
+                on_decision=note,
+                probe=probe,
+                identify=(0, schedule[t - 1]),
+            )
+            success.append(r.success)
+            ident.append(math.inf if r.identified_step is None else r.identified_step + 1.0)
+            if name == "ssrl":
+                continue  # its belief is its situation's goal: see the runs' summaries
+            hit = [i for i, g in enumerate(goals) if g == schedule[t]]
+            detect.append(float(hit[0]) if hit else math.inf)
+        out[name] = {"success": float(np.mean(success)), "ident": ident, "detect": detect}
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
@@ -265,7 +323,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="identifiability delays of the Leader's switches at tol/10, tol, 10 tol",
     )
     parser.add_argument("--seeds", type=int, default=5, help="start-pose seeds (default 5)")
+    parser.add_argument(
+        "--compare",
+        metavar="EXP1_DIR",
+        help="instead: a k = 1 block with the trained SSRL of EXP1_DIR's Q-tables, oracle "
+        "against ideal-observer (and that SSRL)",
+    )
+    parser.add_argument("--trials", type=int, default=100, help="trials of --compare's block")
+    parser.add_argument("--seed", type=int, default=0, help="--compare's seed (default 0)")
     args = parser.parse_args(argv)
+    if args.compare:
+        from ssrl.experiments.metrics import delay_stats
+
+        r = compare_at_k1(args.compare, args.trials, args.seed)
+        print(
+            f"k = 1, {args.trials} trials, seed {args.seed}, learning on, Q-tables: "
+            f"{args.compare} ssrl"
+        )
+        print("follower        success  goal-delay median  p90  identifiable median  p90")
+        for name, v in r.items():
+            d = delay_stats(v["detect"]) if v["detect"] else {"median": "-", "p90": "-"}
+            i = delay_stats(v["ident"])
+            print(
+                f"{name:<15} {v['success']:7.2f}  {d['median']!s:>17}  {d['p90']!s:>3}  "
+                f"{i['median']!s:>19}  {i['p90']!s:>3}"
+            )
+        return 0
     r = tolerance_study(range(args.seeds))
     print(
         f"tolerance {dict(zip(SENSED, TOLERANCE.tolist(), strict=True))}; {r['cases']} switches "
