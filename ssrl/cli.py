@@ -132,7 +132,7 @@ PASSTHROUGH = {
         "the timestep and contact study: each set-up's cost and fidelity-test errors",
     ),
     "identifiability": (
-        "ssrl.experiments.identifiability",
+        "ssrl.experiments.identifiability_study",
         "identifiability delays of the Leader's switches at tol/10, tol, 10 tol, and their cost",
     ),
     "deeprl": (
