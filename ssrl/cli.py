@@ -158,6 +158,10 @@ PASSTHROUGH = {
         "ssrl.experiments.detect_sweep",
         "median detection delay against false switches per knob of each detector (a replay)",
     ),
+    "identifiability": (
+        "ssrl.experiments.identifiability_study",
+        "identifiability delays of the Leader's switches at tol/10, tol, 10 tol, and their cost",
+    ),
     "deeprl": (
         "ssrl.experiments.deeprl",
         "a RecurrentPPO Follower: train, evaluate on exp1's trials, tabulate (needs .[sb3])",

@@ -55,7 +55,10 @@ def test_detect_sweep_writes_json_and_figure_without_touching_the_run(run, tmp_p
     result = ds.detect_sweep(run, tmp_path / "out", grid=SMALL_GRID, log=lambda s: None)
     assert sorted(p.name for p in run.iterdir()) == before
     data = json.loads((tmp_path / "out" / "detect_sweep.json").read_text())
-    assert data["identifiability_delay_median"] is None
+    # The floor is the run's own: its switching summary carries the identifiability delay.
+    summary = json.loads((run / "summary.json").read_text())
+    (k1,) = [e for e in summary["switching"] if e["k"] == 1]
+    assert data["identifiability_delay_median"] == k1["identifiability_delay_median"] is not None
     assert set(data["detectors"]) == set(SMALL_GRID) == set(result["detectors"])
     row = data["detectors"]["ssrl-bocpd"][1]
     assert row["knob"] == "threshold" and row["setting"]["hazard"] == 0.01
@@ -71,7 +74,11 @@ def test_the_floor_is_read_when_the_summary_has_it(run, tmp_path):
         e["identifiability_delay_median"] = 2.0
     (tmp_path / "summary.json").write_text(json.dumps(summary))
     assert ds.identifiability_floor(tmp_path, "ssrl", "k=1") == 2.0
-    assert ds.identifiability_floor(run, "ssrl", "k=1") is None
+    # A summary written before identifiability delays were measured has no floor.
+    for e in summary["switching"]:
+        del e["identifiability_delay_median"]
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    assert ds.identifiability_floor(tmp_path, "ssrl", "k=1") is None
 
 
 def test_cli_pass_through(run, tmp_path, monkeypatch):

@@ -48,6 +48,7 @@ import numpy as np
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
 from ssrl.experiments import records, runs
 from ssrl.experiments.exp1 import trial_seed
+from ssrl.experiments.identifiability import SwitchProbe, attach_physics
 from ssrl.experiments.metrics import (
     delay_stats,
     detection_delays,
@@ -62,6 +63,7 @@ from ssrl.experiments.stepper import UNSTABLE, StepBuffer, Stepper, follower_obs
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.bocpd import BocpdConfig, BocpdSSRLFollower
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
+from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.lattice import LatticeFollower
 from ssrl.followers.mmrl import MMRLConfig, MMRLFollower
 from ssrl.followers.modular import FORMAT_VERSION, OracleFollower, _ModularFollower
@@ -103,6 +105,9 @@ BASE_FILE = {  # the Exp1 file each of our Exp2 Followers starts from
     "ssrl-cusum": "ssrl",
     "ssrl-bocpd": "ssrl",
     "mmrl": "ssrl",
+    # The implicit bound: the exact posterior over moves from the physics, acting with a copy
+    # of the trained SSRL's Q-tables as `oracle` does (followers.ideal).
+    "ideal-observer": "ssrl",
 }
 # Names only Experiment 2 knows, and the kind of Follower each is.
 EXP2_FOLLOWERS = {"oracle-own": "oracle"}
@@ -269,6 +274,8 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
         follower = MMRLFollower.from_ssrl(base, config.mmrl)
     elif name == "oracle":
         follower = told_oracle_from(base)
+    elif name == "ideal-observer":
+        follower = IdealObserverFollower.from_trained(base)
     else:
         follower = base
     # Exp2's seed, not the saved stream: seeds must differ in the Follower's exploration too.
@@ -284,6 +291,9 @@ STEP_COLUMNS = {
     "situation_goal": ("i1", 0),  # the switching network's greedy goal of the situation
     "leader_move": ("i1", 0),
     "segment": ("i1", 0),  # segment number inside the episode
+    # 1 at the step whose next observation first told the Leader's previous move from its new
+    # one after a switch (`identifiability`), else 0.
+    "identified": ("i1", 0),
 }
 
 
@@ -298,13 +308,19 @@ class EpisodeResult:
     fault: str | None = None
 
 
-def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) -> EpisodeResult:
+def run_episode(
+    stepper: Stepper, follower: LatticeFollower, planner: QPlanner, probe=None
+) -> EpisodeResult:
     """One episode: the Leader picks sub-goals until the final goal, a cliff or a failure.
 
     The per-step records go to the stepper's buffer (`STEP_COLUMNS`). A physics fault ends the
-    episode as "unstable"; the Leader's planner learns nothing from that segment.
+    episode as "unstable"; the Leader's planner learns nothing from that segment. With a
+    `probe` (`identifiability.SwitchProbe`), each segment whose move differs from the previous
+    one forks the physics from its start until the previous move's Leader command (toward the
+    new checkpoint + that move's offset) would change the next observation; the run itself is
+    unchanged.
     """
-    from tasks.checkpoints import MOVE_NAMES
+    from tasks.checkpoints import MOVE_NAMES, MOVES
 
     task = stepper.env.task
     lattice = task.lattice
@@ -329,6 +345,7 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
     lists = buf.lists
     situations, situation_goals, goals = (lists[k] for k in ("situation", "situation_goal", "goal"))
     leader_moves, segments = lists["leader_move"], lists["segment"]
+    flags = lists.get("identified")
     step = 0  # control steps inside the segment
     status = None
     while True:
@@ -348,9 +365,14 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
         goals[t] = goal_index.get(info.get("goal"), -1)
         leader_moves[t] = move
         segments[t] = len(moves) - 1
+        if probe is not None:
+            probe.before_step(obs, action)
         if not stepper.step(obs, str(target), action):
             status = UNSTABLE
             break
+        hit = probe is not None and probe.after_step(stepper.timestep)
+        if flags is not None:
+            flags[t] = int(hit)
         step += 1
         if task.reached is not None and not stepper.last():
             # A checkpoint: the Follower's trial ends, the Leader picks the next sub-goal.
@@ -368,6 +390,12 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
             moves.append(move)
             task.set_subgoal(target)
             stepper.leader.reset()
+            if probe is not None:
+                probe.stop()
+                if move != moves[-2]:
+                    dx, dy = MOVES[MOVE_NAMES[moves[-2]]]
+                    x, y = lattice.nodes[node]
+                    probe.start(stepper.leader, (x + dx, y + dy))
             follower.begin_trial(0)
             step = 0
     if status == UNSTABLE:
@@ -381,6 +409,8 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
         planner.update(node, move, outcome)
         follower.end_trial(obs, TrialOutcome(status == "final_reached", step, status))
     planner.end_episode()
+    if probe is not None:
+        probe.stop()
     buf.steps = stepper.steps
     return EpisodeResult(
         success=status == "final_reached",
@@ -418,6 +448,7 @@ class Exp2Member:
         lattice = self.env.task.lattice
         self.inner = follower_from_exp1(name, exp1_dir, config)
         self.follower = LatticeFollower(self.inner, lattice.nodes)
+        attach_physics(self.inner, self.env)  # the ideal observer's predictor
         leader = PDLeader(
             {str(i): xy for i, xy in enumerate(lattice.nodes)},
             control_timestep=self.env.control_timestep(),
@@ -427,6 +458,7 @@ class Exp2Member:
         )
         self.buffer = StepBuffer(STEP_COLUMNS, capacity=1024)
         self.stepper = Stepper(self.env, leader, self.buffer)
+        self.probe = SwitchProbe(self.env)  # identifiability of each switch
 
     def state_dict(self) -> dict[str, np.ndarray] | None:
         if not hasattr(self.inner, "state_dict"):
@@ -445,7 +477,7 @@ class Exp2Member:
     def run_trial(self, episode: int) -> tuple[dict, dict[str, np.ndarray]]:
         self.env.task.random.seed(trial_seed(self.config.seed, episode))
         epsilon = self.planner.epsilon
-        rec = run_episode(self.stepper, self.follower, self.planner)
+        rec = run_episode(self.stepper, self.follower, self.planner, self.probe)
         arrays = self.buffer.view()
         arrays["path"] = arrays["path"].astype(np.float32)
         final = arrays["path"][-1]
@@ -522,7 +554,9 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
     selected situation (selected goal) inside an episode at any step other than a detection
     step (the first step with the right belief after a switch, a delay of 0 included); the
     rate is per 100 control steps. So a Follower that changes exactly when the Leader does has
-    none, and one that never changes has none and every switch undetected.
+    none, and one that never changes has none and every switch undetected. Where the records
+    hold the `identified` flag, the identifiability and excess delays are given per switch as
+    in Exp1 (`metrics.IDENTIFIABILITY_DEFINITION`; window: the segment).
     """
     so = steps["step_offsets"]
     move = steps["leader_move"].astype(np.int64)
@@ -538,7 +572,8 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
     starts = np.flatnonzero(seg_start)
     ends = np.append(starts[1:], n)
     selected = steps["goal"].astype(np.int64)
-    delays, majority_delays, goal_delays = [], [], []
+    flags = steps.get("identified")
+    delays, majority_delays, goal_delays, ident = [], [], [], []
     detection_step = np.zeros(n, bool)
     for a, b in zip(starts, ends, strict=True):
         if seg[a] == 0 or move[a] == move[a - 1]:
@@ -553,10 +588,26 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
         )
         if math.isfinite(d):
             detection_step[a + int(d)] = True
+        if flags is not None:
+            hit = np.flatnonzero(flags[a:b])
+            ident.append(float(hit[0]) + 1.0 if hit.size else math.inf)
     changed = np.zeros(n, bool)
     changed[1:] = (chosen[1:] != chosen[:-1]) & (episode[1:] == episode[:-1])
     false_changes = int(np.sum(changed & ~detection_step))
     stats, mstats, gstats = (delay_stats(x) for x in (delays, majority_delays, goal_delays))
+    out_ident = {}
+    if flags is not None:
+        istats = delay_stats(ident)
+        excess = delay_stats(
+            [d - i for d, i in zip(delays, ident, strict=True) if math.isfinite(i)]
+        )
+        out_ident = {
+            "identifiability_delay_median": istats["median"],
+            "identifiability_delay_p90": istats["p90"],
+            "unidentifiable_switches": istats["undetected"],
+            "excess_delay_median": excess["median"],
+            "excess_delay_p90": excess["p90"],
+        }
     return {
         "detection_delay_median": stats["median"],
         "detection_delay_p90": stats["p90"],
@@ -570,7 +621,7 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
         # Ground truth beside the fitted map: NMI of the chosen situation (goal) with the move.
         "situation_nmi": normalized_mutual_information(chosen, move) if recognizes else None,
         "situation_map": {MOVE_LETTERS[g]: int(s) for g, s in sorted(majority.items())},
-    }
+    } | out_ident
 
 
 def summarize_exp2(

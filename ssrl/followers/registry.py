@@ -18,16 +18,19 @@ from ssrl.config import ConfigError, FollowerConfig
 from ssrl.followers.base import Follower
 from ssrl.followers.bocpd import BocpdSSRLFollower
 from ssrl.followers.cusum import CusumSSRLFollower
+from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import FOLLOWERS as _MODULAR
 
 # Ours, by name: the paper's method, its baseline in three readings and the oracle
-# (`modular`), and the detectors beyond it.
+# (`modular`), the detectors beyond it, and the implicit upper bound.
 FOLLOWERS = {
     **_MODULAR,
     "ssrl-cusum": CusumSSRLFollower,
     "ssrl-bocpd": BocpdSSRLFollower,
     "mmrl": MMRLFollower,
+    # The implicit upper bound; needs the physics predictor an experiment attaches.
+    "ideal-observer": IdealObserverFollower,
 }
 
 FollowerFactory = Callable[
