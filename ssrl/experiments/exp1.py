@@ -215,6 +215,22 @@ def plan_trials(config: Exp1Config) -> list[TrialPlan]:
     return plans
 
 
+def switch_to_identify(plans: Sequence[TrialPlan], trial: int) -> tuple[int, str] | None:
+    """(step, old goal) of the Leader's switch in a switching-block trial, else None: a
+    mid-trial switch, or a trial whose goal differs from the one the last trial ended on. The
+    trials the identifiability probe covers, in a run and in its replay (`posthoc`)."""
+    plan = plans[trial]
+    if plan.block == "learn":
+        return None
+    if plan.switch is not None:
+        return plan.switch[0], plan.goal
+    if trial == 0:
+        return None
+    last = plans[trial - 1]
+    previous = last.switch[1] if last.switch is not None else last.goal
+    return (0, previous) if previous != plan.goal else None
+
+
 def trial_seed(seed: int, trial: int) -> int:
     """The start-pose seed of a trial: shared by every Follower, independent across trials."""
     return int(np.random.SeedSequence([seed, trial]).generate_state(1)[0])
@@ -277,18 +293,8 @@ class Exp1Member:
         self.probe = SwitchProbe(self.env) if switching else None
 
     def identify(self, trial: int) -> tuple[int, str] | None:
-        """(step, old goal) of the Leader's switch in a switching-block trial, else None: a
-        mid-trial switch, or a trial whose goal differs from the one the last trial ended on."""
-        plan = self.plans[trial]
-        if plan.block == "learn":
-            return None
-        if plan.switch is not None:
-            return plan.switch[0], plan.goal
-        if trial == 0:
-            return None
-        last = self.plans[trial - 1]
-        previous = last.switch[1] if last.switch is not None else last.goal
-        return (0, previous) if previous != plan.goal else None
+        """(step, old goal) of the Leader's switch in this trial, or None (`switch_to_identify`)."""
+        return switch_to_identify(self.plans, trial)
 
     def state_dict(self) -> dict[str, np.ndarray] | None:
         if not hasattr(self.follower, "state_dict"):
@@ -511,6 +517,8 @@ def finish_exp1(run_dir: Path, config: Exp1Config, figures: bool = True) -> dict
             )
         runs.write_trials_csv(run_dir, labels.values(), TRIAL_COLUMNS)
         steps = {n: records.read_steps(run_dir, lb) for n, lb in labels.items()}
+        # A run made before the probe: its flags replayed after it (`posthoc`), if there.
+        steps = {n: records.with_identified(run_dir, labels[n], st) for n, st in steps.items()}
         rows = read_trials(run_dir / "trials.csv")
         from tasks import truck
 

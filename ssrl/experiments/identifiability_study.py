@@ -148,9 +148,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="instead: a k = 1 block with the trained SSRL of EXP1_DIR's Q-tables, oracle "
         "against ideal-observer (and that SSRL)",
     )
+    parser.add_argument(
+        "--replay",
+        metavar="RUN",
+        help="instead: replay a finished Exp1 run made before the probe, write its "
+        "identified_<follower>.npz and re-write summary.json with the identifiability fields",
+    )
+    parser.add_argument(
+        "--no-figures", action="store_true", help="--replay: leave the figures as they are"
+    )
     parser.add_argument("--trials", type=int, default=100, help="trials of --compare's block")
     parser.add_argument("--seed", type=int, default=0, help="--compare's seed (default 0)")
     args = parser.parse_args(argv)
+    if args.replay:
+        import time
+
+        from ssrl.experiments.posthoc import identify_run
+
+        t0 = time.perf_counter()
+        identify_run(args.replay, figures=not args.no_figures)
+        print(f"{args.replay}: done in {time.perf_counter() - t0:.1f} s")
+        return 0
     if args.compare:
         from ssrl.experiments.metrics import delay_stats
 

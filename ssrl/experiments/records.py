@@ -214,3 +214,68 @@ def _chunk_steps(path: Path) -> np.ndarray:
         raise ValueError(
             f"{path}: truncated or corrupted step-record chunk ({type(e).__name__}: {e})"
         ) from None
+
+
+# -- the identifiability flags of a run made before the probe (`posthoc`) ---------------------
+
+IDENTIFIED_FORMAT_VERSION = 1
+IDENTIFIED_KEY = "identified"
+
+
+def identified_path(run_dir: str | os.PathLike, label: str) -> Path:
+    """The side file of a Follower's `identified` flags, replayed after the run."""
+    return Path(run_dir) / f"identified_{label}.npz"
+
+
+def save_identified(
+    run_dir: str | os.PathLike,
+    label: str,
+    identified: np.ndarray,
+    step_offsets: np.ndarray,
+    meta: Mapping | None = None,
+) -> Path:
+    """Writes the side file atomically: the flags, the step offsets they belong to, and a JSON
+    header with the format version (no pickle)."""
+    flags = np.asarray(identified, np.int8)
+    offsets = np.asarray(step_offsets, np.int64)
+    if flags.shape != (int(offsets[-1]),):
+        raise ValueError(f"{flags.shape[0]} flags for {int(offsets[-1])} recorded steps")
+    header = {"format_version": IDENTIFIED_FORMAT_VERSION, **(meta or {})}
+    path = identified_path(run_dir, label)
+    atomic_savez(
+        path, {IDENTIFIED_KEY: flags, "step_offsets": offsets, "meta": np.array(json.dumps(header))}
+    )
+    return path
+
+
+def load_identified(
+    run_dir: str | os.PathLike, label: str, step_offsets: np.ndarray
+) -> np.ndarray | None:
+    """The side file's flags, None if there is none; an error if it does not belong to the step
+    records (another number of trials or steps) or has another format version."""
+    path = identified_path(run_dir, label)
+    if not path.is_file():
+        return None
+    d = load_npz(path)
+    try:
+        header = json.loads(str(d["meta"]))
+        if header.get("format_version") != IDENTIFIED_FORMAT_VERSION:
+            raise ValueError(f"format version {header.get('format_version')!r}")
+        flags, offsets = d[IDENTIFIED_KEY], d["step_offsets"]
+    except (KeyError, AttributeError, json.JSONDecodeError) as e:
+        why = f"{type(e).__name__}: {e}"
+        raise ValueError(f"{path}: not an identified-flags file ({why})") from None
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    if not np.array_equal(offsets, step_offsets) or flags.shape != (int(offsets[-1]),):
+        raise ValueError(f"{path}: its flags do not belong to this run's step records")
+    return flags.astype(np.int8)
+
+
+def with_identified(run_dir: str | os.PathLike, label: str, steps: dict) -> dict:
+    """`steps` with the side file's `identified` flags where the records lack them."""
+    if IDENTIFIED_KEY not in steps:
+        flags = load_identified(run_dir, label, steps["step_offsets"])
+        if flags is not None:
+            steps[IDENTIFIED_KEY] = flags
+    return steps

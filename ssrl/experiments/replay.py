@@ -42,6 +42,8 @@ class Replay:
     final_position: np.ndarray
     recorded_final_position: np.ndarray
     row: dict
+    # With a probe: the per-step flag `identified` as the run would have recorded it.
+    identified: np.ndarray | None = None
 
 
 class RunData:
@@ -77,9 +79,13 @@ def replay_trial(
     trial: int,
     on_step: Callable[[object, StepView], None] | None = None,
     env=None,
+    probe=None,
+    identify: tuple[int, str] | None = None,
 ) -> Replay:
     """Re-simulates one trial; `on_step(physics, view)` is called before every control step
-    and once after the last (for rendering)."""
+    and once after the last (for rendering). `probe`, `identify`: an
+    `identifiability.SwitchProbe` on `env` and (step, old goal), as `rollout.play_trial` takes
+    them: the replay then gives the per-step flag `identified` the run would have recorded."""
     run = run if isinstance(run, RunData) else RunData(run)
     row = run.row(follower, trial)
     st = run.steps(follower)
@@ -108,14 +114,26 @@ def replay_trial(
             posterior=np.asarray(st["posterior"][i], dtype=np.float64),
         )
 
+    if identify is None:
+        probe = None
+    flags = np.zeros(b - a, np.int8) if probe is not None else None
     for t in range(b - a):
         goal = leader_goals[t]
         if goal != env.task.goal:
             env.task.set_goal(goal)
         if on_step is not None:
             on_step(env.physics, view(t))
-        if not stepper.step(stepper.observe(t), goal, actions[t]):
+        obs = stepper.observe(t)
+        if probe is not None:  # as play_trial does, around the same step
+            if t == identify[0]:
+                probe.start(stepper.leader, stepper.leader.goals[identify[1]])
+            probe.before_step(obs, actions[t])
+        if not stepper.step(obs, goal, actions[t]):
             break  # the recorded trial ended on a fault here too: its steps are all replayed
+        if probe is not None:
+            flags[t] = int(probe.after_step(stepper.timestep))
+    if probe is not None:
+        probe.stop()
     if on_step is not None and b > a:
         on_step(env.physics, view(stepper.steps))
     recorded = st["path"][pa:pb].astype(np.float64)
@@ -128,4 +146,5 @@ def replay_trial(
         final_position=path[-1],
         recorded_final_position=np.array([row["final_x"], row["final_y"]]),
         row=row,
+        identified=flags,
     )
