@@ -1,9 +1,10 @@
-"""`ssrl identifiability`: the tolerance study, the probe's cost, and the ideal observer
-against the oracle at k = 1 (`identifiability` holds the machinery)."""
+"""`ssrl identifiability`: the tolerance study, the probe's cost, the ideal observer against
+the oracle at k = 1, 3, 10 (`--compare`, `--summary`), and a run's flags after the fact
+(`--replay`, `posthoc`); `identifiability` holds the machinery."""
 
 from __future__ import annotations
 
-import math
+import zlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -76,62 +77,181 @@ def tolerance_study(
     return out
 
 
-def compare_at_k1(exp1_dir, trials: int = 100, seed: int = 0) -> dict:
-    """A k = 1 block (a new random goal every trial, learning on) played by `oracle` and
-    `ideal-observer`, both acting with copies of the trained SSRL's Q-tables of `exp1_dir`
-    (as in Exp2), and by that SSRL itself: success and detection/identifiability delays."""
-    import zlib
+COMPARED = ("oracle", "ideal-observer", "ssrl")
+
+
+def _block_seed(seed: int, k: int) -> list[int]:
+    # k = 1 keeps the seed of the first k = 1 comparison, so its goals are those it had.
+    return [seed, zlib.crc32(b"ident-k1")] if k == 1 else [seed, zlib.crc32(b"ident-k"), k]
+
+
+def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dict:
+    """A block of `trials` trials in which the Leader picks a new random goal every k trials
+    (learning on), played by `oracle` and `ideal-observer`, both acting with copies of the
+    trained SSRL's Q-tables of `exp1_dir` (as in Exp2), and by a copy of that SSRL itself.
+
+    Per Follower: success, goal delay (median, p90: from each switch to the first step whose
+    belief is the Leader's new goal, until the next switch: ssrl's belief is the goal its
+    selected situation stands for, the others' their selected goal), identifiability and
+    excess delays, false switches per 100 steps: as the runs' switching summaries count them
+    (`metrics`). Trial 0 only sets the goal before the block; the Followers play 1..trials."""
     from pathlib import Path
 
     from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env, trial_seed
     from ssrl.experiments.exp2 import load_exp2_follower, told_oracle_from
-    from ssrl.experiments.rollout import play_trial
-    from ssrl.experiments.stepper import Stepper
+    from ssrl.experiments.metrics import (
+        delay_stats,
+        delays_until_correct,
+        false_switches,
+        goal_of_situation,
+        identifiability_entry,
+    )
+    from ssrl.experiments.rollout import play_trial, record_columns
+    from ssrl.experiments.stepper import StepBuffer, Stepper
     from ssrl.followers.ideal import IdealObserverFollower
     from ssrl.leader import GoalSchedule
 
     trained = load_exp2_follower(Path(exp1_dir) / "follower_ssrl.npz")
-    rng = np.random.default_rng([seed, zlib.crc32(b"ident-k1")])
-    schedule = GoalSchedule.every(1, GOAL_ORDER, trials + 1, rng)
+    schedule = GoalSchedule.every(
+        k, GOAL_ORDER, trials + 1, np.random.default_rng(_block_seed(seed, k))
+    )
     out = {}
-    for name in ("oracle", "ideal-observer", "ssrl"):
-        env = make_env(Exp1Config())
-        base = load_exp2_follower(Path(exp1_dir) / "follower_ssrl.npz")
+    for name in COMPARED:
+        config = Exp1Config()
+        env = make_env(config)
+        goal_index = {g: i for i, g in enumerate(env.task.goals)}
         if name == "oracle":
             follower = told_oracle_from(trained)
         elif name == "ideal-observer":
             follower = IdealObserverFollower.from_trained(trained)
             attach_physics(follower, env)
         else:
-            follower = base
+            follower = load_exp2_follower(Path(exp1_dir) / "follower_ssrl.npz")
         follower.rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
-        stepper = Stepper(env, PDLeader(env.task.goals, control_timestep=env.control_timestep()))
+        capacity = round(config.time_limit / env.control_timestep()) + 1
+        buffer = StepBuffer(**record_columns(config.follower.max_predictors + 1), capacity=capacity)
+        stepper = Stepper(
+            env, PDLeader(env.task.goals, control_timestep=env.control_timestep()), buffer
+        )
         probe = SwitchProbe(env)
-        success, detect, ident = [], [], []
+        success, parts = [], []
         for t in range(1, trials + 1):
             env.task.random.seed(trial_seed(seed, t))
-            goals = []
-
-            def note(step, info, action, current, goals=goals):
-                goals.append(info.get("goal"))
-
+            old = schedule[t - 1]
             r = play_trial(
                 stepper,
                 follower,
                 schedule[t],
                 t,
-                on_decision=note,
+                goal_index=goal_index,
                 probe=probe,
-                identify=(0, schedule[t - 1]),
+                identify=(0, old) if old != schedule[t] else None,
             )
             success.append(r.success)
-            ident.append(math.inf if r.identified_step is None else r.identified_step + 1.0)
-            if name == "ssrl":
-                continue  # its belief is its situation's goal: see the runs' summaries
-            hit = [i for i, g in enumerate(goals) if g == schedule[t]]
-            detect.append(float(hit[0]) if hit else math.inf)
-        out[name] = {"success": float(np.mean(success)), "ident": ident, "detect": detect}
+            v = buffer.view()
+            parts.append(
+                {c: v[c].copy() for c in ("situation", "goal", "leader_goal", "identified")}
+            )
+        st = {c: np.concatenate([p[c] for p in parts]) for c in parts[0]}
+        step_trial = np.repeat(np.arange(trials), [len(p["goal"]) for p in parts])
+        lg = st["leader_goal"].astype(np.int64)
+        before = np.concatenate([[goal_index[schedule[0]]], lg[:-1]])
+        switch_steps = np.flatnonzero(lg != before).tolist()
+        if name == "ssrl":  # its belief: the goal its selected situation stands for
+            belief = st["situation"]
+            means = goal_of_situation(st["situation"], st["goal"])
+            correct = np.array([means.get(int(x), -2) for x in belief]) == lg
+        else:
+            belief = st["goal"]
+            correct = st["goal"].astype(np.int64) == lg
+        delays = delays_until_correct(correct, step_trial, switch_steps)
+        d = delay_stats(delays)
+        ident = identifiability_entry(st["identified"], step_trial, switch_steps, False, delays)
+        out[name] = {
+            "success": float(np.mean(success)),
+            "goal_delay_median": d["median"],
+            "goal_delay_p90": d["p90"],
+            "identifiability_delay_median": ident["identifiability_delay_median"],
+            "identifiability_delay_p90": ident["identifiability_delay_p90"],
+            "excess_delay_median": ident["excess_delay_median"],
+            "excess_delay_p90": ident["excess_delay_p90"],
+            "false_switch_rate": 100.0 * false_switches(belief, switch_steps, delays) / len(lg),
+            "n_switches": d["n_switches"],
+            "undetected_switches": d["undetected"],
+            "unidentifiable_switches": ident["unidentifiable_switches"],
+            "steps": int(len(lg)),
+        }
     return out
+
+
+def compare_blocks(exp1_dir, ks: Sequence[int] = (1,), trials: int = 100, seed: int = 0) -> dict:
+    """`compare_block` for each k: the JSON that `--json` writes."""
+    return {
+        "exp1_dir": str(exp1_dir),
+        "seed": seed,
+        "trials": trials,
+        "followers": list(COMPARED),
+        "blocks": {str(k): compare_block(exp1_dir, k, trials, seed) for k in ks},
+    }
+
+
+COLUMNS = (
+    ("success", "success", 2),
+    ("goal_delay_median", "goal delay median", 1),
+    ("goal_delay_p90", "goal delay p90", 1),
+    ("identifiability_delay_median", "identifiability median", 1),
+    ("identifiability_delay_p90", "identifiability p90", 1),
+    ("excess_delay_median", "excess median", 1),
+    ("excess_delay_p90", "excess p90", 1),
+    ("false_switch_rate", "false switches / 100 steps", 2),
+)
+
+
+def format_compare(r: dict) -> str:
+    """One seed's comparison as a plain table."""
+    lines = [
+        f"seed {r['seed']}, {r['trials']} trials per k, learning on, Q-tables: "
+        f"{r['exp1_dir']} ssrl",
+        "k    follower        " + "  ".join(label for _, label, _ in COLUMNS),
+    ]
+    for k, block in r["blocks"].items():
+        for name, v in block.items():
+            cells = [
+                "never" if v[key] is None else f"{v[key]:.{digits}f}".rjust(len(label))
+                for key, label, digits in COLUMNS
+            ]
+            lines.append(f"{k:<4} {name:<15} " + "  ".join(cells))
+    return "\n".join(lines)
+
+
+def summary_table(results: Sequence[dict]) -> str:
+    """The README's table over seeds: per k and Follower, each measure as mean ± sample sd
+    [95 % Student-t interval] (per-seed values, in the order given), `report`'s style."""
+    from ssrl.experiments.report import _mean_sd
+
+    seeds = [r["seed"] for r in results]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a seed is given twice: {seeds}")
+    ks = list(results[0]["blocks"])
+    for r in results:
+        if list(r["blocks"]) != ks or r["trials"] != results[0]["trials"]:
+            raise ValueError("the files compare different blocks (k or trials)")
+    lines = [
+        f"Ideal observer against oracle, seeds ({', '.join(map(str, seeds))}), "
+        f"{results[0]['trials']} trials per k: mean ± sample sd [95 % t interval] (per-seed "
+        "values); delays in decision steps.",
+        "",
+        "| k | follower | " + " | ".join(label for _, label, _ in COLUMNS) + " |",
+        "|---|---|" + "---|" * len(COLUMNS),
+    ]
+    for k in ks:
+        for name in results[0]["blocks"][k]:
+            cells = [
+                _mean_sd([r["blocks"][k][name][key] for r in results], digits)
+                for key, _, digits in COLUMNS
+            ]
+            lines.append(f"| {k} | `{name}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -145,8 +265,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--compare",
         metavar="EXP1_DIR",
-        help="instead: a k = 1 block with the trained SSRL of EXP1_DIR's Q-tables, oracle "
-        "against ideal-observer (and that SSRL)",
+        help="instead: blocks of a new goal every k trials with the trained SSRL of "
+        "EXP1_DIR's Q-tables, oracle against ideal-observer (and that SSRL)",
+    )
+    parser.add_argument("--k", default="1", help="--compare's k, a comma list (default 1)")
+    parser.add_argument("--json", metavar="FILE", help="--compare: write the numbers here")
+    parser.add_argument(
+        "--summary",
+        nargs="+",
+        metavar="FILE",
+        help="instead: the markdown table over seeds of --compare's --json files",
     )
     parser.add_argument(
         "--replay",
@@ -169,22 +297,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         identify_run(args.replay, figures=not args.no_figures)
         print(f"{args.replay}: done in {time.perf_counter() - t0:.1f} s")
         return 0
-    if args.compare:
-        from ssrl.experiments.metrics import delay_stats
+    if args.summary:
+        from ssrl.storage import read_json
 
-        r = compare_at_k1(args.compare, args.trials, args.seed)
-        print(
-            f"k = 1, {args.trials} trials, seed {args.seed}, learning on, Q-tables: "
-            f"{args.compare} ssrl"
-        )
-        print("follower        success  goal-delay median  p90  identifiable median  p90")
-        for name, v in r.items():
-            d = delay_stats(v["detect"]) if v["detect"] else {"median": "-", "p90": "-"}
-            i = delay_stats(v["ident"])
-            print(
-                f"{name:<15} {v['success']:7.2f}  {d['median']!s:>17}  {d['p90']!s:>3}  "
-                f"{i['median']!s:>19}  {i['p90']!s:>3}"
-            )
+        print(summary_table([read_json(p) for p in args.summary]))
+        return 0
+    if args.compare:
+        ks = [int(x) for x in args.k.split(",") if x.strip()]
+        r = compare_blocks(args.compare, ks, args.trials, args.seed)
+        if args.json:
+            from ssrl.storage import atomic_write_json
+
+            atomic_write_json(args.json, r)
+        print(format_compare(r))
         return 0
     r = tolerance_study(range(args.seeds))
     print(
