@@ -90,3 +90,25 @@ def test_each_sweep_table_is_what_ssrl_report_prints(path):
         f"the README's tables of {path.parent.name} differ from `ssrl report "
         f"{path.parent.relative_to(README.parent)}`:\n" + printed
     )
+
+
+# The ideal observer beside the oracle at k = 1, 3, 10: `ssrl identifiability --summary` over
+# the committed --compare JSON files (one per seed), in seed order.
+IDENT_COMPARE = RESULTS / "ident-compare"
+
+
+def test_the_ideal_observer_table_is_what_ssrl_identifiability_summary_prints():
+    from ssrl.experiments.identifiability_study import summary_table
+    from ssrl.storage import read_json
+
+    files = list(IDENT_COMPARE.glob("seed-*.json"))
+    if not files:
+        pytest.skip(f"no --compare JSON committed under {IDENT_COMPARE} yet")
+    results = sorted((read_json(f) for f in files), key=lambda r: r["seed"])
+    printed = summary_table(results)
+    assert printed in README.read_text(), (
+        "the README's ideal-observer table differs from `ssrl identifiability --summary "
+        + " ".join(str(f.relative_to(README.parent)) for f in sorted(files))
+        + "`:\n"
+        + printed
+    )
