@@ -127,3 +127,12 @@ def test_a_side_file_of_other_records_is_refused(old, made):
     records.save_identified(old, "ssrl", np.zeros(int(offsets[-1]), np.int8), offsets)
     with pytest.raises(ValueError, match="do not belong"):
         records.load_identified(old, "ssrl", st["step_offsets"])
+
+
+def test_an_unfinished_run_is_refused(old):
+    from ssrl.experiments.posthoc import identify_run
+
+    (old / "trials_oracle.csv").unlink()
+    with pytest.raises(ValueError, match="oracle has not finished"):
+        identify_run(old, figures=False, log=None)
+    assert not list(old.glob("identified_*.npz"))

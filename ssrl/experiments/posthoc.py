@@ -67,7 +67,7 @@ def identify_run(
 
     Holds the run lock and every Follower's lock throughout: a run folder in use is refused
     (`RunLockedError`), as is an unfinished run or an Experiment 2 run."""
-    from ssrl.experiments.exp1 import finish_exp1
+    from ssrl.experiments.exp1 import finish_exp1, load_config
     from ssrl.experiments.replay import RunData
     from ssrl.storage import read_json
 
@@ -78,12 +78,14 @@ def identify_run(
         raise ValueError(f"{run_dir}: --replay replays Experiment 1 runs only")
     with ExitStack() as held:
         held.enter_context(run_lock(run_dir).acquire())
-        run = RunData(run_dir)  # reads trials.csv: the run must have finished
-        names = list(followers or run.config.followers)
+        names = list(followers or load_config(run_dir).followers)
         for name in names:
             held.enter_context(follower_lock(run_dir, file_label(name)).acquire())
             if not (run_dir / f"trials_{file_label(name)}.csv").exists():
                 raise ValueError(f"{run_dir}: {name} has not finished; resume the run first")
+        if not (run_dir / "trials.csv").exists():
+            raise ValueError(f"{run_dir}: no trials.csv; run `ssrl summarize` on it first")
+        run = RunData(run_dir)
         for name in names:
             label = file_label(name)
             st = run.steps(name)
