@@ -323,6 +323,11 @@ class Checkpoints(base.Task):
     def after_step(self, physics: Physics) -> None:
         self._time = physics.data.time
 
+    def cart_reading(self, physics: Physics) -> tuple[float, float, float, float, float]:
+        """The observation's position, heading and yaw rate entries (`Physics.cart_reading`):
+        all that the stepper's lean path reads of it."""
+        return physics.cart_reading()
+
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
         """Cart sensors only (what truck.Push reports, less the goals, plus the height)."""
         sd = physics._raw_data.sensordata

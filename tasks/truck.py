@@ -208,6 +208,16 @@ class Physics(mujoco.Physics):
         """Sets the actuators' controls (dm_control's `set_control`, on the bare MjData)."""
         np.copyto(self._raw_data.ctrl, control)
 
+    def cart_reading(self) -> tuple[float, float, float, float, float]:
+        """The cart's entries of the tasks' observations as Python floats: position x, y, the
+        heading's (cos h, sin h) and the yaw rate, by the same operations as
+        `Push.get_observation` (and `checkpoints.Checkpoints`'), so the same values, without
+        building the rest of the observation. The stepper's lean path reads only this."""
+        v = self._sd.tolist()
+        i, j = self._i_position, self._i_forward
+        h = math.atan2(v[j + 1], v[j])
+        return v[i], v[i + 1], math.cos(h), math.sin(h), v[self._i_yaw]
+
     def _sensor(self, name: str) -> np.ndarray:
         a, b = self._slices[name]
         return self._sd[a:b]
@@ -358,6 +368,11 @@ class Push(base.Task):
 
     def before_step(self, action: np.ndarray, physics: Physics) -> None:
         physics.set_control(check_action(action))
+
+    def cart_reading(self, physics: Physics) -> tuple[float, float, float, float, float]:
+        """The observation's position, heading and yaw rate entries (`Physics.cart_reading`):
+        all that the stepper's lean path reads of it."""
+        return physics.cart_reading()
 
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
         """Cart state only: what a sensor on the cart reads. Nothing says which goal is active."""

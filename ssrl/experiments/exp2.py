@@ -58,7 +58,7 @@ from ssrl.experiments.parallel import StopRequest, run_members
 from ssrl.experiments.progress import Progress
 from ssrl.experiments.runlock import follower_lock, run_lock
 from ssrl.experiments.runs import RunInterrupted, json_ready
-from ssrl.experiments.stepper import UNSTABLE, StepBuffer, Stepper, follower_observation
+from ssrl.experiments.stepper import UNSTABLE, StepBuffer, Stepper
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
 from ssrl.followers.lattice import LatticeFollower
@@ -302,7 +302,7 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
     status = None
     while True:
         message = MOVE_NAMES[move] if follower.listens else None
-        obs = follower_observation(stepper.timestep, step, message)
+        obs = stepper.observe(step, message)
         if stepper.last():
             break
         action = follower.act(obs)
@@ -323,7 +323,7 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
         step += 1
         if task.reached is not None and not stepper.last():
             # A checkpoint: the Follower's trial ends, the Leader picks the next sub-goal.
-            obs = follower_observation(stepper.timestep, step, message)
+            obs = stepper.observe(step, message)
             follower.end_trial(obs, TrialOutcome(True, step, "checkpoint"))
             node = target
             nodes.append(node)
@@ -357,7 +357,7 @@ def run_episode(stepper: Stepper, follower: LatticeFollower, planner: QPlanner) 
         nodes=nodes,
         moves=moves,
         steps=stepper.steps,
-        final_position=np.asarray(stepper.timestep.observation["position"], np.float64),
+        final_position=stepper.position,
         fault=stepper.fault,
     )
 

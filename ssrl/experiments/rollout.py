@@ -124,7 +124,7 @@ def play_trial(
         if switch is not None and step == switch[0]:
             current = switch[1]
             task.set_goal(current)
-        obs = follower_observation(stepper.timestep, step, current if listens else None)
+        obs = stepper.observe(step, current if listens else None)
         if stepper.last():
             break
         action = follower.act(obs)

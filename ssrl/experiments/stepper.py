@@ -15,12 +15,14 @@ replays (`replay`) are all written on these two classes.
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Mapping, Sequence
 
 import dm_env
 import mujoco
 import numpy as np
+from dm_control.rl import control
 from dm_control.rl.control import PhysicsError
 
 from ssrl.followers.base import FollowerObservation
@@ -137,20 +139,92 @@ class Stepper:
 
     After `reset()` or `step()`, `fault` is None or says what went wrong; `timestep` is always
     the last finite one. With a `buffer`, each completed step's cart position is recorded.
+
+    The lean path (`lean`, the default where the task offers `cart_reading(physics)` and the
+    environment is a plain `control.Environment`): `step` does what `Environment.step` does
+    (the task's `before_step`, `n_sub_steps` physics steps with their fault check,
+    `after_step`, reward, step limit or the task's termination, in that order) but reads only
+    the task's `cart_reading` (position, heading, yaw rate: the Follower's view and what the
+    Leader steers by), not the whole observation dict. `timestep` then builds the
+    `dm_env.TimeStep` on demand; the results are bit for bit those of `env.step`
+    (tests/test_stepper_lean.py). `lean=False` steps through `env.step` itself.
     """
 
-    def __init__(self, env, leader: PDLeader, buffer: StepBuffer | None = None) -> None:
+    def __init__(
+        self, env, leader: PDLeader, buffer: StepBuffer | None = None, lean: bool | None = None
+    ) -> None:
         self.env = env
         self.leader = leader
         self.buffer = buffer
-        self.timestep: dm_env.TimeStep | None = None
+        can = (
+            isinstance(env, control.Environment)
+            and hasattr(env.task, "cart_reading")
+            and not getattr(env, "_flat_observation", True)
+        )
+        if lean and not can:
+            raise ValueError(
+                "the lean path needs a control.Environment whose task has cart_reading"
+            )
+        self.lean = can if lean is None else bool(lean)
+        self._timestep: dm_env.TimeStep | None = None
+        # The lean path's last finite step: (x, y, cos h, sin h, yaw rate), reward, discount,
+        # whether it was the last, and whether the physics has moved on since (a fault).
+        self._reading: tuple[float, float, float, float, float] | None = None
+        self._reward: float | None = None
+        self._discount: float | None = None
+        self._last = False
+        self._stale = False
         self.fault: str | None = None
         self.steps = 0  # control steps completed since reset
         self.team_return = 0.0
 
+    @property
+    def timestep(self) -> dm_env.TimeStep | None:
+        """The last finite `dm_env.TimeStep`. On the lean path it is built when asked for, from
+        the physics; after a fault (the physics has moved on) its observation holds only the
+        cart entries of the last finite step: position, heading, yaw_rate."""
+        if self._timestep is None and self._reading is not None:
+            if self._last:
+                step_type = dm_env.StepType.LAST
+            elif self._reward is None:
+                step_type = dm_env.StepType.FIRST
+            else:
+                step_type = dm_env.StepType.MID
+            if self._stale:
+                x, y, c, s, w = self._reading
+                observation = collections.OrderedDict(
+                    (
+                        ("position", np.array([x, y])),
+                        ("heading", np.array([c, s])),
+                        ("yaw_rate", np.array([w])),
+                    )
+                )
+            else:
+                observation = self.env.task.get_observation(self.env.physics)
+            self._timestep = dm_env.TimeStep(step_type, self._reward, self._discount, observation)
+        return self._timestep
+
+    @property
+    def position(self) -> np.ndarray:
+        """The cart's position (x, y) at the last finite step, a new array."""
+        if self._reading is not None:
+            return np.array(self._reading[:2])
+        return np.array(self.timestep.observation["position"], dtype=np.float64)
+
+    def _full(self, timestep: dm_env.TimeStep) -> None:
+        """Takes a finite timestep of `env.reset`/`env.step` as the stepper's state."""
+        self._timestep = timestep
+        if self.lean:
+            o = timestep.observation
+            (x, y), (c, s), (w,) = o["position"].tolist(), o["heading"].tolist(), o["yaw_rate"]
+            self._reading = (x, y, c, s, float(w))
+        self._reward, self._discount = timestep.reward, timestep.discount
+        self._last, self._stale = timestep.last(), False
+
     def reset(self) -> bool:
         """Resets the physics and the Leader; False if the physics faulted at reset."""
         self.steps, self.team_return, self.fault = 0, 0.0, None
+        self._timestep, self._reading = None, None
         try:
             timestep = self.env.reset()
             self.fault = non_finite(timestep)
@@ -158,17 +232,27 @@ class Stepper:
             self.fault = f"{type(e).__name__} at reset: {e}"
         if self.fault is not None:
             return False
-        self.timestep = timestep
+        self._full(timestep)
         self.leader.reset()
         if self.buffer is not None:
             self.buffer.start(timestep.observation["position"])
         return True
 
     def observe(self, step: int, message: str | None = None) -> FollowerObservation:
-        return follower_observation(self.timestep, step, message)
+        """The Follower's view of the last finite step (`follower_observation`, same values)."""
+        if self._reading is None:
+            return follower_observation(self.timestep, step, message)
+        x, y, c, s, w = self._reading
+        return FollowerObservation(
+            position=np.array([x, y]),
+            heading=math.atan2(s, c),
+            yaw_rate=w,
+            step=step,
+            message=message,
+        )
 
     def last(self) -> bool:
-        return self.timestep.last()
+        return self._last
 
     def step(
         self, obs: FollowerObservation, leader_goal: str, follower_action: Sequence[float]
@@ -179,14 +263,62 @@ class Stepper:
         theta_f, omega_f = follower_action
         if self.buffer is not None:
             self.buffer.reserve(self.steps)  # room for the path row after this step
+        action = np.array([theta_l, omega_l, theta_f, omega_f])
+        env = self.env
+        if not self.lean or env._reset_next_step:
+            return self._step_full(action)
+        # control.Environment.step without the observation (dm_control 1.0's order).
+        task, physics = env._task, env._physics
         try:
-            timestep = self.env.step(np.array([theta_l, omega_l, theta_f, omega_f]))
+            task.before_step(action, physics)
+            physics.step(env._n_sub_steps)
+            task.after_step(physics)
+            reward = task.get_reward(physics)
+            env._step_count += 1
+            if env._step_count >= env._step_limit:
+                discount = 1.0
+            else:
+                discount = task.get_termination(physics)
+            reading = task.cart_reading(physics)
+        except PHYSICS_FAULTS as e:
+            self.fault = f"{type(e).__name__} at step {self.steps}: {e}"
+            self._stale = True
+            return False
+        last = discount is not None
+        if last:
+            env._reset_next_step = True
+        x, y, c, s, w = reading
+        # non_finite's fast path on the same entries, in the same order.
+        if not math.isfinite(x + y + c + s + w + reward):
+            observation = task.get_observation(physics)
+            step_type = dm_env.StepType.LAST if last else dm_env.StepType.MID
+            self.fault = non_finite(
+                dm_env.TimeStep(step_type, reward, 1.0 if not last else discount, observation)
+            )
+            if self.fault is not None:
+                self._stale = True
+                return False
+        self._timestep = None
+        self._reading = reading
+        self._reward, self._discount, self._last = reward, (discount if last else 1.0), last
+        self.team_return += float(reward)
+        self.steps += 1
+        if self.buffer is not None:
+            self.buffer.path[self.steps] = (x, y)
+            self.buffer.steps = self.steps
+        return True
+
+    def _step_full(self, action: np.ndarray) -> bool:
+        """The step through `env.step` and its whole TimeStep."""
+        try:
+            timestep = self.env.step(action)
             self.fault = non_finite(timestep)
         except PHYSICS_FAULTS as e:
             self.fault = f"{type(e).__name__} at step {self.steps}: {e}"
         if self.fault is not None:
+            self._stale = True
             return False
-        self.timestep = timestep
+        self._full(timestep)
         self.team_return += float(timestep.reward)
         self.steps += 1
         if self.buffer is not None:
