@@ -69,6 +69,42 @@ def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
     )
 
 
+def bench_stepper(steps: int = 400, rounds: int = 9) -> BenchRow:
+    """One control step of `Stepper.step` on its lean path (both agents' commands in, the
+    Follower's view out: the Leader's PD law, the task's step, the fault check, the path
+    record) against `mj_step` for the same substeps. The Follower's action is fixed."""
+    from ssrl.experiments.stepper import StepBuffer, Stepper
+    from ssrl.leader import PDLeader
+    from tasks import truck
+
+    env = truck.load("push", task_kwargs={"random": 0})
+    stepper = Stepper(env, PDLeader(env.task.goals), StepBuffer({}, capacity=steps))
+    raw, n_sub = raw_physics(env)
+    follower_action = _ACTION[2:]
+
+    def run_stepper() -> None:
+        stepper.reset()
+        for t in range(steps):
+            if not stepper.step(stepper.observe(t), "up", follower_action) or stepper.last():
+                stepper.reset()
+
+    def run_raw() -> None:
+        raw(steps)
+
+    run_stepper(), run_raw()  # warm-up
+    t_s, t_raw = interleaved(run_stepper, run_raw, rounds)
+    m_s = statistics.median(t_s) / steps * 1e6
+    m_raw = statistics.median(t_raw) / steps * 1e6
+    return BenchRow(
+        name=f"Stepper.step (lean: Leader, task step, fault check, path) vs {n_sub} x mj_step",
+        unit="us",
+        measured=m_s,
+        baseline=m_raw,
+        ratio=m_s / m_raw,
+        target="<= 1.15",
+    )
+
+
 def bench_follower_decision(rounds: int = 9) -> BenchRow:
     """One SSRL decision (predict, recognise, learn, act) against one control step of physics.
 
@@ -164,7 +200,7 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
         measured=m_e,
         baseline=m_raw,
         ratio=m_e / m_raw,
-        target="paper scale < 10 min",
+        target="<= 1.3 (issue 12)",
     )
 
 
@@ -331,6 +367,7 @@ def bench_followers(rounds: int = 9, n_trials: int = 9, n_steps: int = 480) -> B
 
 BENCHES: dict[str, Callable[[], BenchRow]] = {
     "env_step": bench_env_step,
+    "stepper": bench_stepper,
     "follower_decision": bench_follower_decision,
     "exp1": bench_exp1,
     "video": bench_video_pipeline,
