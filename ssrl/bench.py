@@ -204,6 +204,52 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
     )
 
 
+def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
+    """Experiment 1's trials (ssrl, single, oracle) on the stepper's lean path per control step,
+    against raw physics for each trial's control steps; the same trials through `env.step`
+    (the path before the lean one) run beside them, trial by trial in alternating order, on a
+    second, identical member whose results must be equal. Medians over trials of the per-trial
+    costs per step; the name carries the `env.step` path's ratio from the same run. Trials
+    only: a run's fixed costs (building the environments, the run folder's writes) are out."""
+    import time
+
+    from ssrl.experiments.exp1 import Exp1Config, Exp1Member
+    from ssrl.experiments.stepper import Stepper
+
+    config = Exp1Config(trials_per_phase=trials_per_phase)
+    lean_t, full_t, raw_t = [], [], []
+    for name in ("ssrl", "single", "oracle"):
+        lean, full = Exp1Member(config, name), Exp1Member(config, name)
+        full.stepper = Stepper(full.env, full.stepper.leader, full.buffer, lean=False)
+        raw, _ = raw_physics(lean.env)
+        for trial in range(len(lean.plans)):
+            times, rows = {}, {}
+            for member in (lean, full) if trial % 2 == 0 else (full, lean):
+                t0 = time.perf_counter()
+                rows[member is lean], _ = member.run_trial(trial)
+                times[member is lean] = time.perf_counter() - t0
+            if rows[True] != rows[False]:
+                raise AssertionError(f"lean and env.step trials differ: {rows}")
+            n = rows[True]["steps"]
+            if n == 0:
+                continue
+            t0 = time.perf_counter()
+            raw(n)
+            raw_t.append((time.perf_counter() - t0) / n * 1e6)
+            lean_t.append(times[True] / n * 1e6)
+            full_t.append(times[False] / n * 1e6)
+    m_lean, m_full, m_raw = (statistics.median(t) for t in (lean_t, full_t, raw_t))
+    return BenchRow(
+        name=f"Experiment 1 trials ({trials_per_phase}/phase; ssrl, single, oracle) on the lean "
+        f"stepper per control step vs physics (through env.step: {m_full / m_raw:.2f})",
+        unit="us",
+        measured=m_lean,
+        baseline=m_raw,
+        ratio=m_lean / m_raw,
+        target="<= 1.3 (issue 12)",
+    )
+
+
 # -- the video pipeline and the sweep -------------------------------------------------------
 
 
@@ -370,6 +416,7 @@ BENCHES: dict[str, Callable[[], BenchRow]] = {
     "stepper": bench_stepper,
     "follower_decision": bench_follower_decision,
     "exp1": bench_exp1,
+    "exp1_trials": bench_exp1_trials,
     "video": bench_video_pipeline,
     "sweep": bench_sweep,
     "physics": bench_physics,
