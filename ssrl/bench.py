@@ -101,7 +101,7 @@ def bench_stepper(steps: int = 400, rounds: int = 9) -> BenchRow:
         measured=m_s,
         baseline=m_raw,
         ratio=m_s / m_raw,
-        target="<= 1.15",
+        target="below the env_step row (it also runs the Leader and builds the view)",
     )
 
 
