@@ -69,6 +69,42 @@ def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
     )
 
 
+def bench_stepper(steps: int = 400, rounds: int = 9) -> BenchRow:
+    """One control step of `Stepper.step` on its lean path (both agents' commands in, the
+    Follower's view out: the Leader's PD law, the task's step, the fault check, the path
+    record) against `mj_step` for the same substeps. The Follower's action is fixed."""
+    from ssrl.experiments.stepper import StepBuffer, Stepper
+    from ssrl.leader import PDLeader
+    from tasks import truck
+
+    env = truck.load("push", task_kwargs={"random": 0})
+    stepper = Stepper(env, PDLeader(env.task.goals), StepBuffer({}, capacity=steps))
+    raw, n_sub = raw_physics(env)
+    follower_action = _ACTION[2:]
+
+    def run_stepper() -> None:
+        stepper.reset()
+        for t in range(steps):
+            if not stepper.step(stepper.observe(t), "up", follower_action) or stepper.last():
+                stepper.reset()
+
+    def run_raw() -> None:
+        raw(steps)
+
+    run_stepper(), run_raw()  # warm-up
+    t_s, t_raw = interleaved(run_stepper, run_raw, rounds)
+    m_s = statistics.median(t_s) / steps * 1e6
+    m_raw = statistics.median(t_raw) / steps * 1e6
+    return BenchRow(
+        name=f"Stepper.step (lean: Leader, task step, fault check, path) vs {n_sub} x mj_step",
+        unit="us",
+        measured=m_s,
+        baseline=m_raw,
+        ratio=m_s / m_raw,
+        target="below the env_step row (it also runs the Leader and builds the view)",
+    )
+
+
 def bench_follower_decision(rounds: int = 9) -> BenchRow:
     """One SSRL decision (predict, recognise, learn, act) against one control step of physics.
 
@@ -164,7 +200,53 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
         measured=m_e,
         baseline=m_raw,
         ratio=m_e / m_raw,
-        target="paper scale < 10 min",
+        target="<= 1.3 (issue 12)",
+    )
+
+
+def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
+    """Experiment 1's trials (ssrl, single, oracle) on the stepper's lean path per control step,
+    against raw physics for each trial's control steps; the same trials through `env.step`
+    (the path before the lean one) run beside them, trial by trial in alternating order, on a
+    second, identical member whose results must be equal. Medians over trials of the per-trial
+    costs per step; the name carries the `env.step` path's ratio from the same run. Trials
+    only: a run's fixed costs (building the environments, the run folder's writes) are out."""
+    import time
+
+    from ssrl.experiments.exp1 import Exp1Config, Exp1Member
+    from ssrl.experiments.stepper import Stepper
+
+    config = Exp1Config(trials_per_phase=trials_per_phase)
+    lean_t, full_t, raw_t = [], [], []
+    for name in ("ssrl", "single", "oracle"):
+        lean, full = Exp1Member(config, name), Exp1Member(config, name)
+        full.stepper = Stepper(full.env, full.stepper.leader, full.buffer, lean=False)
+        raw, _ = raw_physics(lean.env)
+        for trial in range(len(lean.plans)):
+            times, rows = {}, {}
+            for member in (lean, full) if trial % 2 == 0 else (full, lean):
+                t0 = time.perf_counter()
+                rows[member is lean], _ = member.run_trial(trial)
+                times[member is lean] = time.perf_counter() - t0
+            if rows[True] != rows[False]:
+                raise AssertionError(f"lean and env.step trials differ: {rows}")
+            n = rows[True]["steps"]
+            if n == 0:
+                continue
+            t0 = time.perf_counter()
+            raw(n)
+            raw_t.append((time.perf_counter() - t0) / n * 1e6)
+            lean_t.append(times[True] / n * 1e6)
+            full_t.append(times[False] / n * 1e6)
+    m_lean, m_full, m_raw = (statistics.median(t) for t in (lean_t, full_t, raw_t))
+    return BenchRow(
+        name=f"Experiment 1 trials ({trials_per_phase}/phase; ssrl, single, oracle) on the lean "
+        f"stepper per control step vs physics (through env.step: {m_full / m_raw:.2f})",
+        unit="us",
+        measured=m_lean,
+        baseline=m_raw,
+        ratio=m_lean / m_raw,
+        target="<= 1.3 (issue 12)",
     )
 
 
@@ -331,8 +413,10 @@ def bench_followers(rounds: int = 9, n_trials: int = 9, n_steps: int = 480) -> B
 
 BENCHES: dict[str, Callable[[], BenchRow]] = {
     "env_step": bench_env_step,
+    "stepper": bench_stepper,
     "follower_decision": bench_follower_decision,
     "exp1": bench_exp1,
+    "exp1_trials": bench_exp1_trials,
     "video": bench_video_pipeline,
     "sweep": bench_sweep,
     "physics": bench_physics,
