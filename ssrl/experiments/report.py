@@ -293,8 +293,9 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
         lines += [
             "",
             "| follower | k | success | goal match | purity | NMI | delay median | delay p90 "
-            "| switches (undetected), mean per seed |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| switches (undetected), mean per seed | false switches / 100 steps "
+            "| identifiable median | excess median |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, e in switching:
             recognizes = "n_switches" in e  # only a recognizer's switches are timed
@@ -311,7 +312,10 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
                 f"| {_stat(e.get('goal_match'), 2, n)} "
                 f"| {_stat(_measured(e.get('situation_purity'), ''), 3, n)} "
                 f"| {_stat(_measured(e.get('situation_nmi'), ''), 3, n)} "
-                f"| {_stat(med, 0, n, 'undetected')} | {_stat(p90, 0, n, 'undetected')} | {sw} |"
+                f"| {_stat(med, 0, n, 'undetected')} | {_stat(p90, 0, n, 'undetected')} | {sw} "
+                f"| {_stat(e.get('false_switch_rate'), 2, n)} "
+                f"| {_stat(e.get('identifiability_delay_median'), 0, n, 'unidentifiable')} "
+                f"| {_stat(e.get('excess_delay_median'), 0, n, 'undetected')} |"
             )
     return "\n".join(lines)
 
@@ -338,8 +342,9 @@ def exp2_sweep_tables(sweep: Mapping) -> str:
         _header(sweep, what),
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
-        "| delay p90 | false switches / 100 steps | situation NMI with the move |",
-        "|---|---|---|---|---|---|---|",
+        "| delay p90 | false switches / 100 steps | situation NMI with the move "
+        "| identifiable median | excess median |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     rows = [(name, f["overall"]) for name, f in sweep["followers"].items() if "overall" in f]
     for name, o in rows:
@@ -349,7 +354,9 @@ def exp2_sweep_tables(sweep: Mapping) -> str:
             f"| {_stat(o.get('detection_delay_median'), 0, n, 'undetected')} "
             f"| {_stat(o.get('detection_delay_p90'), 0, n, 'undetected')} "
             f"| {_stat(o.get('false_switch_rate'), 2, n)} "
-            f"| {_stat(_measured(o.get('situation_nmi'), ''), 3, n)} |"
+            f"| {_stat(_measured(o.get('situation_nmi'), ''), 3, n)} "
+            f"| {_stat(o.get('identifiability_delay_median'), 0, n, 'unidentifiable')} "
+            f"| {_stat(o.get('excess_delay_median'), 0, n, 'undetected')} |"
         )
     lines += [
         "",

@@ -397,6 +397,13 @@ _DELAYS = tuple(
     for kind in ("detection", "majority", "goal")
     for q in ("median", "p90")
 )
+# Issue 15: the earliest any observer could tell (None: the switch was never identifiable) and
+# the detection delay beyond it (None: never detected).
+_IDENT = tuple(
+    Metric(f"{kind}_delay_{q}", none_means=none)
+    for kind, none in (("identifiability", "unidentifiable"), ("excess", "undetected"))
+    for q in ("median", "p90")
+)
 
 EXPERIMENTS: dict[str, Experiment] = {
     "exp1": Experiment(
@@ -433,6 +440,8 @@ EXPERIMENTS: dict[str, Experiment] = {
                     *_DELAYS[:2],
                     Metric("n_switches"),
                     Metric("undetected_switches"),
+                    Metric("false_switch_rate"),
+                    *_IDENT,
                     Metric("situations_used_per_goal", kind="counts"),
                 ),
             ),
@@ -477,6 +486,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                     Metric("n_switches"),
                     Metric("undetected_switches"),
                     Metric("false_switch_rate"),
+                    *_IDENT,
                     _NMI,
                     Metric("unstable_episodes"),
                     Metric("status_counts", kind="counts"),
