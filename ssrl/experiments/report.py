@@ -301,6 +301,8 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
             recognizes = "n_switches" in e  # only a recognizer's switches are timed
             med = e.get("detection_delay_median") if recognizes else None
             p90 = e.get("detection_delay_p90") if recognizes else None
+            # The excess over the identifiability delay needs a detection delay to exceed.
+            excess = e.get("excess_delay_median") if recognizes else None
             sw = "-"
             if recognizes and e["n_switches"]["mean"] is not None:
                 und = e.get("undetected_switches") or {"mean": None}
@@ -315,7 +317,7 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
                 f"| {_stat(med, 0, n, 'undetected')} | {_stat(p90, 0, n, 'undetected')} | {sw} "
                 f"| {_stat(e.get('false_switch_rate'), 2, n)} "
                 f"| {_stat(e.get('identifiability_delay_median'), 0, n, 'unidentifiable')} "
-                f"| {_stat(e.get('excess_delay_median'), 0, n, 'undetected')} |"
+                f"| {_stat(excess, 0, n, 'undetected')} |"
             )
     return "\n".join(lines)
 
