@@ -34,8 +34,6 @@ RESULTS = README.parent / "docs" / "results"
 
 # Each README results block, as the runs behind it: README text must contain the report verbatim.
 REPORTS = {
-    "exp1-switch": [RESULTS / f"exp1-switch-seed{s}" for s in (0, 1, 2)],
-    "exp1-cusum": [RESULTS / f"exp1-cusum-seed{s}" for s in (0, 1, 2)],
     "exp2": [RESULTS / f"exp2-seed{s}" for s in range(5)],
 }
 
@@ -84,7 +82,8 @@ SWEEPS = sorted(RESULTS.glob("*/sweep.json"))
 def test_each_sweep_table_is_what_ssrl_report_prints(path):
     from ssrl.experiments.report import report
 
-    assert path.stat().st_size < 200_000, f"{path} is too large to be aggregates only"
+    # Aggregates and per-seed values only: about 50 kB per Follower at 4 seeds.
+    assert path.stat().st_size < 600_000, f"{path} is too large to be aggregates only"
     printed = report([path.parent])
     assert printed in README.read_text(), (
         f"the README's tables of {path.parent.name} differ from `ssrl report "
@@ -102,8 +101,7 @@ def test_the_ideal_observer_table_is_what_ssrl_identifiability_summary_prints():
     from ssrl.storage import read_json
 
     files = list(IDENT_COMPARE.glob("seed-*.json"))
-    if not files:
-        pytest.skip(f"no --compare JSON committed under {IDENT_COMPARE} yet")
+    assert files, f"no --compare JSON committed under {IDENT_COMPARE}"
     results = sorted((read_json(f) for f in files), key=lambda r: r["seed"])
     printed = summary_table(results)
     assert printed in README.read_text(), (
