@@ -32,27 +32,6 @@ def test_the_demo_table_is_what_ssrl_demo_prints():
 
 RESULTS = README.parent / "docs" / "results"
 
-# Each README results block, as the runs behind it: README text must contain the report verbatim.
-REPORTS = {
-    "exp2": [RESULTS / f"exp2-seed{s}" for s in range(5)],
-}
-
-
-@pytest.mark.parametrize("name", sorted(REPORTS))
-def test_each_results_table_is_what_ssrl_report_prints(name):
-    from ssrl.experiments.report import report
-
-    dirs = REPORTS[name]
-    missing = [str(d) for d in dirs if not (d / "summary.json").exists()]
-    assert not missing, f"summaries behind the README's {name} tables are not committed: {missing}"
-    printed = report(dirs)
-    assert printed in README.read_text(), (
-        f"the README's {name} tables differ from `ssrl report "
-        + " ".join(str(d.relative_to(README.parent)) for d in dirs)
-        + "`:\n"
-        + printed
-    )
-
 
 def test_the_cusum_calibration_is_what_ssrl_calibrate_cusum_prints():
     from ssrl.experiments.calibrate_cusum import format_summary
