@@ -136,3 +136,26 @@ def test_an_unfinished_run_is_refused(old):
     with pytest.raises(ValueError, match="oracle has not finished"):
         identify_run(old, figures=False, log=None)
     assert not list(old.glob("identified_*.npz"))
+
+
+def test_a_run_begun_before_the_probe_and_resumed_after_reads_without_flags(made, tmp_path):
+    """A run whose early chunks lack `identified` (written by the code before the probe) and
+    whose later ones have it (resumed after) reads as a run without flags, summarises, and
+    --replay then gives it the in-run numbers."""
+    run = tmp_path / "mixed"
+    shutil.copytree(made, run)
+    for name in CONFIG["followers"]:
+        chunks = records.list_chunks(records.steps_folder(run, name))
+        assert len(chunks) > 1
+        d = load_npz(chunks[0][2])
+        del d["step.identified"]
+        atomic_savez(chunks[0][2], d)
+        steps = records.read_steps(run, name)
+        assert "identified" not in steps and "situation" in steps
+    assert main(["summarize", str(run)]) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert all("identifiability_delay_median" not in e for e in summary["switching"])
+    assert main(["identifiability", "--replay", str(run), "--no-figures"]) == 0
+    assert json.loads((run / "summary.json").read_text()) == json.loads(
+        (made / "summary.json").read_text()
+    )

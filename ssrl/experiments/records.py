@@ -185,12 +185,17 @@ def read_steps(
         "path_offsets": np.concatenate([[0], np.cumsum(steps + 1)]).astype(np.int64),
     }
     names: set[str] | None = None
+    # An array added by a later version (the identifiability flags) is kept only where every
+    # chunk has it: a run begun before it and resumed after reads as one without it.
+    optional = {k for k in OPTIONAL_KEYS if not all(k in _chunk_arrays(p) for _, _, p in chunks)}
     at = at_path = 0
     for (first, end, p), count in zip(chunks, counts, strict=True):
         _, arrays = _read_chunk(p, first, end)
         if not np.array_equal(arrays.pop("steps"), count):
             raise ValueError(f"{p}: its step counts changed while it was read")
-        arrays = {k: v for k, v in arrays.items() if keys is None or k in keys}
+        arrays = {
+            k: v for k, v in arrays.items() if (keys is None or k in keys) and k not in optional
+        }
         if names is None:
             names = set(arrays)
             for k, v in arrays.items():
@@ -204,6 +209,17 @@ def read_steps(
             out[k][lo : lo + len(v)] = v
         at, at_path = at + m, at_path + m + len(count)
     return out
+
+
+def _chunk_arrays(path: Path) -> set[str]:
+    """The per-step array names in a chunk, read from its index without loading the arrays."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k[len("step.") :] for k in z.files if k.startswith("step.")}
+    except Exception as e:  # damage shows in many ways; name the file and what happened
+        raise ValueError(
+            f"{path}: truncated or corrupted step-record chunk ({type(e).__name__}: {e})"
+        ) from None
 
 
 def _chunk_steps(path: Path) -> np.ndarray:
@@ -220,6 +236,8 @@ def _chunk_steps(path: Path) -> np.ndarray:
 
 IDENTIFIED_FORMAT_VERSION = 1
 IDENTIFIED_KEY = "identified"
+# Per-step arrays that older runs lack (see `read_steps`).
+OPTIONAL_KEYS = (IDENTIFIED_KEY,)
 
 
 def identified_path(run_dir: str | os.PathLike, label: str) -> Path:
