@@ -122,6 +122,7 @@ def test_an_exp1_sweep_report_has_phases_nmi_and_switching_blocks():
             "false_switch_rate": success,
             "identifiability_delay_median": 1.0 if recovery is not None else None,
             "excess_delay_median": delay - 1,
+            "excess_delay_p90": 2 * delay - 1,
         }
         plain = {"k": "mid", "follower": "single", "success_rate": success, "goal_match": 0.5}
         plain.update(situation_purity=None, situation_nmi=None, detection_delay_median=None)
@@ -142,12 +143,12 @@ def test_an_exp1_sweep_report_has_phases_nmi_and_switching_blocks():
     assert (
         "| `ssrl` | mid | 0.50 ± 0.36 [-0.40, 1.40] | 1.00 ± 0.00 [1.00, 1.00] "
         "| 0.800 ± 0.000 [0.800, 0.800] | 0.400 ± 0.000 [0.400, 0.400] | 30 ± 10 [5, 55] "
-        "| 60 ± 20 [10, 110] | 10.0 (1.0) | 0.50 ± 0.36 [-0.40, 1.40] | — in 1 of 3 "
-        "| 29 ± 10 [4, 54] |"
+        "| 60 ± 20 [10, 110] | 10.0 (1.0) | 0.50 ± 0.36 [-0.40, 1.40] | — in 1 of 3 | - "
+        "| 29 ± 10 [4, 54] | 59 ± 20 [9, 109] |"
     ) in text
     assert "| `single` | mid | 0.50 ± 0.36 [-0.40, 1.40] | 0.50 ± 0.00 [0.50, 0.50] " in text
     # single: no situations, no delays, no identifiability measured
-    assert text.rstrip().endswith("| - | - | - | - | - | - | - | - |")
+    assert text.rstrip().endswith("| - | - | - | - | - | - | - | - | - | - |")
 
 
 def test_report_renders_a_sweep_folder_or_its_sweep_json(tmp_path):

@@ -294,8 +294,8 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
             "",
             "| follower | k | success | goal match | purity | NMI | delay median | delay p90 "
             "| switches (undetected), mean per seed | false switches / 100 steps "
-            "| identifiable median | excess median |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| identifiable median | identifiable p90 | excess median | excess p90 |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, e in switching:
             recognizes = "n_switches" in e  # only a recognizer's switches are timed
@@ -303,6 +303,7 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
             p90 = e.get("detection_delay_p90") if recognizes else None
             # The excess over the identifiability delay needs a detection delay to exceed.
             excess = e.get("excess_delay_median") if recognizes else None
+            excess90 = e.get("excess_delay_p90") if recognizes else None
             sw = "-"
             if recognizes and e["n_switches"]["mean"] is not None:
                 und = e.get("undetected_switches") or {"mean": None}
@@ -317,7 +318,8 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
                 f"| {_stat(med, 0, n, 'undetected')} | {_stat(p90, 0, n, 'undetected')} | {sw} "
                 f"| {_stat(e.get('false_switch_rate'), 2, n)} "
                 f"| {_stat(e.get('identifiability_delay_median'), 0, n, 'unidentifiable')} "
-                f"| {_stat(excess, 0, n, 'undetected')} |"
+                f"| {_stat(e.get('identifiability_delay_p90'), 0, n, 'unidentifiable')} "
+                f"| {_stat(excess, 0, n, 'undetected')} | {_stat(excess90, 0, n, 'undetected')} |"
             )
     return "\n".join(lines)
 
@@ -345,8 +347,8 @@ def exp2_sweep_tables(sweep: Mapping) -> str:
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
         "| delay p90 | false switches / 100 steps | situation NMI with the move "
-        "| identifiable median | excess median |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| identifiable median | identifiable p90 | excess median | excess p90 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = [(name, f["overall"]) for name, f in sweep["followers"].items() if "overall" in f]
     for name, o in rows:
@@ -358,7 +360,9 @@ def exp2_sweep_tables(sweep: Mapping) -> str:
             f"| {_stat(o.get('false_switch_rate'), 2, n)} "
             f"| {_stat(_measured(o.get('situation_nmi'), ''), 3, n)} "
             f"| {_stat(o.get('identifiability_delay_median'), 0, n, 'unidentifiable')} "
-            f"| {_stat(o.get('excess_delay_median'), 0, n, 'undetected')} |"
+            f"| {_stat(o.get('identifiability_delay_p90'), 0, n, 'unidentifiable')} "
+            f"| {_stat(o.get('excess_delay_median'), 0, n, 'undetected')} "
+            f"| {_stat(o.get('excess_delay_p90'), 0, n, 'undetected')} |"
         )
     lines += [
         "",
