@@ -10,6 +10,7 @@ from ssrl.experiments.rollout import run_trial
 from ssrl.followers import Follower
 from ssrl.followers.modular import (
     FOLLOWERS,
+    SSRLFollower,
     goal_reward,
     load_follower,
     make_follower,
@@ -142,3 +143,24 @@ def test_follower_config_validation():
         FollowerConfig(n_rho=2.5)
     with pytest.raises(ValueError, match="unknown follower 'mmrl'"):
         make_follower("mmrl", {"a": (1, 1)})
+
+
+def test_copied_q_tables_are_independent_copies_and_refused_for_a_shared_table():
+    from ssrl.experiments.exp2 import told_oracle_from
+    from ssrl.followers.ideal import IdealObserverFollower
+    from ssrl.followers.modular import SingleToldFollower
+
+    goals = {"up": (0.0, 7.0), "right": (7.0, 0.0)}
+    trained = SSRLFollower(goals, seed=0)
+    trained.q[1]._values[3, 2] = 0.5  # a learned value, set directly
+    assert trained.goals == {"up": [0.0, 7.0], "right": [7.0, 0.0]}
+    for built in (told_oracle_from(trained), IdealObserverFollower.from_trained(trained)):
+        assert built.goals == trained.goals
+        np.testing.assert_array_equal(built.q[1].values, trained.q[1].values)
+        built.q[1]._values[3, 2] = -1.0  # learning on its own leaves the trained tables alone
+        assert trained.q[1].values[3, 2] == 0.5
+    shared = SingleToldFollower(goals, seed=0)
+    with pytest.raises(ValueError, match="single-told shares one Q-table across goals; oracle"):
+        told_oracle_from(shared)
+    with pytest.raises(ValueError, match="ideal-observer needs one per goal"):
+        IdealObserverFollower.from_trained(shared)

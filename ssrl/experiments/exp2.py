@@ -69,7 +69,6 @@ from ssrl.followers.mmrl import MMRLConfig, MMRLFollower
 from ssrl.followers.modular import FORMAT_VERSION, OracleFollower, _ModularFollower
 from ssrl.followers.registry import FOLLOWERS, build_follower, check_follower_spec, file_label
 from ssrl.leader import PDLeader
-from ssrl.learners.qlearning import QTable
 from ssrl.planner import PlannerConfig, QPlanner
 from ssrl.storage import (
     atomic_savez,
@@ -218,13 +217,8 @@ def load_exp2_follower(path):
 def told_oracle_from(trained: _ModularFollower) -> OracleFollower:
     """An oracle that acts with a copy of `trained`'s Q-tables (it learns on its own from
     there): the explicit-communication bound of a Follower trained like `trained`."""
-    if trained.shared_q:
-        raise ValueError(
-            f"{trained.name} shares one Q-table across goals; the oracle has one per goal"
-        )
-    goals = dict(zip(trained.goal_names, trained.goal_xy.tolist(), strict=True))
-    oracle = OracleFollower(goals, trained.config, 0)
-    oracle.q = [QTable.from_state_dict(q.state_dict()) for q in trained.q]
+    oracle = OracleFollower(trained.goals, trained.config, 0)
+    oracle.q = trained.copied_q_tables(oracle.name)
     return oracle
 
 

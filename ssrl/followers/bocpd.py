@@ -145,8 +145,7 @@ class BocpdSSRLFollower(SSRLFollower):
     @classmethod
     def from_ssrl(cls, ssrl: SSRLFollower, bocpd: BocpdConfig | None = None) -> BocpdSSRLFollower:
         """Starts from a trained SSRL Follower: its predictors, Q-tables and network."""
-        goals = dict(zip(ssrl.goal_names, ssrl.goal_xy.tolist(), strict=True))
-        new = cls(goals, ssrl.config, 0, bocpd)
+        new = cls(ssrl.goals, ssrl.config, 0, bocpd)
         SSRLFollower.load_state_dict(new, ssrl.state_dict())
         return new
 

@@ -115,8 +115,7 @@ class CusumSSRLFollower(SSRLFollower):
     @classmethod
     def from_ssrl(cls, ssrl: SSRLFollower, cusum: CusumConfig | None = None) -> CusumSSRLFollower:
         """Starts from a trained SSRL Follower: its predictors, Q-tables and network."""
-        goals = dict(zip(ssrl.goal_names, ssrl.goal_xy.tolist(), strict=True))
-        new = cls(goals, ssrl.config, 0, cusum)
+        new = cls(ssrl.goals, ssrl.config, 0, cusum)
         SSRLFollower.load_state_dict(new, ssrl.state_dict())
         new._stat = np.zeros(new.recognizer.n_situations)
         return new

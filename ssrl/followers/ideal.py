@@ -40,7 +40,6 @@ from ssrl.config import FollowerConfig
 from ssrl.followers.base import FollowerObservation, TrialOutcome
 from ssrl.followers.modular import _ModularFollower
 from ssrl.leader import PDLeader, wrap_angle
-from ssrl.learners.qlearning import QTable
 
 HAZARD = 0.01  # P(the Leader changes goal) per control step
 SIGMA = np.array([1e-4, 1e-4, 1e-4, 1e-3])  # dx, dy (m), dheading (rad), yaw rate (rad/s)
@@ -119,11 +118,8 @@ class IdealObserverFollower(_ModularFollower):
     @classmethod
     def from_trained(cls, trained: _ModularFollower) -> IdealObserverFollower:
         """An ideal observer acting with a copy of `trained`'s Q-tables (Exp2, as `oracle`)."""
-        if trained.shared_q:
-            raise ValueError(f"{trained.name} shares one Q-table; the observer needs one per goal")
-        goals = dict(zip(trained.goal_names, trained.goal_xy.tolist(), strict=True))
-        out = cls(goals, trained.config, 0)
-        out.q = [QTable.from_state_dict(q.state_dict()) for q in trained.q]
+        out = cls(trained.goals, trained.config, 0)
+        out.q = trained.copied_q_tables(out.name)
         return out
 
     def attach_predictor(self, predictor: Predictor) -> None:

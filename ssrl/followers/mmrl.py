@@ -98,8 +98,7 @@ class MMRLFollower(_ModularFollower):
     def from_ssrl(cls, ssrl: SSRLFollower, mmrl: MMRLConfig | None = None) -> MMRLFollower:
         """Starts from a trained SSRL: its Q-tables, and its M most-used predictors with their
         rows of the switching network (fresh modules where it has fewer)."""
-        goals = dict(zip(ssrl.goal_names, ssrl.goal_xy.tolist(), strict=True))
-        new = cls(goals, ssrl.config, 0, mmrl)
+        new = cls(ssrl.goals, ssrl.config, 0, mmrl)
         new.q = [type(q).from_state_dict(q.state_dict()) for q in ssrl.q]
         preds = ssrl.recognizer.predictors
         order = sorted(range(len(preds)), key=lambda j: -preds[j].n_samples)

@@ -115,6 +115,20 @@ class _ModularFollower:
         self.switching: GoalSwitchingNetwork | None = None  # eqs. 10-11, where there is one
         self._reset_trial_state()
 
+    @property
+    def goals(self) -> dict[str, list[float]]:
+        """The internal goals {name: [x, y]} it was built with, to build another one like it."""
+        return dict(zip(self.goal_names, self.goal_xy.tolist(), strict=True))
+
+    def copied_q_tables(self, needed_by: str) -> list[QTable]:
+        """A copy of each goal's Q-table, for a Follower (`needed_by`) that acts and learns on
+        its own from where this one's tables are."""
+        if self.shared_q:
+            raise ValueError(
+                f"{self.name} shares one Q-table across goals; {needed_by} needs one per goal"
+            )
+        return [QTable.from_state_dict(q.state_dict()) for q in self.q]
+
     def _new_switching(self, rows: int) -> GoalSwitchingNetwork:
         """A goal-switching network of `rows` situations with this Follower's parameters."""
         c = self.config
