@@ -17,7 +17,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ssrl.timing import BenchRow, interleaved
+from ssrl.timing import BenchRow, interleaved, side_by_side
 
 _ACTION = (0.2, 3.0, 0.2, 3.0)  # both agents pushing and turning: a typical control step
 
@@ -55,17 +55,8 @@ def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
     def run_raw() -> None:
         raw(steps)
 
-    run_env(), run_raw()  # warm-up
-    t_env, t_raw = interleaved(run_env, run_raw, rounds)
-    m_env = statistics.median(t_env) / steps * 1e6
-    m_raw = statistics.median(t_raw) / steps * 1e6
-    return BenchRow(
-        name=f"env.step() vs {n_sub} x mj_step",
-        unit="us",
-        measured=m_env,
-        baseline=m_raw,
-        ratio=m_env / m_raw,
-        target="<= 1.5",
+    return side_by_side(
+        f"env.step() vs {n_sub} x mj_step", run_env, run_raw, steps, rounds, "us", "<= 1.5"
     )
 
 
@@ -91,17 +82,14 @@ def bench_stepper(steps: int = 400, rounds: int = 9) -> BenchRow:
     def run_raw() -> None:
         raw(steps)
 
-    run_stepper(), run_raw()  # warm-up
-    t_s, t_raw = interleaved(run_stepper, run_raw, rounds)
-    m_s = statistics.median(t_s) / steps * 1e6
-    m_raw = statistics.median(t_raw) / steps * 1e6
-    return BenchRow(
-        name=f"Stepper.step (lean: Leader, task step, fault check, path) vs {n_sub} x mj_step",
-        unit="us",
-        measured=m_s,
-        baseline=m_raw,
-        ratio=m_s / m_raw,
-        target="below the env_step row (it also runs the Leader and builds the view)",
+    return side_by_side(
+        f"Stepper.step (lean: Leader, task step, fault check, path) vs {n_sub} x mj_step",
+        run_stepper,
+        run_raw,
+        steps,
+        rounds,
+        "us",
+        "below the env_step row (it also runs the Leader and builds the view)",
     )
 
 
@@ -153,17 +141,14 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
     def run_raw() -> None:
         raw(len(stream))
 
-    run_follower(), run_raw()
-    t_f, t_raw = interleaved(run_follower, run_raw, rounds)
-    m_f = statistics.median(t_f) / len(stream) * 1e6
-    m_raw = statistics.median(t_raw) / len(stream) * 1e6
-    return BenchRow(
-        name="SSRL decision vs one control step of physics",
-        unit="us",
-        measured=m_f,
-        baseline=m_raw,
-        ratio=m_f / m_raw,
-        target="< 1",
+    return side_by_side(
+        "SSRL decision vs one control step of physics",
+        run_follower,
+        run_raw,
+        len(stream),
+        rounds,
+        "us",
+        "< 1",
     )
 
 
@@ -173,7 +158,12 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
     from ssrl.experiments.exp1 import Exp1Config, run_exp1
     from tasks import truck
 
-    config = Exp1Config(trials_per_phase=trials_per_phase, checkpoint_every=10**6)
+    # The three Followers BENCHMARKS.md measured (the default list has grown since).
+    config = Exp1Config(
+        trials_per_phase=trials_per_phase,
+        checkpoint_every=10**6,
+        followers=("ssrl", "single", "oracle"),
+    )
     env = truck.load("push")
     raw, _ = raw_physics(env)
     steps = [0]
@@ -189,18 +179,15 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
     def run_raw() -> None:
         raw(steps[0])
 
-    run_exp()
-    t_e, t_raw = interleaved(run_exp, run_raw, rounds)
-    m_e = statistics.median(t_e) / steps[0] * 1e6
-    m_raw = statistics.median(t_raw) / steps[0] * 1e6
-    return BenchRow(
-        name=f"Experiment 1 ({trials_per_phase} trials/phase, 3 followers, 1 process) "
-        "per control step vs physics",
-        unit="us",
-        measured=m_e,
-        baseline=m_raw,
-        ratio=m_e / m_raw,
-        target="<= 1.3 (issue 12)",
+    return side_by_side(
+        f"Experiment 1 ({trials_per_phase} trials/phase, {len(config.followers)} followers, "
+        "1 process) per control step vs physics",
+        run_exp,
+        run_raw,
+        lambda: steps[0],
+        rounds,
+        "us",
+        "<= 1.3 (issue 12)",
     )
 
 

@@ -6,6 +6,7 @@ something on a shared machine where each alone would not.
 
 from __future__ import annotations
 
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -43,3 +44,24 @@ def interleaved(
         ta.append(t1 - t0)
         tb.append(t2 - t1)
     return ta, tb
+
+
+def side_by_side(
+    name: str,
+    piece: Callable[[], None],
+    baseline: Callable[[], None],
+    per: float | Callable[[], float],
+    rounds: int,
+    unit: str,
+    target: str,
+    scale: float = 1e6,
+) -> BenchRow:
+    """The row of `piece` against `baseline`: both run once to warm up, then `interleaved`;
+    each median is divided by `per` units of work (a callable is read after the warm-up, for
+    work the piece counts as it runs) and multiplied by `scale` (1e6: microseconds)."""
+    piece(), baseline()
+    t_piece, t_base = interleaved(piece, baseline, rounds)
+    n = per() if callable(per) else per
+    measured = statistics.median(t_piece) / n * scale
+    base = statistics.median(t_base) / n * scale
+    return BenchRow(name, unit, measured, base, measured / base, target)

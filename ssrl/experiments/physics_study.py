@@ -636,20 +636,18 @@ def machine() -> str:
 def bench_physics_per_second(seconds: float = 20.0, rounds: int = 9):
     """`ssrl bench` row: one simulated second of bare mj_step, chosen set-up against `OLD`,
     interleaved round by round (the ratio is the speed-up the set-up buys)."""
-    from ssrl.timing import BenchRow, interleaved
+    from ssrl.timing import side_by_side
 
     new, old = _physics_runner(CHOSEN, seconds), _physics_runner(OLD, seconds)
-    new(), old()
-    t_new, t_old = interleaved(new, old, rounds)
-    m_new = statistics.median(t_new) / seconds * 1e3
-    m_old = statistics.median(t_old) / seconds * 1e3
-    return BenchRow(
-        name=f"physics per simulated second: {CHOSEN.name} vs {OLD.name}",
-        unit="ms",
-        measured=m_new,
-        baseline=m_old,
-        ratio=m_new / m_old,
-        target="<= 0.5",
+    return side_by_side(
+        f"physics per simulated second: {CHOSEN.name} vs {OLD.name}",
+        new,
+        old,
+        seconds,
+        rounds,
+        "ms",
+        "<= 0.5",
+        scale=1e3,
     )
 
 
