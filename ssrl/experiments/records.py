@@ -175,9 +175,10 @@ def read_steps(
             return load_npz(old)
         raise FileNotFoundError(f"{folder}: no step records for follower {label!r}")
     chunks = list_chunks(folder)
-    # Step counts first (a small array per chunk), so that each array is allocated once and
-    # filled chunk by chunk: reading needs no second copy of the history.
-    counts = [_chunk_steps(p) for _, _, p in chunks]
+    # Step counts and array names first (a small read per chunk), so that each array is
+    # allocated once and filled chunk by chunk: reading needs no second copy of the history.
+    index = [_chunk_index(p) for _, _, p in chunks]
+    counts = [steps for steps, _ in index]
     steps = np.concatenate(counts) if counts else np.zeros(0, np.int64)
     n = int(steps.sum())
     out = {
@@ -187,7 +188,7 @@ def read_steps(
     names: set[str] | None = None
     # An array added by a later version (the identifiability flags) is kept only where every
     # chunk has it: a run begun before it and resumed after reads as one without it.
-    optional = {k for k in OPTIONAL_KEYS if not all(k in _chunk_arrays(p) for _, _, p in chunks)}
+    optional = {k for k in OPTIONAL_KEYS if not all(k in held for _, held in index)}
     at = at_path = 0
     for (first, end, p), count in zip(chunks, counts, strict=True):
         _, arrays = _read_chunk(p, first, end)
@@ -211,21 +212,12 @@ def read_steps(
     return out
 
 
-def _chunk_arrays(path: Path) -> set[str]:
-    """The per-step array names in a chunk, read from its index without loading the arrays."""
+def _chunk_index(path: Path) -> tuple[np.ndarray, set[str]]:
+    """A chunk's step counts and the names of its per-step arrays, without loading those."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            return {k[len("step.") :] for k in z.files if k.startswith("step.")}
-    except Exception as e:  # damage shows in many ways; name the file and what happened
-        raise ValueError(
-            f"{path}: truncated or corrupted step-record chunk ({type(e).__name__}: {e})"
-        ) from None
-
-
-def _chunk_steps(path: Path) -> np.ndarray:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return np.asarray(z["steps"], dtype=np.int64)
+            names = {k[len("step.") :] for k in z.files if k.startswith("step.")}
+            return np.asarray(z["steps"], dtype=np.int64), names
     except Exception as e:  # damage shows in many ways; name the file and what happened
         raise ValueError(
             f"{path}: truncated or corrupted step-record chunk ({type(e).__name__}: {e})"
