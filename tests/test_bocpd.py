@@ -3,15 +3,13 @@ resuming, and a tiny Experiment 1 with switching blocks."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
+from synthetic import drive
 
 from ssrl.config import FollowerConfig
 from ssrl.experiments import exp2
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
-from ssrl.followers.base import FollowerObservation
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector, BocpdSSRLFollower
 from ssrl.followers.registry import FOLLOWERS
 from ssrl.learners.bocpd import RunLengthPosterior, gaussian_log_lik
@@ -86,25 +84,12 @@ def test_config_is_checked():
         BocpdConfig(threshold=1.0)
 
 
-def _drive(follower, schedule, seed, trial=0):
-    """test_exp2's synthetic dynamics: yaw rate +-0.3 + 0.5 theta_F, noise 0.05."""
-    rng = np.random.default_rng(seed)
-    pos, yaw, sits = np.zeros(2), 0.0, []
-    follower.begin_trial(trial)
-    for t, s in enumerate(schedule):
-        a = follower.act(FollowerObservation(pos.copy(), math.pi / 2, yaw, t))
-        sits.append(follower.situation)
-        yaw = (0.3 if s == 0 else -0.3) + 0.5 * a[0] + rng.normal(0, 0.05)
-        pos = pos + rng.normal(0, 0.01, 2)
-    return np.array(sits)
-
-
 def test_follower_is_registered_and_resumes_bit_identically(tmp_path):
     assert FOLLOWERS["ssrl-bocpd"] is BocpdSSRLFollower
     assert "ssrl-bocpd" in exp2.RECOGNIZERS and exp2.base_file("ssrl-bocpd") == "ssrl"
     goals = {"a": (0.0, 5.0), "b": (5.0, 0.0)}
     f = BocpdSSRLFollower(goals, FollowerConfig(), 0)
-    sits = _drive(f, [0] * 300 + [1] * 300, seed=0)
+    sits = drive(f, [0] * 300 + [1] * 300, seed=0)
     assert f.recognizer.n_situations == 2 and len(set(sits[-100:].tolist())) == 1
     atomic_savez(tmp_path / "f.npz", f.state_dict())
     g = exp2.load_exp2_follower(tmp_path / "f.npz")
@@ -114,7 +99,7 @@ def test_follower_is_registered_and_resumes_bit_identically(tmp_path):
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     schedule = [1] * 50 + [0] * 100
-    assert _drive(f, schedule, 5, 1).tolist() == _drive(g, schedule, 5, 1).tolist()
+    assert drive(f, schedule, 5, 1).tolist() == drive(g, schedule, 5, 1).tolist()
     for k, v in f.state_dict().items():
         np.testing.assert_array_equal(v, g.state_dict()[k], err_msg=k)
     # from_ssrl keeps the trained SSRL's learning and replaces only the selection.

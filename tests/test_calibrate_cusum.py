@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from synthetic import drive
 
 from ssrl.config import FollowerConfig
 from ssrl.experiments import calibrate_cusum as cc
-from ssrl.followers.base import FollowerObservation
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
 from ssrl.followers.modular import SSRLFollower
 from tasks import checkpoints as cp
@@ -94,23 +94,10 @@ def test_student_t_with_many_degrees_of_freedom_is_the_gaussian():
     np.testing.assert_allclose(t, g, rtol=1e-6, atol=1e-9)
 
 
-def _drive(follower, schedule, seed):
-    """Yaw rate 0.3 + 0.5 theta_F in situation 0, -0.3 + 0.5 theta_F in 1, noise 0.05."""
-    rng = np.random.default_rng(seed)
-    pos, yaw, sits = np.zeros(2), 0.0, []
-    follower.begin_trial(0)
-    for t, s in enumerate(schedule):
-        a = follower.act(FollowerObservation(pos.copy(), math.pi / 2, yaw, t))
-        sits.append(follower.situation)
-        yaw = (0.3 if s == 0 else -0.3) + 0.5 * a[0] + rng.normal(0, 0.05)
-        pos = pos + rng.normal(0, 0.01, 2)
-    return np.array(sits)
-
-
 @pytest.fixture(scope="module")
 def trained_ssrl():
     f = SSRLFollower(dict(cp.MOVES), FollowerConfig(), 0)
-    _drive(f, [0] * 400 + [1] * 400 + [0] * 300, seed=0)
+    drive(f, [0] * 400 + [1] * 400 + [0] * 300, seed=0)
     assert f.recognizer.n_situations == 2
     return f
 
@@ -122,7 +109,7 @@ def test_the_followers_fitted_statistic_is_the_offline_one(trained_ssrl):
     model = CusumConfig(sigma=0.03, drift=0.0, threshold=1e9, noise="student-t", nu=2.0, ar1=0.5)
     f = cc._Recording.from_ssrl(trained_ssrl, model)
     f.log = []
-    _drive(f, [0] * 30 + [1] * 170, seed=4)
+    drive(f, [0] * 30 + [1] * 170, seed=4)
     before = np.array([s[0] for s in f.log])
     j = int(before[-1])
     assert np.all(before[1:] == j)  # no alarm: the current situation never moved
@@ -141,7 +128,7 @@ def test_a_gaussian_through_the_fitted_path_switches_as_the_plain_one(trained_ss
         trained_ssrl, CusumConfig(noise="student-t", nu=1e12, sigma=0.05)
     )
     schedule = [0] * 100 + [1] * 150 + [0] * 100
-    a, b = _drive(plain, schedule, seed=5), _drive(fitted, schedule, seed=5)
+    a, b = drive(plain, schedule, seed=5), drive(fitted, schedule, seed=5)
     np.testing.assert_array_equal(a, b)
     assert plain.n_alarms == fitted.n_alarms > 0
 

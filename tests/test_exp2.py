@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from synthetic import drive
 
 from ssrl.config import FollowerConfig
 from ssrl.experiments import exp2
@@ -63,23 +64,10 @@ def test_planner_round_trips_exactly():
 # -- detectors on synthetic dynamics ------------------------------------------------------------
 
 
-def _drive(follower, schedule, seed):
-    """Yaw rate 0.3 + 0.5 theta_F in situation 0, -0.3 + 0.5 theta_F in 1, noise 0.05."""
-    rng = np.random.default_rng(seed)
-    pos, yaw, sits = np.zeros(2), 0.0, []
-    follower.begin_trial(0)
-    for t, s in enumerate(schedule):
-        a = follower.act(FollowerObservation(pos.copy(), math.pi / 2, yaw, t))
-        sits.append(follower.situation)
-        yaw = (0.3 if s == 0 else -0.3) + 0.5 * a[0] + rng.normal(0, 0.05)
-        pos = pos + rng.normal(0, 0.01, 2)
-    return np.array(sits)
-
-
 @pytest.fixture(scope="module")
 def trained_ssrl():
     f = SSRLFollower(GOALS, FollowerConfig(), 0)
-    _drive(f, [0] * 400 + [1] * 400 + [0] * 300, seed=0)
+    drive(f, [0] * 400 + [1] * 400 + [0] * 300, seed=0)
     assert f.recognizer.n_situations == 2
     return f
 
@@ -91,8 +79,8 @@ def _first_hit(sits, start, target):
 
 def test_cusum_detects_a_return_in_a_few_steps_where_ssrl_lags(trained_ssrl):
     schedule = [0] * 100 + [1] * 200 + [0] * 200
-    s_ssrl = _drive(copy.deepcopy(trained_ssrl), schedule, seed=1)
-    s_cusum = _drive(CusumSSRLFollower.from_ssrl(trained_ssrl), schedule, seed=1)
+    s_ssrl = drive(copy.deepcopy(trained_ssrl), schedule, seed=1)
+    s_cusum = drive(CusumSSRLFollower.from_ssrl(trained_ssrl), schedule, seed=1)
     a, b = s_cusum[99], s_cusum[299]
     assert a != b
     d_cusum = [_first_hit(s_cusum, 100, b), _first_hit(s_cusum, 300, a)]
@@ -104,7 +92,7 @@ def test_cusum_detects_a_return_in_a_few_steps_where_ssrl_lags(trained_ssrl):
 
 def test_cusum_has_no_false_alarm_in_a_long_stationary_stretch(trained_ssrl):
     f = CusumSSRLFollower.from_ssrl(trained_ssrl)
-    sits = _drive(f, [1] * 1500, seed=2)
+    sits = drive(f, [1] * 1500, seed=2)
     assert np.sum(sits[1:] != sits[:-1]) <= 1  # at most the initial move to situation 1
 
 
@@ -121,7 +109,7 @@ def test_mmrl_weighted_update_is_weighted_ridge_regression():
 
 def test_mmrl_tracks_switches_with_fixed_modules(trained_ssrl):
     f = MMRLFollower.from_ssrl(trained_ssrl)
-    sits = _drive(f, [0] * 100 + [1] * 100, seed=3)
+    sits = drive(f, [0] * 100 + [1] * 100, seed=3)
     assert len(f.modules) == 3 and set(sits.tolist()) <= {0, 1, 2}
     assert sits[99] != sits[150]
     assert abs(f.responsibility.sum() - 1) < 1e-12
@@ -147,7 +135,7 @@ def test_every_follower_round_trips_exactly(kind, trained_ssrl, tmp_path):
     schedule = [0] * 30 + [1] * 30
     oracle = f.listens  # oracle, oracle-own, single-told
     if not oracle:  # the oracle needs the explicit channel to act
-        _drive(f, schedule, seed=4)
+        drive(f, schedule, seed=4)
     atomic_savez(tmp_path / "f.npz", f.state_dict())
     g = exp2.load_exp2_follower(tmp_path / "f.npz")
     assert type(g) is type(f)
@@ -157,7 +145,7 @@ def test_every_follower_round_trips_exactly(kind, trained_ssrl, tmp_path):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     if oracle:
         return
-    assert _drive(f, schedule, seed=5).tolist() == _drive(g, schedule, seed=5).tolist()
+    assert drive(f, schedule, seed=5).tolist() == drive(g, schedule, seed=5).tolist()
 
 
 # -- metrics ----------------------------------------------------------------------------------
