@@ -121,9 +121,9 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from ssrl.experiments.report import report
+    from ssrl.experiments.report import per_seed_report, report
 
-    print(report(args.run_dirs))
+    print(per_seed_report(args.run_dirs) if args.per_seed else report(args.run_dirs))
     return 0
 
 
@@ -425,7 +425,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_sweep)
 
     p = sub.add_parser("report", help="Markdown tables of Experiment 1 or 2 runs over seeds")
-    p.add_argument("run_dirs", nargs="+", help="finished run folders of one experiment")
+    p.add_argument(
+        "run_dirs", nargs="+", help="finished run folders of one experiment, or sweep folders"
+    )
+    p.add_argument(
+        "--per-seed",
+        action="store_true",
+        help="sweep folders only: each seed's success values behind the means, one column a seed",
+    )
     p.set_defaults(func=_report)
 
     p = sub.add_parser(

@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import re
+from collections.abc import Mapping
+from pathlib import Path
+
 import pytest
 
 from ssrl.experiments.report import exp2_report, report
 from ssrl.storage import atomic_write_json
+
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 
 
 def _exp2_summary(seed: int, success: float, delay: float | None) -> dict:
@@ -164,3 +170,130 @@ def test_report_renders_a_sweep_folder_or_its_sweep_json(tmp_path):
         report([d, run])
     with pytest.raises(ValueError, match="not a sweep of exp1 or exp2"):
         sweep_report({**sweep, "experiment": "exp9"})
+
+
+# -- per-seed values: `ssrl report --per-seed` ------------------------------------------------
+
+
+def _values(**by_seed) -> dict:
+    """A sweep metric as sweep.json keeps it: only its per-seed values matter here."""
+    return {"values": {s.removeprefix("s"): v for s, v in by_seed.items()}}
+
+
+def test_exp1_per_seed_tables_give_one_column_a_seed_and_dash_where_none():
+    from ssrl.experiments.report import per_seed_sweep_report
+
+    ssrl = {
+        "phases": [
+            {"phase": 0, "leader_goal": "up", "success_last100": _values(s0=1.0, s1=0.5, s2=0.25)},
+            # seed 1 has no value at all, seed 2 a null
+            {"phase": 1, "leader_goal": "right", "success_last100": _values(s0=0.3, s2=None)},
+        ],
+        "switching": [
+            {"k": 1, "success_rate": _values(s0=0.7, s1=0.666, s2=0.0)},
+            {"k": "mid", "success_rate": _values(s0=None, s1=0.2)},
+        ],
+    }
+    single = {"phases": [{"phase": 0, "leader_goal": "up"}], "switching": [{"k": "mid"}]}
+    text = per_seed_sweep_report(_sweep("exp1", {"ssrl": ssrl, "single": single}))
+    assert text == (
+        "Experiment 1, 3 seeds (0-2): per-seed values.\n"
+        "\n"
+        "| follower | phase | Leader goal | success_last100, seed 0 | seed 1 | seed 2 |\n"
+        "|---|---|---|---|---|---|\n"
+        "| `ssrl` | 1 | up | 1.00 | 0.50 | 0.25 |\n"
+        "| `ssrl` | 2 | right | 0.30 | - | - |\n"
+        "| `single` | 1 | up | - | - | - |\n"
+        "\n"
+        "| follower | k | success, seed 0 | seed 1 | seed 2 |\n"
+        "|---|---|---|---|---|\n"
+        "| `ssrl` | 1 | 0.70 | 0.67 | 0.00 |\n"
+        "| `ssrl` | mid | - | 0.20 | - |\n"
+        "| `single` | mid | - | - | - |"
+    )
+
+
+def test_exp2_per_seed_table_gives_success_last100_per_seed():
+    from ssrl.experiments.report import per_seed_sweep_report
+
+    sweep = _sweep(
+        "exp2",
+        {
+            "ssrl": {"overall": {"success_last100": _values(s0=0.9, s2=None, s5=0.5)}},
+            "oracle": {"overall": {"success_last100": _values(s0=1.0, s1=0.95, s2=0.98, s5=1)}},
+        },
+        seeds=(0, 1, 2, 5),
+    )
+    sweep["failed_seeds"] = {"3": "worker died"}
+    assert per_seed_sweep_report(sweep) == (
+        "Experiment 2, 4 Leader episodes per seed, 4 seeds (0-2,5): per-seed values; "
+        "failed seeds left out: 3.\n"
+        "\n"
+        "| follower | success_last100, seed 0 | seed 1 | seed 2 | seed 5 |\n"
+        "|---|---|---|---|---|\n"
+        "| `ssrl` | 0.90 | - | - | 0.50 |\n"
+        "| `oracle` | 1.00 | 0.95 | 0.98 | 1.00 |"
+    )
+    assert per_seed_sweep_report(_exp2_sweep()).endswith("| `ssrl` | 0.20 | 0.40 | 0.90 |")
+
+
+def _row(labels: list, metric: Mapping, seeds: list[int]) -> str:
+    """The row a per-seed table should print, from sweep.json's own values."""
+    values = metric["values"]
+    cells = ["-" if values.get(str(s)) is None else f"{values[str(s)]:.2f}" for s in seeds]
+    return "| " + " | ".join(map(str, labels + cells)) + " |"
+
+
+def test_cli_per_seed_prints_the_committed_exp1_sweeps_values(capsys):
+    from ssrl.cli import main
+    from ssrl.storage import read_json
+
+    path = RESULTS / "sweep-exp1-switch"
+    assert main(["report", "--per-seed", str(path)]) == 0
+    out = capsys.readouterr().out
+    sweep = read_json(path / "sweep.json")
+    seeds = sorted(sweep["completed_seeds"])
+    assert f"| success_last100, seed {seeds[0]} |" in out
+    phases, blocks = out.split("\n\n| follower | k |")
+    expected_phases = [
+        _row([f"`{name}`", p["phase"] + 1, p["leader_goal"]], p["success_last100"], seeds)
+        for name, f in sweep["followers"].items()
+        for p in f["phases"]
+    ]
+    expected_blocks = [
+        _row([f"`{name}`", e["k"]], e["success_rate"], seeds)
+        for name, f in sweep["followers"].items()
+        for e in f["switching"]
+    ]
+    assert [r for r in phases.splitlines() if r.startswith("| `")] == expected_phases
+    assert [r for r in blocks.splitlines() if r.startswith("| `")] == expected_blocks
+    assert any(e["k"] == "mid" for f in sweep["followers"].values() for e in f["switching"])
+
+
+def test_cli_per_seed_prints_the_committed_exp2_sweeps_values(capsys):
+    from ssrl.cli import main
+    from ssrl.storage import read_json
+
+    path = RESULTS / "sweep-exp2"
+    assert main(["report", "--per-seed", str(path / "sweep.json")]) == 0
+    out = capsys.readouterr().out
+    sweep = read_json(path / "sweep.json")
+    seeds = sorted(sweep["completed_seeds"])
+    expected = [
+        _row([f"`{name}`"], f["overall"]["success_last100"], seeds)
+        for name, f in sweep["followers"].items()
+    ]
+    assert [r for r in out.splitlines() if r.startswith("| `")] == expected
+
+
+def test_per_seed_refuses_a_folder_that_is_not_a_sweep_by_name(tmp_path, capsys):
+    from ssrl.cli import main
+    from ssrl.experiments.report import per_seed_report
+
+    run = _write(tmp_path, "a-run", _exp2_summary(0, 0.5, 4.0))
+    with pytest.raises(ValueError, match=f"sweep folders.*{re.escape(str(run))}"):
+        per_seed_report([RESULTS / "sweep-exp2", run])
+    assert main(["report", "--per-seed", str(RESULTS / "sweep-exp2"), str(run)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert f"{run} is not one" in captured.err

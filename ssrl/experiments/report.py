@@ -3,7 +3,8 @@
 From per-seed run folders (their summary.json): Experiment 1's cells are the mean over the runs
 given with the range (min-max) across them; Experiment 2's the mean ± sample sd [95 % t interval]
 with the per-seed values. From a sweep folder (or its sweep.json): `sweep_report`, the mean ±
-sample sd [95 % t interval] that the sweep computed, with the seeds counted. Every table is a
+sample sd [95 % t interval] that the sweep computed, with the seeds counted; `per_seed_report`
+(`--per-seed`), the per-seed values behind the leading success columns. Every table is a
 pure function of the loaded JSON, so a README table is printed from the measured files rather
 than copied by hand (tests/test_readme_numbers.py regenerates them).
 """
@@ -11,7 +12,7 @@ than copied by hand (tests/test_readme_numbers.py regenerates them).
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -237,14 +238,14 @@ def _measured(s: Mapping | None, null: str) -> Mapping | None:
     return s
 
 
-def _header(sweep: Mapping, what: str) -> str:
+MEAN_SD = "mean ± sample standard deviation [95 % Student-t interval] over seeds"
+
+
+def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
     from ssrl.experiments.progress import compact_seeds
 
     done = sweep["completed_seeds"]
-    text = (
-        f"{what}, {len(done)} seeds ({compact_seeds(done)}): mean ± sample standard deviation "
-        "[95 % Student-t interval] over seeds"
-    )
+    text = f"{what}, {len(done)} seeds ({compact_seeds(done)}): {how}"
     if sweep.get("failed_seeds"):
         text += f"; failed seeds left out: {', '.join(sweep['failed_seeds'])}"
     return text + "."
@@ -336,14 +337,17 @@ def _shares(entries: Mapping[str, Mapping], top: int = 3) -> str:
     return ", ".join(parts) or "-"
 
 
+def _exp2_what(sweep: Mapping) -> str:
+    episodes = sweep.get("config", {}).get("exp2", {}).get("episodes")
+    return "Experiment 2" + (f", {episodes} Leader episodes per seed" if episodes else "")
+
+
 def exp2_sweep_tables(sweep: Mapping) -> str:
     """An Experiment 2 sweep: success, detection and false switches per Follower, then how the
     episodes ended (total over seeds) and the Leader's paths (share of each seed's last 100)."""
     n = len(sweep["completed_seeds"])
-    episodes = sweep.get("config", {}).get("exp2", {}).get("episodes")
-    what = "Experiment 2" + (f", {episodes} Leader episodes per seed" if episodes else "")
     lines = [
-        _header(sweep, what),
+        _header(sweep, _exp2_what(sweep)),
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
         "| delay p90 | false switches / 100 steps | situation NMI with the move "
@@ -377,13 +381,80 @@ def exp2_sweep_tables(sweep: Mapping) -> str:
     return "\n".join(lines)
 
 
-def sweep_report(sweep: Mapping) -> str:
-    """The tables of a sweep.json (as loaded), by its experiment."""
-    tables = {"exp1": exp1_sweep_tables, "exp2": exp2_sweep_tables}
+# -- per-seed values: what each mean of a sweep table is the mean of --------------------------
+
+
+def _seed_head(sweep: Mapping, metric: str) -> tuple[list, str]:
+    """The seeds in order and the header cells of one column each (the metric named in the
+    first), so that prose about one seed ("seed 3 never recovers") is printed, not copied."""
+    seeds = sorted(sweep["completed_seeds"])
+    cells = [f"{metric}, seed {seeds[0]}", *(f"seed {s}" for s in seeds[1:])] if seeds else []
+    return seeds, "".join(f" {c} |" for c in cells)
+
+
+def _seed_cells(s: Mapping | None, seeds: Sequence, digits: int = 2) -> str:
+    """One metric's value in each seed (sweep.json keys them by the seed as a string); "-"
+    where a seed has none: a null, or no value at all (a metric this seed did not measure)."""
+    values = (s or {}).get("values") or {}
+    cells = (values.get(str(seed)) for seed in seeds)
+    return "".join(f" {'-' if v is None else _fmt(v, digits)} |" for v in cells)
+
+
+def exp1_per_seed_tables(sweep: Mapping) -> str:
+    """An Experiment 1 sweep's per-seed values behind `exp1_sweep_tables`' leading columns:
+    success_last100 of each learning phase, and each switching block's success."""
+    seeds, head = _seed_head(sweep, "success_last100")
+    lines = [_header(sweep, "Experiment 1", "per-seed values"), ""]
+    lines.append("| follower | phase | Leader goal |" + head)
+    lines.append("|---" * (3 + len(seeds)) + "|")
+    for name, f in sweep["followers"].items():
+        for p in f.get("phases", ()):
+            lines.append(
+                f"| `{name}` | {p['phase'] + 1} | {p['leader_goal']} |"
+                + _seed_cells(p.get("success_last100"), seeds)
+            )
+    switching = [
+        (name, e) for name, f in sweep["followers"].items() for e in f.get("switching", ())
+    ]
+    if switching:
+        _, head = _seed_head(sweep, "success")
+        lines += ["", "| follower | k |" + head, "|---" * (2 + len(seeds)) + "|"]
+        for name, e in switching:
+            lines.append(f"| `{name}` | {e['k']} |" + _seed_cells(e.get("success_rate"), seeds))
+    return "\n".join(lines)
+
+
+def exp2_per_seed_tables(sweep: Mapping) -> str:
+    """An Experiment 2 sweep's per-seed values of the metric its table leads with,
+    success_last100."""
+    seeds, head = _seed_head(sweep, "success_last100")
+    lines = [
+        _header(sweep, _exp2_what(sweep), "per-seed values"),
+        "",
+        "| follower |" + head,
+        "|---" * (1 + len(seeds)) + "|",
+    ]
+    for name, f in sweep["followers"].items():
+        if "overall" in f:
+            lines.append(f"| `{name}` |" + _seed_cells(f["overall"].get("success_last100"), seeds))
+    return "\n".join(lines)
+
+
+def _by_experiment(sweep: Mapping, tables: Mapping[str, Callable[[Mapping], str]]) -> str:
     kind = sweep.get("experiment")
     if kind not in tables:
         raise ValueError(f"not a sweep of {' or '.join(tables)}: experiment {kind!r}")
     return tables[kind](sweep)
+
+
+def sweep_report(sweep: Mapping) -> str:
+    """The tables of a sweep.json (as loaded), by its experiment."""
+    return _by_experiment(sweep, {"exp1": exp1_sweep_tables, "exp2": exp2_sweep_tables})
+
+
+def per_seed_sweep_report(sweep: Mapping) -> str:
+    """The per-seed tables of a sweep.json (as loaded), by its experiment."""
+    return _by_experiment(sweep, {"exp1": exp1_per_seed_tables, "exp2": exp2_per_seed_tables})
 
 
 def _sweep_file(path: str | os.PathLike) -> Path | None:
@@ -408,3 +479,17 @@ def report(run_dirs: Sequence[str | os.PathLike]) -> str:
     if len(kinds) > 1:
         raise ValueError(f"ssrl report takes runs of one experiment, got {sorted(kinds)}")
     return exp2_report(run_dirs) if kinds == {"exp2"} else exp1_report(run_dirs)
+
+
+def per_seed_report(sweep_dirs: Sequence[str | os.PathLike]) -> str:
+    """`ssrl report --per-seed`: each sweep's per-seed tables, one after the other. Only a
+    sweep keeps the values by seed, so a run folder (or any other) is refused by name."""
+    files = []
+    for d in sweep_dirs:
+        f = _sweep_file(d)
+        if f is None:
+            raise ValueError(
+                f"--per-seed takes sweep folders (or their sweep.json): {d} is not one"
+            )
+        files.append(f)
+    return "\n\n".join(per_seed_sweep_report(read_json(f)) for f in files)
