@@ -20,19 +20,28 @@ SMALL_GRID = {
 }
 
 
+def _small_run(out, **options):
+    config = {
+        "schedule": ("up", "right"),
+        "trials_per_phase": 4,
+        "checkpoint_every": 4,
+        "followers": ("ssrl",),
+        "switch_every": (1,),
+        "trials_per_k": 3,
+    }
+    run_exp1(Exp1Config(**{**config, **options}), out, workers=1, quiet=True, figures=False)
+    return out
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("exp1")
-    config = Exp1Config(
-        schedule=("up", "right"),
-        trials_per_phase=4,
-        checkpoint_every=4,
-        followers=("ssrl",),
-        switch_every=(1,),
-        trials_per_k=3,
-    )
-    run_exp1(config, out, workers=1, quiet=True, figures=False)
-    return out
+    return _small_run(tmp_path_factory.mktemp("exp1"))
+
+
+@pytest.fixture(scope="module")
+def bocpd_run(tmp_path_factory):
+    """The same seed and options with another Follower in another folder: the same trials."""
+    return _small_run(tmp_path_factory.mktemp("exp1-bocpd"), followers=("ssrl-bocpd",))
 
 
 def test_false_switches_leave_out_detections():
@@ -97,3 +106,146 @@ def test_the_readme_table_is_the_committed_sweep():
         (root / "docs/results/detect-sweep-exp1-switch-seed0/detect_sweep.json").read_text()
     )
     assert ds.best_table(result) in (root / "README.md").read_text()
+
+
+# -- crossing: one Follower's path, another's predictors ------------------------------------
+
+
+def _same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_crossing_with_itself_is_the_default_stream(run):
+    default = ds.error_stream(run, "ssrl", "k=1")
+    _same(ds.error_stream(run, "ssrl", "k=1", predictors_from=run, predictors="ssrl"), default)
+    _same(ds.error_stream(run, "ssrl", "k=1", predictors="ssrl"), default)
+
+
+def test_foreign_predictors_on_the_same_path(run, bocpd_run):
+    from ssrl.experiments.exp2 import load_exp2_follower
+    from ssrl.experiments.replay import RunData
+
+    own = ds.error_stream(run, "ssrl", "k=1")
+    crossed = ds.error_stream(
+        run, "ssrl", "k=1", predictors_from=bocpd_run, predictors="ssrl-bocpd"
+    )
+    # The path is ssrl's: the same steps and Leader goals; the rest is ssrl-bocpd's.
+    assert crossed["trials"] == own["trials"]
+    np.testing.assert_array_equal(crossed["trial_offsets"], own["trial_offsets"])
+    np.testing.assert_array_equal(crossed["leader_goal"], own["leader_goal"])
+    trained = load_exp2_follower(bocpd_run / "follower_ssrl-bocpd.npz")
+    k = len(trained.recognizer.predictors)
+    assert crossed["errors"].shape == (len(own["errors"]), k)
+    goal_map = np.argmax(np.asarray(trained.switching.weights)[:k], axis=1)
+    np.testing.assert_array_equal(crossed["situation_goal"], goal_map)
+    st = RunData(bocpd_run).steps("ssrl-bocpd")
+    first = int(st["step_offsets"][own["trials"][0]])
+    assert crossed["initial_situation"] == int(st["situation"][first])
+
+
+def test_the_json_records_the_path_and_the_predictors(run, bocpd_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(ds, "GRID", SMALL_GRID)
+    out = tmp_path / "crossed"
+    args = ["detect-sweep", "--from", str(run), "--out", str(out), "--trials", "2"]
+    args += ["--predictors-from", str(bocpd_run), "--predictors", "ssrl-bocpd"]
+    assert main(args) == 0
+    data = json.loads((out / "detect_sweep.json").read_text())
+    assert (data["from"], data["follower"]) == (str(run), "ssrl")
+    assert (data["predictors_from"], data["predictors"]) == (str(bocpd_run), "ssrl-bocpd")
+    assert data["seed"] == 0
+    # Uncrossed, the predictors are the path's own.
+    plain = ds.detect_sweep(run, tmp_path / "plain", grid=SMALL_GRID, trials=2, log=lambda s: None)
+    assert (plain["predictors_from"], plain["predictors"]) == (str(run), "ssrl")
+    with pytest.raises(ValueError, match="must not be the run folder"):
+        ds.detect_sweep(run, bocpd_run, grid=SMALL_GRID, predictors_from=bocpd_run)
+
+
+def test_other_trials_are_refused_by_name(run, tmp_path):
+    shorter = _small_run(tmp_path / "shorter", trials_per_phase=3)  # the block starts earlier
+    with pytest.raises(ValueError, match="different block trials") as e:
+        ds.error_stream(run, "ssrl", "k=1", predictors_from=shorter, predictors="ssrl")
+    assert f"ssrl of {run}" in str(e.value) and f"ssrl of {shorter}" in str(e.value)
+    other_seed = _small_run(tmp_path / "seed1", seed=1)
+    with pytest.raises(ValueError, match="different seeds") as e:
+        ds.error_stream(run, "ssrl", "k=1", predictors_from=other_seed)
+    assert str(run) in str(e.value) and str(other_seed) in str(e.value)
+    with pytest.raises(ValueError, match="no follower 'mmrl'"):
+        ds.error_stream(run, "ssrl", "k=1", predictors="mmrl")
+
+
+def test_other_leader_goals_are_refused_by_name():
+    def record(name, start, goals):
+        return {
+            "name": name,
+            "seed": 0,
+            "trials": [7, 8],
+            "start_goals": start,
+            "leader_goals": [np.array(g) for g in goals],
+        }
+
+    a = record("a", ["up", "right"], [[0, 0, 0], [2, 2]])
+    # Trials of one plan end at different steps: only the steps both have are compared.
+    ds.check_same_trials(a, record("b", ["up", "right"], [[0, 0], [2, 2, 2, 2]]))
+    with pytest.raises(ValueError, match=r"trial 8: .*\(a\).*\(b\)"):
+        ds.check_same_trials(a, record("b", ["up", "right"], [[0, 0, 0], [2, 1]]))
+    with pytest.raises(ValueError, match="trial 7: "):
+        ds.check_same_trials(a, record("b", ["right", "right"], [[], [2, 2]]))
+
+
+def _result(path, preds, seed, rates):
+    """A detect_sweep.json result with the default rows only: (false rate, median) each."""
+    detectors = {}
+    for (detector, setting), (rate, delay) in zip(ds.DEFAULTS.items(), rates, strict=True):
+        row = {"setting": dict(setting), "false_switch_rate": rate, "delay_median": delay}
+        other = {"setting": {k: v + 1 for k, v in setting.items()}, "false_switch_rate": 9.0}
+        detectors[detector] = [{**other, "delay_median": 99.0}, row]
+    return {
+        "from": f"/r/{path}",
+        "follower": path,
+        "predictors": preds,
+        "seed": seed,
+        "detectors": detectors,
+    }
+
+
+def test_the_crossed_table_takes_each_default_setting():
+    rates = [(0.1, 40.0), (2.0, 5.0), (1.5, 9.0), (0.33, 7.0)]
+    results = [
+        _result("ssrl", "ssrl-bocpd", 1, [(0.3, 10.0)] * 4),
+        _result("ssrl", "ssrl-bocpd", 0, rates),
+        _result("ssrl", "ssrl", 0, rates),
+    ]
+    table = ds.crossed_table(results).splitlines()
+    assert table[2].startswith("| path | predictors | seed | `ssrl` (decay 0.0333) |")
+    assert table[4] == "| `ssrl` | `ssrl` | 0 | 0.10 / 40 | 2.00 / 5 | 1.50 / 9 | 0.33 / 7 |"
+    assert table[5].startswith("| `ssrl` | `ssrl-bocpd` | 0 | 0.10 / 40 |")
+    assert table[6].startswith("| `ssrl` | `ssrl-bocpd` | 1 | 0.30 / 10 |")
+    assert table[7] == (
+        "| `ssrl` | `ssrl-bocpd` | mean | 0.20 / 25.0 | 1.15 / 7.5 | 0.90 / 9.5 | 0.32 / 8.5 |"
+    )
+    with pytest.raises(ValueError, match="seed 0 twice"):
+        ds.crossed_table(results + [_result("ssrl", "ssrl", 0, rates)])
+    # A sweep without the default setting, or with no detection at all, prints a dash.
+    results[2]["detectors"]["mmrl"] = results[2]["detectors"]["mmrl"][:1]
+    results[2]["detectors"]["ssrl"][1]["delay_median"] = None
+    assert ds.crossed_table(results).splitlines()[4] == (
+        "| `ssrl` | `ssrl` | 0 | 0.10 / — | 2.00 / 5 | — | 0.33 / 7 |"
+    )
+
+
+def test_cli_crossed_summary_and_missing_run(tmp_path, capsys):
+    for i, preds in enumerate(("ssrl", "ssrl-bocpd")):
+        result = _result("ssrl", preds, 0, [(0.1, 40.0), (2.0, 5.0), (1.5, 9.0), (0.33, 7.0)])
+        (tmp_path / str(i)).mkdir()
+        (tmp_path / str(i) / "detect_sweep.json").write_text(json.dumps(result))
+    argv = ["detect-sweep", "--crossed-summary", str(tmp_path / "0"), str(tmp_path / "1")]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out.strip()
+    assert printed == ds.crossed_table(
+        [json.loads((tmp_path / i / "detect_sweep.json").read_text()) for i in "01"]
+    )
+    with pytest.raises(SystemExit):
+        main(["detect-sweep", "--out", str(tmp_path)])
+    assert "--from RUN and --out DIR are required" in capsys.readouterr().err

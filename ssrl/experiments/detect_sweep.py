@@ -22,6 +22,12 @@ control steps. The detectors and their knobs:
 * `mmrl`: Doya et al.'s responsibilities (`followers.mmrl`), `sigma` (temperature) and
   `alpha`, floor 1e-4;
 * `ssrl-bocpd`: `followers.bocpd.BocpdDetector`, `hazard` and `threshold`.
+
+Crossed (`--predictors-from RUN --predictors FOLLOWER`): the path stays the replayed
+Follower's, and the predictors, the situation -> goal map and the initial selection are another
+trained Follower's of the same trials (the same seed, trial indices and Leader goals, else it
+is refused), so that a closed-loop Follower's path and its predictors can be told apart
+(`crossed_table`, `--crossed-summary`).
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.experiments.exp1 import load_config
 from ssrl.experiments.metrics import delay_stats, delays_until_correct, false_switches
 from ssrl.experiments.replay import RunData, replay_trial
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector
@@ -67,14 +74,8 @@ DEFAULTS: dict[str, dict[str, float]] = {
 # -- the error stream -------------------------------------------------------------------------
 
 
-def error_stream(run_dir: str | os.PathLike, follower: str = "ssrl", block: str = "k=1") -> dict:
-    """Re-simulates `block`'s trials of `follower` and returns the frozen trained predictors'
-    errors on every transition: `errors` (samples, K), one sample per control step (the step's
-    action and the next observation), `leader_goal` per step, `trial_offsets`, the greedy goal
-    of each situation (`situation_goal`), and the recorded selection before the block."""
-    from ssrl.experiments.exp2 import load_exp2_follower
-
-    run = RunData(run_dir)
+def block_trials(run: RunData, follower: str, block: str) -> list[int]:
+    """The trial indices of `follower`'s `block` in `run`, in order (errors name what exists)."""
     rows = run.rows.get(follower)
     if rows is None:
         raise ValueError(f"no follower {follower!r} in {run.run_dir}; has {list(run.rows)}")
@@ -82,7 +83,90 @@ def error_stream(run_dir: str | os.PathLike, follower: str = "ssrl", block: str 
     if not trials:
         blocks = sorted({str(r.get("block")) for r in rows})
         raise ValueError(f"{run.run_dir}: {follower} has no block {block!r}; has {blocks}")
-    trained = load_exp2_follower(run.run_dir / f"follower_{follower}.npz")
+    return trials
+
+
+def block_record(run: RunData, follower: str, block: str) -> dict:
+    """What makes a block's trials the same trials in two runs: the run's seed (the start
+    poses), the trial indices and, per trial, the Leader's recorded goal at its start and at
+    every step."""
+    trials = block_trials(run, follower, block)
+    st = run.steps(follower)
+    offsets = st["step_offsets"]
+    goals = [st["leader_goal"][int(offsets[t]) : int(offsets[t + 1])] for t in trials]
+    return {
+        "name": f"{follower} of {run.run_dir}",
+        "seed": int(run.config.seed),
+        "trials": trials,
+        "start_goals": [str(run.row(follower, t)["leader_goal"]) for t in trials],
+        "leader_goals": [np.asarray(g, dtype=np.int64) for g in goals],
+    }
+
+
+def check_same_trials(path: Mapping, predictors: Mapping) -> None:
+    """Refuses, naming both, two block records (`block_record`) that are not the same trials.
+
+    Two Followers' trials of the same plan end at different steps (each ends when its own cart
+    arrives or the time is up), so the Leader's goals are compared over the steps both have."""
+    a, b = path["name"], predictors["name"]
+    if path["seed"] != predictors["seed"]:
+        raise ValueError(
+            f"the path ({a}, seed {path['seed']}) and the predictors ({b}, seed "
+            f"{predictors['seed']}) come from different seeds: not the same trials"
+        )
+    if list(path["trials"]) != list(predictors["trials"]):
+        ta, tb = list(path["trials"]), list(predictors["trials"])
+        raise ValueError(
+            f"the path ({a}: trials {ta[0]}..{ta[-1]}, {len(ta)}) and the predictors ({b}: "
+            f"trials {tb[0]}..{tb[-1]}, {len(tb)}) have different block trials"
+        )
+    pairs = zip(
+        path["trials"],
+        path["start_goals"],
+        predictors["start_goals"],
+        path["leader_goals"],
+        predictors["leader_goals"],
+        strict=True,
+    )
+    for t, sa, sb, ga, gb in pairs:
+        n = min(len(ga), len(gb))
+        if sa != sb or not np.array_equal(ga[:n], gb[:n]):
+            raise ValueError(
+                f"trial {t}: the Leader's recorded goals differ between the path ({a}) and the "
+                f"predictors ({b}): not the same trials"
+            )
+
+
+def error_stream(
+    run_dir: str | os.PathLike,
+    follower: str = "ssrl",
+    block: str = "k=1",
+    predictors_from: str | os.PathLike | None = None,
+    predictors: str | None = None,
+) -> dict:
+    """Re-simulates `block`'s trials of `follower` and returns the frozen trained predictors'
+    errors on every transition: `errors` (samples, K), one sample per control step (the step's
+    action and the next observation), `leader_goal` per step, `trial_offsets`, the greedy goal
+    of each situation (`situation_goal`), and the recorded selection before the block.
+
+    The predictors, the situation -> goal map and the initial selection are those of
+    `predictors` (default `follower`) in `predictors_from` (default `run_dir`): another trained
+    Follower's on this Follower's path, which tells the path from the predictors apart. The
+    initial selection is then that Follower's own recorded situation at the block's first step;
+    its block must be the same trials (`check_same_trials`)."""
+    from ssrl.experiments.exp2 import load_exp2_follower
+
+    run = RunData(run_dir)
+    trials = block_trials(run, follower, block)
+    if predictors_from is None and predictors is None:
+        pred_run, pred_name = run, follower  # today's stream, bit for bit
+    else:
+        pred_run = run if predictors_from is None else RunData(predictors_from)
+        pred_name = follower if predictors is None else predictors
+        check_same_trials(
+            block_record(run, follower, block), block_record(pred_run, pred_name, block)
+        )
+    trained = load_exp2_follower(pred_run.run_dir / f"follower_{pred_name}.npz")
     preds = trained.recognizer.predictors
     weights = np.concatenate([p.weights for p in preds], axis=1)  # (features, K)
     situation_goal = np.argmax(np.asarray(trained.switching.weights)[: len(preds)], axis=1)
@@ -108,13 +192,15 @@ def error_stream(run_dir: str | os.PathLike, follower: str = "ssrl", block: str 
         errors.append((y[:, None] - phi @ weights) ** 2)
         goals.append(st["leader_goal"][a : a + steps].astype(np.int64))
         offsets.append(offsets[-1] + steps)
-    first = int(st["step_offsets"][trials[0]])
+    # The selection before the block is the predictors' Follower's: its indices are theirs.
+    pst = pred_run.steps(pred_name)
+    first = int(pst["step_offsets"][trials[0]])
     return {
         "errors": np.concatenate(errors),
         "leader_goal": np.concatenate(goals),
         "trial_offsets": np.array(offsets),
         "situation_goal": situation_goal,
-        "initial_situation": int(st["situation"][first]),
+        "initial_situation": int(pst["situation"][first]),
         "avg_errors": np.asarray(trained.recognizer.avg_errors[: len(preds)], dtype=np.float64),
         "trials": trials,
     }
@@ -279,6 +365,69 @@ def best_table(result: Mapping, max_false: float = 0.5) -> str:
     return "\n".join(lines)
 
 
+def default_row(rows: Sequence[Mapping], detector: str) -> Mapping | None:
+    """The first of a detector's rows whose setting is its default (DEFAULTS), else None."""
+    for r in rows:
+        if r["setting"] == DEFAULTS[detector]:
+            return r
+    return None
+
+
+def crossed_table(results: Sequence[Mapping]) -> str:
+    """Markdown: per (path, predictors, seed), each detector's false switches per 100 steps and
+    median delay at its default setting, from detect_sweep.json results; per (path, predictors)
+    with more than one seed, their means. The path is the Follower whose trials were replayed
+    (`follower`), the predictors the one whose predictors gave the errors (`predictors`)."""
+    detectors = [d for d in DEFAULTS if any(d in r["detectors"] for r in results)]
+    cells: dict[tuple[str, str], dict[int, Mapping]] = {}
+    for r in results:
+        if r.get("seed") is None:
+            raise ValueError(f"the sweep of {r['from']} records no seed (made before crossing)")
+        cell = (r["follower"], r.get("predictors", r["follower"]))
+        if r["seed"] in cells.setdefault(cell, {}):
+            raise ValueError(f"path {cell[0]}, predictors {cell[1]}, seed {r['seed']} twice")
+        cells[cell][r["seed"]] = r
+
+    def values(r: Mapping, detector: str) -> tuple[float | None, float | None]:
+        row = default_row(r["detectors"].get(detector, []), detector)
+        return (None, None) if row is None else (row["false_switch_rate"], row["delay_median"])
+
+    def fmt(rate: float | None, delay: float | None, digits: int) -> str:
+        if rate is None:
+            return "—"
+        return f"{rate:.2f} / " + ("—" if delay is None else f"{delay:.{digits}f}")
+
+    def setting(detector: str) -> str:
+        return ", ".join(f"{k} {v:.3g}" for k, v in DEFAULTS[detector].items())
+
+    lines = [
+        "At each detector's default setting: false switches per 100 steps / median delay "
+        "(control steps).",
+        "",
+        "| path | predictors | seed | "
+        + " | ".join(f"`{d}` ({setting(d)})" for d in detectors)
+        + " |",
+        "|---|---|---|" + "---|" * len(detectors),
+    ]
+    for (path, preds), by_seed in sorted(cells.items()):
+        head = f"| `{path}` | `{preds}` |"
+        for seed in sorted(by_seed):
+            row = [fmt(*values(by_seed[seed], d), 0) for d in detectors]
+            lines.append(f"{head} {seed} | " + " | ".join(row) + " |")
+        if len(by_seed) > 1:
+            row = []
+            for d in detectors:
+                got = [values(r, d) for r in by_seed.values()]
+                rates = [x for x, _ in got if x is not None]
+                delays = [y for _, y in got if y is not None]
+                if len(rates) < len(got) or len(delays) < len(got):
+                    row.append("—")  # a mean over fewer seeds than the row names would mislead
+                else:
+                    row.append(fmt(float(np.mean(rates)), float(np.mean(delays)), 1))
+            lines.append(f"{head} mean | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def plot(result: Mapping, path: Path) -> None:
     import matplotlib
 
@@ -310,7 +459,11 @@ def plot(result: Mapping, path: Path) -> None:
     ax.set_xlabel("false switches per 100 control steps")
     ax.set_ylabel("median detection delay (control steps)")
     name = Path(result["from"]).name
-    ax.set_title(f"{result['block']} block of {name} ({result['follower']}'s trials), open loop")
+    title = f"{result['block']} block of {name} ({result['follower']}'s trials"
+    preds = (result.get("predictors_from", result["from"]), result.get("predictors"))
+    if preds[1] is not None and preds != (result["from"], result["follower"]):
+        title += f", {preds[1]}'s predictors from {Path(preds[0]).name}"
+    ax.set_title(title + "), open loop")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.tight_layout()
@@ -326,13 +479,19 @@ def detect_sweep(
     grid: Mapping[str, Mapping[str, Sequence[float]]] | None = None,
     trials: int | None = None,
     log: Callable[[str], None] = print,
+    predictors_from: str | os.PathLike | None = None,
+    predictors: str | None = None,
 ) -> dict:
-    """Writes detect_sweep.json and detect_sweep.png into `out` (never into the run)."""
+    """Writes detect_sweep.json and detect_sweep.png into `out` (never into a run). The path is
+    `follower`'s of `run_dir`; the predictors are `predictors`' of `predictors_from` (defaults:
+    the same), as `error_stream` takes them; the JSON records both."""
     run_dir, out = Path(run_dir), Path(out)
-    if out.resolve() == run_dir.resolve():
-        raise ValueError("--out must not be the run folder (the run is read only)")
+    pred_dir = run_dir if predictors_from is None else Path(predictors_from)
+    for folder in (run_dir, pred_dir):
+        if out.resolve() == folder.resolve():
+            raise ValueError(f"--out must not be the run folder {folder} (runs are read only)")
     t0 = time.perf_counter()
-    stream = error_stream(run_dir, follower, block)
+    stream = error_stream(run_dir, follower, block, predictors_from, predictors)
     if trials is not None:
         n = int(stream["trial_offsets"][min(trials, len(stream["trials"]))])
         stream = {
@@ -347,8 +506,13 @@ def detect_sweep(
     log(f"replayed {n_trials} trials ({n_steps} steps) in {t_replay:.1f} s")
     detectors = sweep(stream, GRID if grid is None else grid)
     result = {
+        # The path: whose trials were replayed; the predictors: whose frozen predictors, goal
+        # map and initial selection gave the errors (the same Follower unless crossed).
         "from": str(run_dir),
         "follower": follower,
+        "predictors_from": str(pred_dir),
+        "predictors": follower if predictors is None else predictors,
+        "seed": int(load_config(run_dir).seed),
         "block": block,
         "trials": len(stream["trials"]),
         "steps": int(len(stream["errors"])),
@@ -384,15 +548,50 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="median detection delay against false switches per 100 steps, for each "
         "detector's sensitivity knob, as an open-loop replay of a trained Exp1 run",
     )
-    parser.add_argument("--from", dest="run", required=True, help="a trained Exp1 run folder")
-    parser.add_argument("--out", required=True, help="folder for detect_sweep.json and .png")
+    parser.add_argument("--from", dest="run", help="a trained Exp1 run folder (the path)")
+    parser.add_argument("--out", help="folder for detect_sweep.json and .png")
     parser.add_argument("--follower", default="ssrl", help="whose trials and predictors (ssrl)")
     parser.add_argument("--block", default="k=1", help="the evaluation block (default k=1)")
     parser.add_argument("--trials", type=int, help="only the block's first N trials")
+    parser.add_argument(
+        "--predictors-from",
+        metavar="RUN",
+        help="take the predictors, goal map and initial selection from this run folder (same "
+        "seed and options; default: --from)",
+    )
+    parser.add_argument(
+        "--predictors",
+        metavar="FOLLOWER",
+        help="whose predictors, goal map and initial selection (default: --follower)",
+    )
+    parser.add_argument(
+        "--crossed-summary",
+        nargs="+",
+        metavar="DIR",
+        help="instead: the markdown table, per path, predictors and seed, of each detector's "
+        "default setting over these folders' detect_sweep.json",
+    )
     args = parser.parse_args(argv)
+    if args.crossed_summary:
+        from ssrl.storage import read_json
+
+        print(
+            crossed_table([read_json(Path(d) / "detect_sweep.json") for d in args.crossed_summary])
+        )
+        return 0
+    if args.run is None or args.out is None:
+        parser.error("--from RUN and --out DIR are required (or --crossed-summary DIR...)")
     if args.trials is not None and args.trials < 1:
         parser.error(f"--trials must be >= 1, got {args.trials}")
-    detect_sweep(args.run, args.out, args.follower, args.block, trials=args.trials)
+    detect_sweep(
+        args.run,
+        args.out,
+        args.follower,
+        args.block,
+        trials=args.trials,
+        predictors_from=args.predictors_from,
+        predictors=args.predictors,
+    )
     return 0
 
 
