@@ -206,6 +206,7 @@ def _result(path, preds, seed, rates):
         "follower": path,
         "predictors": preds,
         "seed": seed,
+        "n_predictors": 3,
         "detectors": detectors,
     }
 
@@ -218,12 +219,12 @@ def test_the_crossed_table_takes_each_default_setting():
         _result("ssrl", "ssrl", 0, rates),
     ]
     table = ds.crossed_table(results).splitlines()
-    assert table[2].startswith("| path | predictors | seed | `ssrl` (decay 0.0333) |")
-    assert table[4] == "| `ssrl` | `ssrl` | 0 | 0.10 / 40 | 2.00 / 5 | 1.50 / 9 | 0.33 / 7 |"
-    assert table[5].startswith("| `ssrl` | `ssrl-bocpd` | 0 | 0.10 / 40 |")
-    assert table[6].startswith("| `ssrl` | `ssrl-bocpd` | 1 | 0.30 / 10 |")
+    assert table[2].startswith("| path | predictors | seed | K | `ssrl` (decay 0.0333) |")
+    assert table[4] == "| `ssrl` | `ssrl` | 0 | 3 | 0.10 / 40 | 2.00 / 5 | 1.50 / 9 | 0.33 / 7 |"
+    assert table[5].startswith("| `ssrl` | `ssrl-bocpd` | 0 | 3 | 0.10 / 40 |")
+    assert table[6].startswith("| `ssrl` | `ssrl-bocpd` | 1 | 3 | 0.30 / 10 |")
     assert table[7] == (
-        "| `ssrl` | `ssrl-bocpd` | mean | 0.20 / 25.0 | 1.15 / 7.5 | 0.90 / 9.5 | 0.32 / 8.5 |"
+        "| `ssrl` | `ssrl-bocpd` | mean | | 0.20 / 25.0 | 1.15 / 7.5 | 0.90 / 9.5 | 0.32 / 8.5 |"
     )
     with pytest.raises(ValueError, match="seed 0 twice"):
         ds.crossed_table(results + [_result("ssrl", "ssrl", 0, rates)])
@@ -231,7 +232,7 @@ def test_the_crossed_table_takes_each_default_setting():
     results[2]["detectors"]["mmrl"] = results[2]["detectors"]["mmrl"][:1]
     results[2]["detectors"]["ssrl"][1]["delay_median"] = None
     assert ds.crossed_table(results).splitlines()[4] == (
-        "| `ssrl` | `ssrl` | 0 | 0.10 / — | 2.00 / 5 | — | 0.33 / 7 |"
+        "| `ssrl` | `ssrl` | 0 | 3 | 0.10 / — | 2.00 / 5 | — | 0.33 / 7 |"
     )
 
 

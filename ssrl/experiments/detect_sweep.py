@@ -374,10 +374,11 @@ def default_row(rows: Sequence[Mapping], detector: str) -> Mapping | None:
 
 
 def crossed_table(results: Sequence[Mapping]) -> str:
-    """Markdown: per (path, predictors, seed), each detector's false switches per 100 steps and
-    median delay at its default setting, from detect_sweep.json results; per (path, predictors)
-    with more than one seed, their means. The path is the Follower whose trials were replayed
-    (`follower`), the predictors the one whose predictors gave the errors (`predictors`)."""
+    """Markdown: per (path, predictors, seed), the number of predictors K and each detector's
+    false switches per 100 steps and median delay at its default setting, from
+    detect_sweep.json results; per (path, predictors) with more than one seed, their means. The
+    path is the Follower whose trials were replayed (`follower`), the predictors the one whose
+    predictors gave the errors (`predictors`)."""
     detectors = [d for d in DEFAULTS if any(d in r["detectors"] for r in results)]
     cells: dict[tuple[str, str], dict[int, Mapping]] = {}
     for r in results:
@@ -404,16 +405,17 @@ def crossed_table(results: Sequence[Mapping]) -> str:
         "At each detector's default setting: false switches per 100 steps / median delay "
         "(control steps).",
         "",
-        "| path | predictors | seed | "
+        "| path | predictors | seed | K | "
         + " | ".join(f"`{d}` ({setting(d)})" for d in detectors)
         + " |",
-        "|---|---|---|" + "---|" * len(detectors),
+        "|---|---|---|---|" + "---|" * len(detectors),
     ]
     for (path, preds), by_seed in sorted(cells.items()):
         head = f"| `{path}` | `{preds}` |"
         for seed in sorted(by_seed):
             row = [fmt(*values(by_seed[seed], d), 0) for d in detectors]
-            lines.append(f"{head} {seed} | " + " | ".join(row) + " |")
+            k = by_seed[seed]["n_predictors"]
+            lines.append(f"{head} {seed} | {k} | " + " | ".join(row) + " |")
         if len(by_seed) > 1:
             row = []
             for d in detectors:
@@ -424,7 +426,7 @@ def crossed_table(results: Sequence[Mapping]) -> str:
                     row.append("—")  # a mean over fewer seeds than the row names would mislead
                 else:
                     row.append(fmt(float(np.mean(rates)), float(np.mean(delays)), 1))
-            lines.append(f"{head} mean | " + " | ".join(row) + " |")
+            lines.append(f"{head} mean | | " + " | ".join(row) + " |")
     return "\n".join(lines)
 
 
