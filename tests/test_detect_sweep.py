@@ -250,3 +250,17 @@ def test_cli_crossed_summary_and_missing_run(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["detect-sweep", "--out", str(tmp_path)])
     assert "--from RUN and --out DIR are required" in capsys.readouterr().err
+
+
+def test_the_readme_crossed_table_is_the_committed_sweeps():
+    """The README's path-or-predictors table is `--crossed-summary` over the committed JSON,
+    each in the folder named after its path, predictors and seed."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    files = sorted((root / "docs/results/detect-crossed").glob("*/detect_sweep.json"))
+    assert len(files) == 12  # 2 paths x 2 predictors x seeds 0-2
+    results = [json.loads(p.read_text()) for p in files]
+    for p, r in zip(files, results, strict=True):
+        assert p.parent.name == f"{r['follower']}-path_{r['predictors']}-preds-seed{r['seed']}"
+    assert ds.crossed_table(results) in (root / "README.md").read_text()
