@@ -380,6 +380,46 @@ def _switch(k, follower, success, delay):
     return entry
 
 
+def test_a_goal_a_seed_never_had_is_no_value_there_not_zero_situations():
+    """A block of k = 100 may not hold one of the goals in a seed: its situations used per
+    goal are over the seeds that have it, and the keys keep the seeds' own order."""
+    from ssrl.experiments.sweep import _keyed_stats
+
+    got = _keyed_stats({0: {"upper_right": 1, "right": 2}, 1: {"up": 3, "upper_right": 2}})
+    assert list(got) == ["up", "upper_right", "right"]
+    assert (got["up"]["n"], got["up"]["mean"], got["up"]["values"]) == (1, 3.0, {"1": 3})
+    assert got["upper_right"]["mean"] == 1.5 and got["upper_right"]["n"] == 2
+    assert got["right"]["values"] == {"0": 2}
+    assert _keyed_stats({0: None, 1: {}}) == {}
+
+
+def test_a_metric_of_an_unknown_kind_is_refused_by_name():
+    from ssrl.experiments.sweep import Metric
+
+    with pytest.raises(ValueError, match="'situations'.*by_key.*got 'count'"):
+        Metric("situations", kind="count")
+
+
+def test_aggregate_exp2_situation_purity_and_situations_used_per_move():
+    summaries = {}
+    for seed, (purity, used) in enumerate([(0.6, {"U": 2, "R": 1}), (0.8, {"U": 4})]):
+        summary = _exp2_summary(0.5, 4.0, {"final": 1}, {"U-R": 1})
+        summary["followers"]["ssrl"].update(situation_purity=purity, situations_used_per_move=used)
+        single = dict(summary["followers"]["ssrl"], situation_purity=None)
+        del single["situations_used_per_move"]
+        summary["followers"]["single"] = single
+        summaries[seed] = summary
+    agg = aggregate(EXPERIMENTS["exp2"], summaries, ["ssrl", "single"])
+    o = agg["ssrl"]["overall"]
+    assert o["situation_purity"]["mean"] == pytest.approx(0.7)
+    assert o["situation_purity"]["values"] == {"0": 0.6, "1": 0.8}
+    assert o["situations_used_per_move"]["U"]["mean"] == 3.0
+    assert o["situations_used_per_move"]["R"]["values"] == {"0": 1}  # seed 1 never went R
+    single = agg["single"]["overall"]
+    assert single["situation_purity"]["n"] == 0 and single["situation_purity"]["not_measured"] == 2
+    assert "situations_used_per_move" not in single
+
+
 def test_aggregate_exp1_switching_blocks_by_hand():
     def summary(success, delay):
         phases = [{"phase": 0, "leader_goal": "up", "success_rate": success}]
@@ -403,7 +443,11 @@ def test_aggregate_exp1_switching_blocks_by_hand():
     assert r["detection_delay_median"]["mean"] == 15.0
     assert r["detection_delay_median"]["undetected"] == 1
     assert r["undetected_switches"]["mean"] == pytest.approx(1.0)
-    assert r["situations_used_per_goal"]["up"]["total"] == 6
+    # by_key: each goal's value over the seeds that have it (here all three)
+    used = r["situations_used_per_goal"]
+    assert list(used) == ["up", "right"] and "total" not in used["up"]
+    assert (used["up"]["n"], used["up"]["mean"], used["up"]["std"]) == (3, 2.0, 0.0)
+    assert used["right"]["values"] == {"0": 1, "1": 1, "2": 1}
     single = agg["single"]["switching"][2]
     assert single["k"] == "mid" and single["situation_purity"]["not_measured"] == 3
     assert "n_switches" not in single

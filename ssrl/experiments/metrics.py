@@ -414,6 +414,20 @@ def summarize_switching(
 CONFIDENCE = 0.95  # of the sweeps' and reports' intervals
 
 
+def merged_order(orders: Sequence[Sequence[str]]) -> list[str]:
+    """The keys of several mappings (seeds, rows of a table) in one order: each mapping's own,
+    a key missing from the first placed after the key it follows where it does appear (so
+    [U, R] and [U, UR, R] give [U, UR, R]), one that follows none first."""
+    out: list[str] = []
+    for order in orders:
+        prev = None
+        for key in order:
+            if key not in out:
+                out.insert(0 if prev is None else out.index(prev) + 1, key)
+            prev = key
+    return out
+
+
 def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> dict[str, Any]:
     """Mean, sample std and the two-sided Student-t interval of the mean over `values`."""
     from scipy import stats

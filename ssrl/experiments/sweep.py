@@ -51,7 +51,7 @@ import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
 from ssrl.experiments import runs
-from ssrl.experiments.metrics import CONFIDENCE, t_interval
+from ssrl.experiments.metrics import CONFIDENCE, merged_order, t_interval
 from ssrl.experiments.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
 from ssrl.experiments.progress import SeedProgress, compact_seeds
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
@@ -134,12 +134,24 @@ class Metric:
     `none_means`: what a null value says (e.g. "never_recovered"); such seeds are counted under
     that name and left out of the mean. `kind`: "value" (a number), "counts" (a mapping of
     counts, e.g. how the episodes ended: each key's count over seeds, a missing key counting 0,
-    and its total) or "shares" (the same, each seed's counts divided by that seed's sum first).
+    and its total), "shares" (the same, each seed's counts divided by that seed's sum first) or
+    "by_key" (a mapping of one value per key, e.g. situations used per Leader goal: each key's
+    value over the seeds that have the key; a missing key is no value there, not a 0).
     """
 
     name: str
     none_means: str = "n_null"
     kind: str = "value"
+
+    def __post_init__(self) -> None:
+        if self.kind not in METRIC_KINDS:
+            raise ValueError(
+                f"metric {self.name!r}: kind must be one of {', '.join(METRIC_KINDS)}, "
+                f"got {self.kind!r}"
+            )
+
+
+METRIC_KINDS = ("value", "counts", "shares", "by_key")
 
 
 @dataclass(frozen=True)
@@ -442,7 +454,9 @@ EXPERIMENTS: dict[str, Experiment] = {
                     Metric("undetected_switches"),
                     Metric("false_switch_rate"),
                     *_IDENT,
-                    Metric("situations_used_per_goal", kind="counts"),
+                    # by_key: a block of k = 100 may not hold one of the goals at all, and
+                    # no situation used under a goal that never came is no 0.
+                    Metric("situations_used_per_goal", kind="by_key"),
                 ),
             ),
             Table(
@@ -487,7 +501,9 @@ EXPERIMENTS: dict[str, Experiment] = {
                     Metric("undetected_switches"),
                     Metric("false_switch_rate"),
                     *_IDENT,
+                    _PURITY,
                     _NMI,
+                    Metric("situations_used_per_move", kind="by_key"),
                     Metric("unstable_episodes"),
                     Metric("status_counts", kind="counts"),
                     Metric("paths_last100", kind="shares"),
@@ -567,6 +583,19 @@ def _mapping_stats(values: Mapping[int, Mapping], shares: bool) -> dict[str, dic
     return out
 
 
+def _keyed_stats(values: Mapping[int, Mapping | None]) -> dict[str, dict]:
+    """Per key of the seeds' mappings: its value's stats over the seeds whose mapping has it
+    (`values` by seed, those seeds only); keys in the mappings' own order (`merged_order`)."""
+    per_seed = {s: v or {} for s, v in values.items()}
+    out: dict[str, dict] = {}
+    for k in merged_order([list(v) for v in per_seed.values()]):
+        got = {s: v[k] for s, v in per_seed.items() if k in v}
+        entry = t_interval(list(got.values()))
+        entry["values"] = {str(s): x for s, x in got.items()}
+        out[k] = entry
+    return out
+
+
 def aggregate(
     experiment: Experiment,
     summaries: Mapping[int, Mapping],
@@ -599,6 +628,8 @@ def aggregate(
                         continue
                     if m.kind == "value":
                         entry[m.name] = _value_stats(got[m.name], m.none_means)
+                    elif m.kind == "by_key":
+                        entry[m.name] = _keyed_stats(got[m.name])
                     else:
                         entry[m.name] = _mapping_stats(got[m.name], m.kind == "shares")
                 rows.append(entry)
