@@ -216,6 +216,37 @@ def test_a_follower_that_flips_every_10_steps_has_the_rate_counted_by_hand():
     assert m["false_switch_rate"] == pytest.approx(2.5)
 
 
+def _recognizer_episode(situation: np.ndarray, belief: np.ndarray) -> dict:
+    steps = _one_episode(_MOVES, _SEGS, belief)
+    steps.update(situation=situation, situation_goal=belief)
+    return steps
+
+
+def test_a_perfect_recognizer_has_purity_1_and_one_situation_per_move():
+    # Situation 5 whenever the Leader moves U, 7 whenever R; each stands for that move.
+    situation = np.where(_MOVES == 0, 5, 7)
+    m = exp2.switch_metrics(_recognizer_episode(situation, _MOVES.copy()), recognizes=True)
+    assert m["situation_purity"] == 1.0
+    assert m["situations_used_per_move"] == {"U": 1, "R": 1}
+    assert m["situation_nmi"] == pytest.approx(1.0)
+
+
+def test_a_recognizer_always_wrong_has_purity_0():
+    # It believes UR (1) at every step, a move the Leader never makes here. Under U it
+    # selects situation 3 (steps 0-4, 25-29) and 8 (steps 5-9), under R always 4.
+    situation = np.where(_MOVES == 0, 3, 4)
+    situation[5:10] = 8
+    m = exp2.switch_metrics(_recognizer_episode(situation, np.ones(40, np.int64)), True)
+    assert m["situation_purity"] == 0.0
+    assert m["situations_used_per_move"] == {"U": 2, "R": 1}
+
+
+def test_a_follower_without_a_recognizer_has_no_situation_purity_or_use():
+    m = exp2.switch_metrics(_one_episode(_MOVES, _SEGS, _MOVES.copy()), recognizes=False)
+    assert m["situation_purity"] is None and m["situation_nmi"] is None
+    assert "situations_used_per_move" not in m
+
+
 # -- the runner, end to end at a tiny scale --------------------------------------------------
 
 
@@ -258,6 +289,10 @@ def test_exp2_runs_end_to_end(tmp_path):
     assert summary["followers"]["ssrl"]["situation_nmi"] is None or (
         0.0 <= summary["followers"]["ssrl"]["situation_nmi"] <= 1.0
     )
+    assert 0.0 <= summary["followers"]["ssrl"]["situation_purity"] <= 1.0
+    assert set(summary["followers"]["ssrl"]["situations_used_per_move"]) <= {"U", "UR", "R"}
+    assert summary["followers"]["single"]["situation_purity"] is None
+    assert "1%" in summary["situation_definition"]
 
 
 def test_lattice_follower_shifts_into_the_checkpoint_frame():

@@ -50,10 +50,12 @@ from ssrl.experiments import records, runs
 from ssrl.experiments.exp1 import trial_seed
 from ssrl.experiments.identifiability import SwitchProbe, attach_physics
 from ssrl.experiments.metrics import (
+    SITUATION_USE_SHARE,
     delay_stats,
     detection_delays,
     normalized_mutual_information,
     situation_map,
+    situations_used,
 )
 from ssrl.experiments.parallel import StopRequest, run_members
 from ssrl.experiments.progress import Progress
@@ -533,8 +535,22 @@ def read_trials(path: Path) -> dict[str, list[dict]]:
 # -- metrics ----------------------------------------------------------------------------------
 
 
+# summary.json's situation_definition. Purity here needs no fitted map: the belief is already
+# a goal (the switching network's), so it is scored against the move directly.
+SITUATION_DEFINITION = (
+    "Followers with a recognizer only (null or absent for the others), over every decision "
+    "step: situation_purity, the share of steps whose belief (the switching network's greedy "
+    "goal of the selected situation) is the Leader's move, a step with no situation counting "
+    "as wrong; situation_nmi, the normalized mutual information 2 I(situation; move) / (H + H) "
+    "of the selected situation with the Leader's move; situations_used_per_move, per move the "
+    f"distinct situations selected on >= {SITUATION_USE_SHARE:.0%} of the steps under it "
+    "(steps with no situation left out)"
+)
+
+
 def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
-    """Detection delay and false switches of one Follower.
+    """Detection delay and false switches of one Follower, and for one with a recognizer the
+    ground truth of its situations (`SITUATION_DEFINITION`; None, or absent, for the others).
 
     A switch is a segment start where the Leader's move differs from the previous segment's.
     The Follower's belief is the goal its selected situation stands for: the switching
@@ -589,13 +605,18 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
     changed[1:] = (chosen[1:] != chosen[:-1]) & (episode[1:] == episode[:-1])
     false_changes = int(np.sum(changed & ~detection_step))
     stats, mstats, gstats = (delay_stats(x) for x in (delays, majority_delays, goal_delays))
-    out_ident = {}
+    # Keys only some Followers or records have: absent, not null, where they do not apply.
+    extra: dict = {}
+    if recognizes:
+        extra["situations_used_per_move"] = {
+            MOVE_LETTERS[int(g)]: situations_used(chosen[move == g]) for g in np.unique(move)
+        }
     if flags is not None:
         istats = delay_stats(ident)
         excess = delay_stats(
             [d - i for d, i in zip(delays, ident, strict=True) if math.isfinite(i)]
         )
-        out_ident = {
+        extra |= {
             "identifiability_delay_median": istats["median"],
             "identifiability_delay_p90": istats["p90"],
             "unidentifiable_switches": istats["undetected"],
@@ -612,10 +633,12 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
         "goal_delay_median": gstats["median"],
         "goal_delay_p90": gstats["p90"],
         "false_switch_rate": 100.0 * false_changes / max(n, 1),
-        # Ground truth beside the fitted map: NMI of the chosen situation (goal) with the move.
+        # Ground truth beside the fitted map: the belief scored against the move, and the NMI
+        # of the chosen situation (goal) with it, which no map fitted to these steps flatters.
+        "situation_purity": float(np.mean(belief == move)) if recognizes and n else None,
         "situation_nmi": normalized_mutual_information(chosen, move) if recognizes else None,
         "situation_map": {MOVE_LETTERS[g]: int(s) for g, s in sorted(majority.items())},
-    } | out_ident
+    } | extra
 
 
 def summarize_exp2(
@@ -627,6 +650,7 @@ def summarize_exp2(
         "episodes": config.episodes,
         "from_dir": config.from_dir,
         "detection_delay_definition": switch_metrics.__doc__.split("\n\n", 1)[1].strip(),
+        "situation_definition": SITUATION_DEFINITION,
         "followers": {},
     }
     for name in config.followers:
