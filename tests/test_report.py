@@ -21,6 +21,7 @@ def _exp2_summary(seed: int, success: float, delay: float | None) -> dict:
         "detection_delay_median": delay,
         "detection_delay_p90": None,
         "false_switch_rate": 1.0,
+        "situation_purity": success,
         "status_counts": {"final_goal": 3, "cliff": 1},
         "paths_last100": {"U+R+R": 3, "R+U+R": 1},
     }
@@ -43,6 +44,9 @@ def test_exp2_report_gives_mean_sample_sd_t_interval_and_seed_values(tmp_path):
     assert text == exp2_report(dirs)
     # mean 0.6, sample sd 0.1414; t(0.975, 1 dof) = 12.706: half width 12.706 * 0.1414 / sqrt 2
     assert "| `ssrl` | 0.60 ± 0.14 [-0.67, 1.87] (0.50, 0.70) |" in text
+    # Purity beside NMI; no NMI in these summaries: "-".
+    assert "| situation purity with the move | situation NMI with the move |" in text
+    assert "| 0.600 ± 0.141 [-0.671, 1.871] (0.500, 0.700) | - |" in text
     assert "| — in 1 of 2 (4, —) |" in text  # one seed's median undetected: no mean over the rest
     assert "— in 2 of 2 (—, —)" in text  # p90 undetected in both seeds
     assert "final_goal 6, cliff 2" in text and "U+R+R 75 %, R+U+R 25 %" in text
@@ -69,20 +73,35 @@ def _sweep(experiment: str, followers: dict, seeds=(0, 1, 2)) -> dict:
     }
 
 
+# Situations used per key (Leader goal or move) in three seeds; seed 2 never has the last key
+# and has one the others lack, as a k = 100 block (or a Leader's plan) may: the columns
+# follow the keys' order in the seeds, a missing key no value (not a 0).
+USED = [{"up": 2, "right": 1}, {"up": 4, "right": 3}, {"up": 3, "upper_right": 1}]
+# up 2, 4, 3: 3 ± 1, t(0.975, 2) = 4.3027: half width 4.3027 / sqrt 3 = 2.48;
+# upper_right in one seed: no sd; right 1, 3: 2 ± 1.41, t(0.975, 1) = 12.706: half 12.706
+USED_CELLS = "| 3.0 ± 1.0 [0.5, 5.5] | 1.0 (n=1) | 2.0 ± 1.4 [-10.7, 14.7] (n=2) |"
+MOVES = {"up": "U", "upper_right": "UR", "right": "R"}
+
+
 def _exp2_sweep() -> dict:
     from ssrl.experiments.sweep import EXPERIMENTS, aggregate
 
-    def summary(success, delay, statuses, paths):
+    def summary(seed, success, delay, statuses, paths):
         f = _exp2_summary(0, success, delay)["followers"]["ssrl"]
         f.update(status_counts=statuses, paths_last100=paths, situation_nmi=0.5)
-        return {"followers": {"ssrl": f}}
+        f.update(situation_purity=0.6 + seed / 10)
+        f["situations_used_per_move"] = {MOVES[k]: v for k, v in USED[seed].items()}
+        # A Follower without a recognizer: no purity, no NMI, no situations used.
+        single = {**f, "situation_purity": None, "situation_nmi": None}
+        del single["situations_used_per_move"]
+        return {"followers": {"single": single, "ssrl": f}}
 
     summaries = {
-        0: summary(0.2, 4.0, {"final_goal": 3, "cliff": 1}, {"U-R": 3, "R": 1}),
-        1: summary(0.4, 6.0, {"final_goal": 4}, {"U-R": 4}),
-        2: summary(0.9, None, {"cliff": 4}, {"R": 4}),
+        0: summary(0, 0.2, 4.0, {"final_goal": 3, "cliff": 1}, {"U-R": 3, "R": 1}),
+        1: summary(1, 0.4, 6.0, {"final_goal": 4}, {"U-R": 4}),
+        2: summary(2, 0.9, None, {"cliff": 4}, {"R": 4}),
     }
-    return _sweep("exp2", aggregate(EXPERIMENTS["exp2"], summaries, ["ssrl"]))
+    return _sweep("exp2", aggregate(EXPERIMENTS["exp2"], summaries, ["single", "ssrl"]))
 
 
 def test_an_exp2_sweep_report_gives_mean_sample_sd_and_t_interval():
@@ -94,7 +113,22 @@ def test_an_exp2_sweep_report_gives_mean_sample_sd_and_t_interval():
     # half width 4.3027 * 0.3606 / sqrt 3 = 0.8957
     assert "| `ssrl` | 0.50 ± 0.36 [-0.40, 1.40] | 0.25 ± 0.18 [-0.20, 0.70] |" in text
     assert "| — in 1 of 3 | — in 3 of 3 |" in text  # one seed's median undetected: no mean
-    assert "| 1.00 ± 0.00 [1.00, 1.00] | 0.500 ± 0.000 [0.500, 0.500] |" in text
+    # Purity 0.6, 0.7, 0.8 right before the NMI: 0.7 ± 0.1, half width 4.3027 * 0.1 / sqrt 3
+    assert "| situation purity with the move | situation NMI with the move |" in text
+    assert (
+        "| 1.00 ± 0.00 [1.00, 1.00] | 0.700 ± 0.100 [0.452, 0.948] | 0.500 ± 0.000 [0.500, 0.500] |"
+    ) in text
+    assert "| `single` |" in text and "| 1.00 ± 0.00 [1.00, 1.00] | - | - |" in text
+    # Situations used per move, recognizers only, after the main table.
+    main, used, ends = text.split("\n\n")[1:4]
+    assert main.startswith("| follower | success_last100 |")
+    assert used == (
+        "Situations used per Leader move: distinct situations selected on ≥ 1 % of the "
+        "Follower's steps under that move (steps with no situation left out; a seed whose "
+        "Leader never took the move has no value there); mean ± sample standard deviation "
+        "[95 % Student-t interval] over seeds."
+    )
+    assert ends == "| follower | U | UR | R |\n|---|---|---|---|\n| `ssrl` " + USED_CELLS
     # Episode ends summed over seeds; path shares of each seed's own total, mean ± sd:
     # U-R 0.75, 1, 0 -> 58 ± 52 %; R 0.25, 0, 1 -> 42 ± 52 %
     assert "| `ssrl` | final_goal 7, cliff 5 | U-R 58 ± 52 %, R 42 ± 52 % |" in text
@@ -155,6 +189,76 @@ def test_an_exp1_sweep_report_has_phases_nmi_and_switching_blocks():
     assert "| `single` | mid | 0.50 ± 0.36 [-0.40, 1.40] | 0.50 ± 0.00 [0.50, 0.50] " in text
     # single: no situations, no delays, no identifiability measured
     assert text.rstrip().endswith("| - | - | - | - | - | - | - | - | - | - |")
+
+
+def _exp1_used_sweep() -> dict:
+    """An exp1 sweep whose ssrl has situations used per phase and per Leader goal in its
+    switching blocks, and whose single (no recognizer) has neither."""
+    from ssrl.experiments.sweep import EXPERIMENTS, aggregate
+
+    def summary(seed):
+        phase = {"phase": 0, "leader_goal": "up", "success_last100": 1.0, "goal_match": 1.0}
+        ssrl_phase = {**phase, "situation_purity": 1.0, "situations_used": seed + 1}
+        blocks = []
+        for k in (1, "mid"):
+            blocks.append({"k": k, "follower": "ssrl", "success_rate": 1.0, "goal_match": 1.0})
+            blocks[-1].update(
+                situation_purity=1.0, n_switches=1, situations_used_per_goal=USED[seed]
+            )
+            blocks.append({"k": k, "follower": "single", "success_rate": 1.0, "goal_match": 1.0})
+            blocks[-1].update(situation_purity=None, situation_nmi=None)
+        return {
+            "followers": {"ssrl": {"phases": [ssrl_phase]}, "single": {"phases": [phase]}},
+            "switching": blocks,
+        }
+
+    summaries = {s: summary(s) for s in range(3)}
+    return _sweep("exp1", aggregate(EXPERIMENTS["exp1"], summaries, ["ssrl", "single"]))
+
+
+def test_an_exp1_sweep_report_gives_situations_used_per_phase_and_per_leader_goal():
+    from ssrl.experiments.report import sweep_report
+
+    text = sweep_report(_exp1_used_sweep())
+    phases, switching, used, by_goal = text.split("\n\n")[1:5]
+    assert phases.splitlines()[0].endswith("| goal_match | situation_purity | situations used |")
+    # 1, 2, 3 situations: 2 ± 1, half width 4.3027 / sqrt 3 = 2.48
+    assert phases.splitlines()[2].endswith(
+        "| 1.000 ± 0.000 [1.000, 1.000] | 2.0 ± 1.0 [-0.5, 4.5] |"
+    )
+    assert phases.splitlines()[3].endswith("| 1.00 ± 0.00 [1.00, 1.00] | - | - |")  # single
+    assert switching.startswith("| follower | k | success |")
+    assert used == (
+        "Situations used per Leader goal in the switching blocks: distinct situations selected "
+        "on ≥ 1 % of the block's steps under that Leader goal (steps with no situation left "
+        "out; a seed whose block never holds the goal has no value there); mean ± sample "
+        "standard deviation [95 % Student-t interval] over seeds."
+    )
+    # Rows follower x k for the Followers that have values only (no `single`).
+    assert by_goal == (
+        "| follower | k | up | upper_right | right |\n"
+        "|---|---|---|---|---|\n"
+        f"| `ssrl` | 1 {USED_CELLS}\n"
+        f"| `ssrl` | mid {USED_CELLS}"
+    )
+
+
+def test_an_exp1_sweep_aggregated_as_counts_shows_no_situations_used_per_goal():
+    """A sweep.json from before "by_key" counted a goal a seed's block lacks as 0 situations
+    (with a total): the report says so rather than print those means."""
+    from ssrl.experiments.report import sweep_report
+
+    sweep = _exp1_used_sweep()
+    for e in sweep["followers"]["ssrl"]["switching"]:
+        for stats in e["situations_used_per_goal"].values():
+            stats["total"] = sum(stats["values"].values())
+    text = sweep_report(sweep)
+    assert "| follower | k | up |" not in text
+    assert text.endswith(
+        "Situations used per Leader goal: not shown, as this sweep.json counts a goal missing "
+        "from a seed's block as 0 situations (aggregated by an older ssrl); run its `ssrl sweep "
+        "exp1` command again to re-aggregate it."
+    )
 
 
 def test_report_renders_a_sweep_folder_or_its_sweep_json(tmp_path):

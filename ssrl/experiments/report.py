@@ -137,7 +137,8 @@ def _mean_sd(values: Sequence[float | None], digits: int = 2) -> str:
 
 
 def _nmi_cell(values: Sequence[float | None]) -> str:
-    """NMI over seeds; "-" for a Follower with no situations (None in every seed)."""
+    """NMI or purity over seeds; "-" for a Follower with no situations (None in every seed,
+    or a summary from before the metric)."""
     return "-" if all(v is None for v in values) else _mean_sd(values, 3)
 
 
@@ -158,8 +159,9 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         "each: mean ± sample standard deviation [95 % t-interval] (per-seed values).",
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
-        "| delay p90 | false switches / 100 steps | situation NMI with the move |",
-        "|---|---|---|---|---|---|---|",
+        "| delay p90 | false switches / 100 steps | situation purity with the move "
+        "| situation NMI with the move |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     ident = any(IDENT_KEYS[0] in f for s in summaries for f in s["followers"].values())
     if ident:  # runs that measured it (issue 15)
@@ -174,6 +176,7 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
             f"| {_mean_sd([g['detection_delay_median'] for g in got], 0)} "
             f"| {_mean_sd([g['detection_delay_p90'] for g in got], 0)} "
             f"| {_mean_sd([g['false_switch_rate'] for g in got])} "
+            f"| {_nmi_cell([g.get('situation_purity') for g in got])} "
             f"| {_nmi_cell([g.get('situation_nmi') for g in got])} |" + extra
         )
     lines += [
@@ -258,9 +261,9 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
     lines = [_header(sweep, "Experiment 1"), ""]
     lines.append(
         "| follower | phase | Leader goal | success_last100 | recovery_trials "
-        "| goal_match | situation_purity |"
+        "| goal_match | situation_purity | situations used |"
     )
-    lines.append("|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|")
     for name, f in followers.items():
         for p in f.get("phases", ()):
             rec = p.get("recovery_trials")
@@ -274,7 +277,8 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
                 f"| `{name}` | {p['phase'] + 1} | {p['leader_goal']} "
                 f"| {_stat(p.get('success_last100'), 2, n)} | {rec_text} "
                 f"| {_stat(p.get('goal_match'), 2, n)} "
-                f"| {_stat(_measured(p.get('situation_purity'), ''), 3, n)} |"
+                f"| {_stat(_measured(p.get('situation_purity'), ''), 3, n)} "
+                f"| {_stat(p.get('situations_used'), 1, n)} |"
             )
     overall = [(name, f["overall"]) for name, f in followers.items() if "overall" in f]
     nmi = [(name, o) for name, o in overall if _measured(o.get("situation_nmi"), "")]
@@ -322,7 +326,56 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
                 f"| {_stat(e.get('identifiability_delay_p90'), 0, n, 'unidentifiable')} "
                 f"| {_stat(excess, 0, n, 'undetected')} | {_stat(excess90, 0, n, 'undetected')} |"
             )
+    used = [
+        (f"`{name}` | {e['k']}", e["situations_used_per_goal"])
+        for name, e in switching
+        if e.get("situations_used_per_goal")
+    ]
+    if any("total" in st for _, by_goal in used for st in by_goal.values()):
+        # The "counts" form of sweeps aggregated before "by_key": a goal missing from a seed's
+        # block counted 0 situations there, which a mean would pass off as measured.
+        lines += [
+            "",
+            "Situations used per Leader goal: not shown, as this sweep.json counts a goal "
+            "missing from a seed's block as 0 situations (aggregated by an older ssrl); run "
+            "its `ssrl sweep exp1` command again to re-aggregate it.",
+        ]
+    elif used:
+        lines += _per_key_table(
+            f"Situations used per Leader goal in the switching blocks: distinct situations "
+            f"selected on ≥ {_share()} of the block's steps under that Leader goal (steps with "
+            "no situation left out; a seed whose block never holds the goal has no value "
+            "there)",
+            "follower | k",
+            used,
+            n,
+        )
     return "\n".join(lines)
+
+
+def _share() -> str:
+    """`metrics.SITUATION_USE_SHARE` as the tables write a percentage ("1 %")."""
+    from ssrl.experiments.metrics import SITUATION_USE_SHARE
+
+    return f"{100 * SITUATION_USE_SHARE:g} %"
+
+
+def _per_key_table(
+    heading: str, row_head: str, rows: Sequence[tuple[str, Mapping]], n: int
+) -> list[str]:
+    """A table of a by-key metric (sweep.Metric kind "by_key"): one row per (label, its keys'
+    stats), one column per key, in the keys' order over all rows (`metrics.merged_order`);
+    each cell its mean ± sd [interval] with one decimal, "-" where the row has no such key."""
+    from ssrl.experiments.metrics import merged_order
+
+    keys = merged_order([list(stats) for _, stats in rows])
+    width = row_head.count("|") + 1 + len(keys)
+    lines = ["", heading + "; " + MEAN_SD + ".", ""]
+    lines.append(f"| {row_head} |" + "".join(f" {k} |" for k in keys))
+    lines.append("|---" * width + "|")
+    for label, stats in rows:
+        lines.append(f"| {label} |" + "".join(f" {_stat(stats.get(k), 1, n)} |" for k in keys))
+    return lines
 
 
 def _shares(entries: Mapping[str, Mapping], top: int = 3) -> str:
@@ -350,9 +403,10 @@ def exp2_sweep_tables(sweep: Mapping) -> str:
         _header(sweep, _exp2_what(sweep)),
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
-        "| delay p90 | false switches / 100 steps | situation NMI with the move "
+        "| delay p90 | false switches / 100 steps | situation purity with the move "
+        "| situation NMI with the move "
         "| identifiable median | identifiable p90 | excess median | excess p90 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = [(name, f["overall"]) for name, f in sweep["followers"].items() if "overall" in f]
     for name, o in rows:
@@ -362,11 +416,26 @@ def exp2_sweep_tables(sweep: Mapping) -> str:
             f"| {_stat(o.get('detection_delay_median'), 0, n, 'undetected')} "
             f"| {_stat(o.get('detection_delay_p90'), 0, n, 'undetected')} "
             f"| {_stat(o.get('false_switch_rate'), 2, n)} "
+            f"| {_stat(_measured(o.get('situation_purity'), ''), 3, n)} "
             f"| {_stat(_measured(o.get('situation_nmi'), ''), 3, n)} "
             f"| {_stat(o.get('identifiability_delay_median'), 0, n, 'unidentifiable')} "
             f"| {_stat(o.get('identifiability_delay_p90'), 0, n, 'unidentifiable')} "
             f"| {_stat(o.get('excess_delay_median'), 0, n, 'undetected')} "
             f"| {_stat(o.get('excess_delay_p90'), 0, n, 'undetected')} |"
+        )
+    used = [
+        (f"`{name}`", o["situations_used_per_move"])
+        for name, o in rows
+        if o.get("situations_used_per_move")
+    ]
+    if used:
+        lines += _per_key_table(
+            f"Situations used per Leader move: distinct situations selected on ≥ {_share()} "
+            "of the Follower's steps under that move (steps with no situation left out; a "
+            "seed whose Leader never took the move has no value there)",
+            "follower",
+            used,
+            n,
         )
     lines += [
         "",
