@@ -557,6 +557,44 @@ def test_an_exp2_sweep_on_an_exp1_sweep_reuses_its_seeds_without_training(exp2_s
     assert not (root / "other").exists()
 
 
+def test_the_same_exp2_sweep_again_re_summarizes_its_finished_seeds(exp2_sweeps, tmp_path):
+    """Run again on finished seeds, an exp2 sweep runs no episode: it writes each seed's
+    summary.json anew from its records with the code of the day, then aggregates again. So
+    that is how the summaries of finished runs are brought up to a new metric."""
+    import shutil
+
+    root, _, on_e1, _, _ = exp2_sweeps
+    out = tmp_path / "on-e1"
+    shutil.copytree(root / "on-e1", out)  # its seeds' from_dir (root/e1/seed<N>) still hold
+    stale = json.loads((out / "seed0/summary.json").read_text())
+    for f in stale["followers"].values():  # a summary from before the metric
+        f.pop("situation_purity")
+        f.pop("situations_used_per_move", None)
+    (out / "seed0/summary.json").write_text(json.dumps(stale))
+    keep = {k: v for k, v in _files(out).items() if not k.endswith(("summary.json", "config.json"))}
+    e1_before = _files(root / "e1")
+    sweep = run_sweep(
+        "exp2", "0-1", out, exp1_sweep=root / "e1", followers=("ssrl", "single"), episodes=2,
+        workers=2, quiet=True, figures=False,
+    )  # fmt: skip
+    summary = json.loads((out / "seed0/summary.json").read_text())
+    assert summary == json.loads((root / "on-e1/seed0/summary.json").read_text())
+    assert "situation_purity" in summary["followers"]["ssrl"]
+    assert sweep["followers"] == on_e1["followers"]
+    # No episode run again: every record, checkpoint and end state untouched (trials.csv is
+    # written again from the per-Follower trials files, to the same bytes).
+    after = {
+        k: v for k, v in _files(out).items() if not k.endswith(("summary.json", "config.json"))
+    }
+    changed = {k for k in keep if after.get(k) != keep[k] and ".lock" not in k}  # run locks
+    assert changed <= {"seed0/trials.csv", "seed1/trials.csv", "sweep.json", "sweep.csv"}
+    for s in (0, 1):
+        assert (out / f"seed{s}/trials.csv").read_bytes() == (
+            root / f"on-e1/seed{s}/trials.csv"
+        ).read_bytes()
+    assert _files(root / "e1") == e1_before
+
+
 def test_an_exp2_sweep_with_from_shares_one_trained_exp1(exp2_sweeps, tmp_path):
     root, _, _, own, _ = exp2_sweeps
     shared = root / "e1/seed0"
