@@ -358,7 +358,7 @@ def test_cli_per_seed_prints_the_committed_exp1_sweeps_values(capsys):
     sweep = read_json(path / "sweep.json")
     seeds = sorted(sweep["completed_seeds"])
     assert f"| success_last100, seed {seeds[0]} |" in out
-    phases, blocks = out.split("\n\n| follower | k |")
+    phases, blocks, false = out.split("\n\n| follower | k |")
     expected_phases = [
         _row([f"`{name}`", p["phase"] + 1, p["leader_goal"]], p["success_last100"], seeds)
         for name, f in sweep["followers"].items()
@@ -372,6 +372,16 @@ def test_cli_per_seed_prints_the_committed_exp1_sweeps_values(capsys):
     assert [r for r in phases.splitlines() if r.startswith("| `")] == expected_phases
     assert [r for r in blocks.splitlines() if r.startswith("| `")] == expected_blocks
     assert any(e["k"] == "mid" for f in sweep["followers"].values() for e in f["switching"])
+    # False switches per seed, only for the Followers that have them (not single or oracle).
+    assert false.startswith(f" false switches / 100 steps, seed {seeds[0]} |")
+    expected_false = [
+        _row([f"`{name}`", e["k"]], e["false_switch_rate"], seeds)
+        for name, f in sweep["followers"].items()
+        for e in f["switching"]
+        if any(v is not None for v in e.get("false_switch_rate", {}).get("values", {}).values())
+    ]
+    assert [r for r in false.splitlines() if r.startswith("| `")] == expected_false
+    assert {r.split("|")[1].strip() for r in expected_false} == {"`ssrl`", "`ssrl-cusum`", "`mmrl`"}
 
 
 def test_cli_per_seed_prints_the_committed_exp2_sweeps_values(capsys):

@@ -471,7 +471,8 @@ def _seed_cells(s: Mapping | None, seeds: Sequence, digits: int = 2) -> str:
 
 def exp1_per_seed_tables(sweep: Mapping) -> str:
     """An Experiment 1 sweep's per-seed values behind `exp1_sweep_tables`' leading columns:
-    success_last100 of each learning phase, and each switching block's success."""
+    success_last100 of each learning phase, each switching block's success, and the blocks'
+    false switches per 100 steps (Followers that select a situation or believe a goal)."""
     seeds, head = _seed_head(sweep, "success_last100")
     lines = [_header(sweep, "Experiment 1", "per-seed values"), ""]
     lines.append("| follower | phase | Leader goal |" + head)
@@ -490,7 +491,21 @@ def exp1_per_seed_tables(sweep: Mapping) -> str:
         lines += ["", "| follower | k |" + head, "|---" * (2 + len(seeds)) + "|"]
         for name, e in switching:
             lines.append(f"| `{name}` | {e['k']} |" + _seed_cells(e.get("success_rate"), seeds))
+        # A closed-loop rate beside an open-loop replay of the same seed is compared per seed.
+        detecting = [(n, e) for n, e in switching if _seed_values(e.get("false_switch_rate"))]
+        if detecting:
+            _, head = _seed_head(sweep, "false switches / 100 steps")
+            lines += ["", "| follower | k |" + head, "|---" * (2 + len(seeds)) + "|"]
+            for name, e in detecting:
+                lines.append(
+                    f"| `{name}` | {e['k']} |" + _seed_cells(e.get("false_switch_rate"), seeds)
+                )
     return "\n".join(lines)
+
+
+def _seed_values(s: Mapping | None) -> list:
+    """The non-null per-seed values of one aggregated metric."""
+    return [v for v in ((s or {}).get("values") or {}).values() if v is not None]
 
 
 def exp2_per_seed_tables(sweep: Mapping) -> str:
