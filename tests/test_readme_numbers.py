@@ -89,3 +89,12 @@ def test_the_ideal_observer_table_is_what_ssrl_identifiability_summary_prints():
         + "`:\n"
         + printed
     )
+
+
+# The deep-RL comparison: `ssrl deeprl table --summary docs/results/deeprl.json`.
+def test_the_deep_rl_table_is_what_ssrl_deeprl_table_prints():
+    from ssrl.experiments.deeprl import table
+    from ssrl.storage import read_json
+
+    summary = read_json(RESULTS / "deeprl.json")
+    assert table(summary) in README.read_text()
