@@ -244,6 +244,18 @@ def _measured(s: Mapping | None, null: str) -> Mapping | None:
 MEAN_SD = "mean ± sample standard deviation [95 % Student-t interval] over seeds"
 
 
+def _ident_cells(e: Mapping, n: int, excess: bool = True) -> str:
+    """The IDENT_KEYS cells of one sweep row: the identifiability delay (null: never
+    identifiable) and the excess over it (null: never detected; with `excess` False, as for
+    a Follower without a detection delay to exceed it, "-")."""
+    nulls = ("unidentifiable", "unidentifiable", "undetected", "undetected")
+    cells = [
+        _stat(e.get(k) if excess or k.startswith("identifiability") else None, 0, n, null)
+        for k, null in zip(IDENT_KEYS, nulls, strict=True)
+    ]
+    return "".join(f" {c} |" for c in cells)
+
+
 def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
     from ssrl.experiments.progress import compact_seeds
 
@@ -298,17 +310,13 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
         lines += [
             "",
             "| follower | k | success | goal match | purity | NMI | delay median | delay p90 "
-            "| switches (undetected), mean per seed | false switches / 100 steps "
-            "| identifiable median | identifiable p90 | excess median | excess p90 |",
+            "| switches (undetected), mean per seed | false switches / 100 steps |" + IDENT_HEAD,
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, e in switching:
             recognizes = "n_switches" in e  # only a recognizer's switches are timed
             med = e.get("detection_delay_median") if recognizes else None
             p90 = e.get("detection_delay_p90") if recognizes else None
-            # The excess over the identifiability delay needs a detection delay to exceed.
-            excess = e.get("excess_delay_median") if recognizes else None
-            excess90 = e.get("excess_delay_p90") if recognizes else None
             sw = "-"
             if recognizes and e["n_switches"]["mean"] is not None:
                 und = e.get("undetected_switches") or {"mean": None}
@@ -321,10 +329,9 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
                 f"| {_stat(_measured(e.get('situation_purity'), ''), 3, n)} "
                 f"| {_stat(_measured(e.get('situation_nmi'), ''), 3, n)} "
                 f"| {_stat(med, 0, n, 'undetected')} | {_stat(p90, 0, n, 'undetected')} | {sw} "
-                f"| {_stat(e.get('false_switch_rate'), 2, n)} "
-                f"| {_stat(e.get('identifiability_delay_median'), 0, n, 'unidentifiable')} "
-                f"| {_stat(e.get('identifiability_delay_p90'), 0, n, 'unidentifiable')} "
-                f"| {_stat(excess, 0, n, 'undetected')} | {_stat(excess90, 0, n, 'undetected')} |"
+                f"| {_stat(e.get('false_switch_rate'), 2, n)} |"
+                # The excess over the identifiability delay needs a detection delay to exceed.
+                + _ident_cells(e, n, excess=recognizes)
             )
     used = [
         (f"`{name}` | {e['k']}", e["situations_used_per_goal"])
@@ -404,8 +411,7 @@ def exp2_sweep_tables(sweep: Mapping) -> str:
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
         "| delay p90 | false switches / 100 steps | situation purity with the move "
-        "| situation NMI with the move "
-        "| identifiable median | identifiable p90 | excess median | excess p90 |",
+        "| situation NMI with the move |" + IDENT_HEAD,
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = [(name, f["overall"]) for name, f in sweep["followers"].items() if "overall" in f]
@@ -417,11 +423,7 @@ def exp2_sweep_tables(sweep: Mapping) -> str:
             f"| {_stat(o.get('detection_delay_p90'), 0, n, 'undetected')} "
             f"| {_stat(o.get('false_switch_rate'), 2, n)} "
             f"| {_stat(_measured(o.get('situation_purity'), ''), 3, n)} "
-            f"| {_stat(_measured(o.get('situation_nmi'), ''), 3, n)} "
-            f"| {_stat(o.get('identifiability_delay_median'), 0, n, 'unidentifiable')} "
-            f"| {_stat(o.get('identifiability_delay_p90'), 0, n, 'unidentifiable')} "
-            f"| {_stat(o.get('excess_delay_median'), 0, n, 'undetected')} "
-            f"| {_stat(o.get('excess_delay_p90'), 0, n, 'undetected')} |"
+            f"| {_stat(_measured(o.get('situation_nmi'), ''), 3, n)} |" + _ident_cells(o, n)
         )
     used = [
         (f"`{name}`", o["situations_used_per_move"])
@@ -469,37 +471,41 @@ def _seed_cells(s: Mapping | None, seeds: Sequence, digits: int = 2) -> str:
     return "".join(f" {'-' if v is None else _fmt(v, digits)} |" for v in cells)
 
 
+def _seed_table(
+    sweep: Mapping, row_head: str, metric: str, rows: Sequence[tuple[str, Mapping | None]]
+) -> list[str]:
+    """One per-seed table: a column per completed seed, one row per (label cells, that row's
+    aggregated `metric`); `row_head` names the label columns ("follower | k")."""
+    seeds, head = _seed_head(sweep, metric)
+    width = row_head.count("|") + 1 + len(seeds)
+    lines = [f"| {row_head} |" + head, "|---" * width + "|"]
+    return lines + [f"| {label} |" + _seed_cells(stats, seeds) for label, stats in rows]
+
+
 def exp1_per_seed_tables(sweep: Mapping) -> str:
     """An Experiment 1 sweep's per-seed values behind `exp1_sweep_tables`' leading columns:
     success_last100 of each learning phase, each switching block's success, and the blocks'
     false switches per 100 steps (Followers that select a situation or believe a goal)."""
-    seeds, head = _seed_head(sweep, "success_last100")
-    lines = [_header(sweep, "Experiment 1", "per-seed values"), ""]
-    lines.append("| follower | phase | Leader goal |" + head)
-    lines.append("|---" * (3 + len(seeds)) + "|")
-    for name, f in sweep["followers"].items():
-        for p in f.get("phases", ()):
-            lines.append(
-                f"| `{name}` | {p['phase'] + 1} | {p['leader_goal']} |"
-                + _seed_cells(p.get("success_last100"), seeds)
-            )
-    switching = [
-        (name, e) for name, f in sweep["followers"].items() for e in f.get("switching", ())
+    followers = sweep["followers"]
+    phases = [
+        (f"`{name}` | {p['phase'] + 1} | {p['leader_goal']}", p.get("success_last100"))
+        for name, f in followers.items()
+        for p in f.get("phases", ())
     ]
+    lines = [_header(sweep, "Experiment 1", "per-seed values"), ""]
+    lines += _seed_table(sweep, "follower | phase | Leader goal", "success_last100", phases)
+    switching = [(name, e) for name, f in followers.items() for e in f.get("switching", ())]
     if switching:
-        _, head = _seed_head(sweep, "success")
-        lines += ["", "| follower | k |" + head, "|---" * (2 + len(seeds)) + "|"]
-        for name, e in switching:
-            lines.append(f"| `{name}` | {e['k']} |" + _seed_cells(e.get("success_rate"), seeds))
+        rows = [(f"`{name}` | {e['k']}", e.get("success_rate")) for name, e in switching]
+        lines += ["", *_seed_table(sweep, "follower | k", "success", rows)]
         # A closed-loop rate beside an open-loop replay of the same seed is compared per seed.
-        detecting = [(n, e) for n, e in switching if _seed_values(e.get("false_switch_rate"))]
-        if detecting:
-            _, head = _seed_head(sweep, "false switches / 100 steps")
-            lines += ["", "| follower | k |" + head, "|---" * (2 + len(seeds)) + "|"]
-            for name, e in detecting:
-                lines.append(
-                    f"| `{name}` | {e['k']} |" + _seed_cells(e.get("false_switch_rate"), seeds)
-                )
+        rows = [
+            (f"`{name}` | {e['k']}", e.get("false_switch_rate"))
+            for name, e in switching
+            if _seed_values(e.get("false_switch_rate"))
+        ]
+        if rows:
+            lines += ["", *_seed_table(sweep, "follower | k", "false switches / 100 steps", rows)]
     return "\n".join(lines)
 
 
@@ -511,17 +517,13 @@ def _seed_values(s: Mapping | None) -> list:
 def exp2_per_seed_tables(sweep: Mapping) -> str:
     """An Experiment 2 sweep's per-seed values of the metric its table leads with,
     success_last100."""
-    seeds, head = _seed_head(sweep, "success_last100")
-    lines = [
-        _header(sweep, _exp2_what(sweep), "per-seed values"),
-        "",
-        "| follower |" + head,
-        "|---" * (1 + len(seeds)) + "|",
+    rows = [
+        (f"`{name}`", f["overall"].get("success_last100"))
+        for name, f in sweep["followers"].items()
+        if "overall" in f
     ]
-    for name, f in sweep["followers"].items():
-        if "overall" in f:
-            lines.append(f"| `{name}` |" + _seed_cells(f["overall"].get("success_last100"), seeds))
-    return "\n".join(lines)
+    lines = [_header(sweep, _exp2_what(sweep), "per-seed values"), ""]
+    return "\n".join(lines + _seed_table(sweep, "follower", "success_last100", rows))
 
 
 def _by_experiment(sweep: Mapping, tables: Mapping[str, Callable[[Mapping], str]]) -> str:
