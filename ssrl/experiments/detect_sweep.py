@@ -40,7 +40,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrl.experiments.exp1 import load_config
 from ssrl.experiments.metrics import delay_stats, delays_until_correct, false_switches
 from ssrl.experiments.replay import RunData, replay_trial
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector
@@ -147,7 +146,8 @@ def error_stream(
     """Re-simulates `block`'s trials of `follower` and returns the frozen trained predictors'
     errors on every transition: `errors` (samples, K), one sample per control step (the step's
     action and the next observation), `leader_goal` per step, `trial_offsets`, the greedy goal
-    of each situation (`situation_goal`), and the recorded selection before the block.
+    of each situation (`situation_goal`), the recorded selection before the block and the run's
+    `seed`.
 
     The predictors, the situation -> goal map and the initial selection are those of
     `predictors` (default `follower`) in `predictors_from` (default `run_dir`): another trained
@@ -203,6 +203,7 @@ def error_stream(
         "initial_situation": int(pst["situation"][first]),
         "avg_errors": np.asarray(trained.recognizer.avg_errors[: len(preds)], dtype=np.float64),
         "trials": trials,
+        "seed": int(run.config.seed),  # the path's run: the start poses of these trials
     }
 
 
@@ -514,7 +515,7 @@ def detect_sweep(
         "follower": follower,
         "predictors_from": str(pred_dir),
         "predictors": follower if predictors is None else predictors,
-        "seed": int(load_config(run_dir).seed),
+        "seed": stream["seed"],
         "block": block,
         "trials": len(stream["trials"]),
         "steps": int(len(stream["errors"])),
