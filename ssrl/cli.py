@@ -16,7 +16,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from ssrl.bench import run_benchmarks
+    from ssrl.tools.bench import run_benchmarks
 
     run_benchmarks(args.only or None, args.json)
     return 0
@@ -129,11 +129,11 @@ def _report(args: argparse.Namespace) -> int:
 
 def _calibrate(args: argparse.Namespace) -> int:
     if args.mode == "cusum":
-        from ssrl.experiments.calibrate_cusum import calibrate_cusum_main
+        from ssrl.studies.calibrate_cusum import calibrate_cusum_main
 
         if args.summary is not None:
-            from ssrl.experiments.calibrate_cusum import format_summary
             from ssrl.storage import read_json
+            from ssrl.studies.calibrate_cusum import format_summary
 
             print(format_summary(read_json(args.summary)))
             return 0
@@ -143,7 +143,7 @@ def _calibrate(args: argparse.Namespace) -> int:
             )
         trials = 100 if args.trials is None else args.trials
         return calibrate_cusum_main(args.from_run, trials, args.seed, args.json)
-    from ssrl.experiments.calibrate import calibrate_main
+    from ssrl.studies.calibrate import calibrate_main
 
     return calibrate_main(30 if args.trials is None else args.trials, args.seed)
 
@@ -151,19 +151,19 @@ def _calibrate(args: argparse.Namespace) -> int:
 # Sub-commands that parse their own options: `ssrl NAME ...` runs the module's main(argv).
 PASSTHROUGH = {
     "physics-study": (
-        "ssrl.experiments.physics_study",
+        "ssrl.studies.physics",
         "the timestep and contact study: each set-up's cost and fidelity-test errors",
     ),
     "detect-sweep": (
-        "ssrl.experiments.detect_sweep",
+        "ssrl.studies.detect_sweep",
         "median detection delay against false switches per knob of each detector (a replay)",
     ),
     "identifiability": (
-        "ssrl.experiments.identifiability_study",
+        "ssrl.studies.identifiability",
         "identifiability delays of the Leader's switches at tol/10, tol, 10 tol, and their cost",
     ),
     "deeprl": (
-        "ssrl.experiments.deeprl",
+        "ssrl.studies.deeprl",
         "a RecurrentPPO Follower: train, evaluate on exp1's trials, tabulate (needs .[sb3])",
     ),
 }
@@ -492,11 +492,11 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] and argv[0] in PASSTHROUGH:  # their own options, which argparse cannot forward
         return _passthrough(argv[0], argv[1:])
     args = build_parser().parse_args(argv)
-    from ssrl.experiments.runlock import RunLockedError
+    from ssrl.engine.runlock import RunLockedError
 
     failures: tuple[type[BaseException], ...] = (RunLockedError, OSError)
     if args.command in ("exp1", "exp2"):
-        from ssrl.experiments.parallel import WorkerDied
+        from ssrl.engine.parallel import WorkerDied
 
         failures += (WorkerDied,)
     try:

@@ -22,7 +22,7 @@ clipped value.
 
 Timesteps: physics 10 ms (`models/truck.xml`: stiff steering servos stay stable with
 `implicitfast` there; the cheapest step that passes every fidelity test, see
-ssrl/experiments/physics_study.py), control 0.1 s (10 physics steps), the paper's decision
+ssrl/studies/physics.py), control 0.1 s (10 physics steps), the paper's decision
 interval for the Follower's Q-learning. Default time limit 16 s, so 160 decisions per trial.
 
 Termination: the episode ends (discount 0) when the cart is within `GOAL_RADIUS` of the active

@@ -12,7 +12,7 @@ import pytest
 # Imported at collection, not first inside a snippet: exp1's progress display binds
 # sys.stderr as a default argument at import, and a test's capture stream is closed after it.
 import ssrl.experiments.exp1  # noqa: F401
-from ssrl.experiments.rollout import run_trial
+from ssrl.engine.rollout import run_trial
 from ssrl.followers.scripted import ConstantFollower
 from ssrl.leader import PDLeader
 from tasks import truck

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from ssrl.config import FollowerConfig, to_dict
-from ssrl.experiments import exp1, exp2, records
+from ssrl.engine import records
+from ssrl.engine.rollout import run_trial
+from ssrl.experiments import exp1, exp2
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
 from ssrl.experiments.exp2 import Exp2Config, run_exp2
-from ssrl.experiments.rollout import run_trial
 from ssrl.followers.base import FollowerObservation, TrialOutcome
 from ssrl.followers.modular import (
     FOLLOWERS,

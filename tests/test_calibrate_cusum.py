@@ -9,9 +9,9 @@ import pytest
 from synthetic import drive
 
 from ssrl.config import FollowerConfig
-from ssrl.experiments import calibrate_cusum as cc
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
 from ssrl.followers.modular import SSRLFollower
+from ssrl.studies import calibrate_cusum as cc
 from tasks import checkpoints as cp
 
 # -- the fit ------------------------------------------------------------------------------------

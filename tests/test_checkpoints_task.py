@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ssrl.experiments.physics_study import drive_path
+from ssrl.studies.physics import drive_path
 from tasks import checkpoints as cp
 from tasks import truck
 

@@ -1,4 +1,4 @@
-"""The deep-RL Follower (`ssrl.experiments.deeprl`, `ssrl.followers.policy`).
+"""The deep-RL Follower (`ssrl.studies.deeprl`, `ssrl.followers.policy`).
 
 Without PyTorch: the goal schedule, the learning curve's CSV and resume rule, the steps-to-0.9
 counts and the table, and that importing the Followers loads no torch. With it (``-m sb3``): a
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssrl.experiments import deeprl
+from ssrl.studies import deeprl
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,7 +39,7 @@ def test_importing_the_followers_loads_no_torch_and_no_physics():
 
 def test_the_deeprl_module_imports_without_torch():
     code = (
-        "import sys, ssrl.experiments.deeprl\n"
+        "import sys, ssrl.studies.deeprl\n"
         "print('LOADED', sorted(m for m in sys.modules if m.split('.')[0] == 'torch'))\n"
     )
     proc = subprocess.run(
@@ -261,7 +261,7 @@ def test_the_policy_follower_sees_what_the_env_gave_and_acts_as_sb3_does(tiny_ru
     from sb3_contrib import RecurrentPPO
 
     import ssrl.adapters.gymnasium_env  # noqa: F401
-    from ssrl.experiments.rollout import follower_observation
+    from ssrl.engine.rollout import follower_observation
     from ssrl.followers.policy import PolicyFollower
 
     _, out = tiny_run

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ssrl.cli import main
-from ssrl.experiments import detect_sweep as ds
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
 from ssrl.experiments.metrics import delays_until_correct, false_switches
+from ssrl.studies import detect_sweep as ds
 
 SMALL_GRID = {
     "ssrl": {"decay": [0.1, 1.0]},
@@ -124,8 +124,8 @@ def test_crossing_with_itself_is_the_default_stream(run):
 
 
 def test_foreign_predictors_on_the_same_path(run, bocpd_run):
+    from ssrl.engine.replay import RunData
     from ssrl.experiments.exp2 import load_exp2_follower
-    from ssrl.experiments.replay import RunData
 
     own = ds.error_stream(run, "ssrl", "k=1")
     crossed = ds.error_stream(

@@ -16,11 +16,12 @@ import pytest
 
 from ssrl.cli import main
 from ssrl.config import FollowerConfig, from_dict, to_dict
-from ssrl.experiments import exp1, exp2, records, runs, sweep
+from ssrl.engine import records, runs
+from ssrl.engine.replay import RunData
+from ssrl.engine.runlock import RunLockedError, run_lock
+from ssrl.experiments import exp1, exp2, sweep
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
 from ssrl.experiments.exp2 import Exp2Config, run_exp2
-from ssrl.experiments.replay import RunData
-from ssrl.experiments.runlock import RunLockedError, run_lock
 from ssrl.storage import atomic_savez, load_npz, read_json
 from tasks import checkpoints as cp
 
@@ -242,7 +243,7 @@ def test_exp2_stop_request_checkpoints_then_resumes_to_the_same_files(
 
 _HOLD = """
 import sys, time
-from ssrl.experiments.runlock import run_lock
+from ssrl.engine.runlock import run_lock
 run_lock(sys.argv[1]).acquire()
 print("locked", flush=True)
 time.sleep(120)

@@ -7,6 +7,7 @@ import pytest
 
 from ssrl.cli import main
 from ssrl.config import ConfigError, from_dict
+from ssrl.engine.replay import replay_trial
 from ssrl.experiments.exp1 import Exp1Config, parse_schedule, run_exp1, run_follower
 from ssrl.experiments.metrics import (
     delay_stats,
@@ -15,7 +16,6 @@ from ssrl.experiments.metrics import (
     recovery_trials,
     situation_map,
 )
-from ssrl.experiments.replay import replay_trial
 
 SMALL = dict(schedule=("up", "right"), trials_per_phase=3, checkpoint_every=2)
 
@@ -159,7 +159,7 @@ def test_switching_blocks_are_planned_and_summarized(tmp_path):
 
 def test_calibration_separates_the_goals():
     """Each goal's predictor fits its own data better than any other goal's predictor does."""
-    from ssrl.experiments.calibrate import error_matrix
+    from ssrl.studies.calibrate import error_matrix
 
     goals, m = error_matrix(trials=3, seed=0)
     assert m.shape == (3, 3)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ssrl.config import ConfigError, FollowerConfig, from_dict
-from ssrl.experiments.rollout import run_trial
+from ssrl.engine.rollout import run_trial
 from ssrl.followers import Follower
 from ssrl.followers.modular import (
     FOLLOWERS,

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from ssrl.experiments.identifiability import attach_physics
-from ssrl.experiments.rollout import run_trial
+from ssrl.engine.identifiability import attach_physics
+from ssrl.engine.rollout import run_trial
 from ssrl.followers.ideal import GoalFilter, IdealObserverFollower
 from ssrl.followers.registry import FOLLOWERS
 from ssrl.leader import PDLeader
@@ -58,7 +58,7 @@ def test_posterior_finds_the_leaders_goal_from_the_physics(goal):
 
 
 def test_mid_trial_switch_is_followed_at_the_identifiability_delay():
-    from ssrl.experiments.identifiability import SwitchProbe
+    from ssrl.engine.identifiability import SwitchProbe
 
     env = truck.load("push", task_kwargs={"random": 0})
     f = _observer(env)

@@ -9,8 +9,8 @@ import pytest
 
 from ssrl.cli import main
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
-from ssrl.experiments.identifiability_study import COLUMNS, COMPARED, summary_table
 from ssrl.experiments.metrics import t_interval
+from ssrl.studies.identifiability import COLUMNS, COMPARED, summary_table
 
 
 @pytest.fixture(scope="module")

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ssrl.experiments.identifiability import (
+from ssrl.engine.identifiability import (
     TOLERANCE,
     PhysicsFork,
     SwitchProbe,
     sense_timestep,
 )
-from ssrl.experiments.rollout import run_trial
+from ssrl.engine.rollout import run_trial
 from ssrl.followers.scripted import ConstantFollower
 from ssrl.leader import PDLeader
 from tasks import truck

@@ -106,16 +106,18 @@ def test_no_import_circle_among_ssrl_modules():
 
 
 def test_the_experiment_layer_never_imports_the_bench():
-    """`ssrl bench` sits above the experiments; timing helpers live in `ssrl.timing`."""
+    """`ssrl bench` sits above the experiments; timing helpers live in `ssrl.engine.timing`."""
     edges = _edges(_modules())
     upward = sorted(
         m
         for m, ts in edges.items()
         if m.startswith("ssrl.experiments")
-        and any(t == "ssrl.bench" or t.startswith("ssrl.video") for t in ts)
+        and any(t == "ssrl.tools.bench" or t.startswith("ssrl.video") for t in ts)
     )
-    assert not upward, f"{upward} import ssrl.bench or ssrl.video"
-    assert edges["ssrl.timing"] == set(), "ssrl.timing is the bottom layer: it imports no ssrl"
+    assert not upward, f"{upward} import ssrl.tools.bench or ssrl.video"
+    assert edges["ssrl.engine.timing"] == set(), (
+        "ssrl.engine.timing is the bottom layer: it imports no ssrl"
+    )
 
 
 def test_every_ssrl_import_names_a_module_that_exists():

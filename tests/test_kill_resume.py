@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssrl.experiments import records
+from ssrl.engine import records
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
 from ssrl.experiments.exp2 import Exp2Config, run_exp2
 

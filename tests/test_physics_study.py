@@ -5,7 +5,7 @@ import math
 import mujoco
 import pytest
 
-from ssrl.experiments import physics_study as ps
+from ssrl.studies import physics as ps
 from tasks import checkpoints as cp
 from tasks import truck
 

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from ssrl.cli import main
-from ssrl.experiments import records
+from ssrl.engine import records
+from ssrl.engine.runlock import RunLockedError
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
-from ssrl.experiments.runlock import RunLockedError
 from ssrl.storage import atomic_savez, load_npz
 
 CONFIG = dict(
@@ -94,7 +94,7 @@ def test_replayed_flags_and_summary_equal_the_in_run_ones(made, old):
 
 
 def test_a_locked_run_folder_is_refused_and_left_alone(old):
-    from ssrl.experiments.posthoc import identify_run
+    from ssrl.studies.posthoc import identify_run
 
     holder = subprocess.Popen(
         [
@@ -130,7 +130,7 @@ def test_a_side_file_of_other_records_is_refused(old, made):
 
 
 def test_an_unfinished_run_is_refused(old):
-    from ssrl.experiments.posthoc import identify_run
+    from ssrl.studies.posthoc import identify_run
 
     (old / "trials_oracle.csv").unlink()
     with pytest.raises(ValueError, match="oracle has not finished"):

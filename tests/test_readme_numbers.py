@@ -34,8 +34,8 @@ RESULTS = README.parent / "docs" / "results"
 
 
 def test_the_cusum_calibration_is_what_ssrl_calibrate_cusum_prints():
-    from ssrl.experiments.calibrate_cusum import format_summary
     from ssrl.storage import read_json
+    from ssrl.studies.calibrate_cusum import format_summary
 
     summary = read_json(RESULTS / "cusum-calibration.json")
     assert _block_after("ssrl calibrate cusum --summary") == format_summary(summary)
@@ -76,8 +76,8 @@ IDENT_COMPARE = RESULTS / "ident-compare"
 
 
 def test_the_ideal_observer_table_is_what_ssrl_identifiability_summary_prints():
-    from ssrl.experiments.identifiability_study import summary_table
     from ssrl.storage import read_json
+    from ssrl.studies.identifiability import summary_table
 
     files = list(IDENT_COMPARE.glob("seed-*.json"))
     assert files, f"no --compare JSON committed under {IDENT_COMPARE}"
@@ -93,8 +93,8 @@ def test_the_ideal_observer_table_is_what_ssrl_identifiability_summary_prints():
 
 # The deep-RL comparison: `ssrl deeprl table --summary docs/results/deeprl.json`.
 def test_the_deep_rl_table_is_what_ssrl_deeprl_table_prints():
-    from ssrl.experiments.deeprl import table
     from ssrl.storage import read_json
+    from ssrl.studies.deeprl import table
 
     summary = read_json(RESULTS / "deeprl.json")
     assert table(summary) in README.read_text()

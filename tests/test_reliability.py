@@ -27,7 +27,11 @@ import pytest
 
 from ssrl.cli import main
 from ssrl.config import ConfigError, FollowerConfig, from_dict, to_dict
-from ssrl.experiments import exp1, runs
+from ssrl.engine import runs
+from ssrl.engine.records import read_steps
+from ssrl.engine.rollout import run_trial
+from ssrl.engine.runlock import RunLockedError, follower_lock, run_lock
+from ssrl.experiments import exp1
 from ssrl.experiments.exp1 import (
     CheckpointError,
     Exp1Config,
@@ -36,9 +40,6 @@ from ssrl.experiments.exp1 import (
     run_exp1,
     run_follower,
 )
-from ssrl.experiments.records import read_steps
-from ssrl.experiments.rollout import run_trial
-from ssrl.experiments.runlock import RunLockedError, follower_lock, run_lock
 from ssrl.followers.modular import FORMAT_VERSION, load_follower, make_follower, save_follower
 from ssrl.leader import PDLeader
 from ssrl.storage import WriteError, atomic_savez, load_npz
@@ -262,7 +263,7 @@ def test_stale_temporary_files_are_removed_on_start(tmp_path):
 
 _HOLD = """
 import sys, time
-from ssrl.experiments.runlock import follower_lock, run_lock
+from ssrl.engine.runlock import follower_lock, run_lock
 lock = run_lock(sys.argv[1]) if sys.argv[2] == "run" else follower_lock(sys.argv[1], sys.argv[2])
 lock.acquire()
 print("locked", flush=True)

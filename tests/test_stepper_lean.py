@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ssrl.experiments.stepper import StepBuffer, Stepper
+from ssrl.engine.stepper import StepBuffer, Stepper
 from ssrl.leader import PDLeader
 from tasks import checkpoints, truck
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ssrl.engine.progress import SeedProgress, compact_seeds
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
-from ssrl.experiments.progress import SeedProgress, compact_seeds
 from ssrl.experiments.sweep import (
     EXIT_ALL_FAILED,
     EXIT_OK,
@@ -300,7 +300,7 @@ def test_the_ray_backend_gives_the_local_results(local_sweep, tmp_path):
 
 @pytest.mark.slow
 def test_bench_sweep_reports_a_speed_up():
-    from ssrl.bench import bench_sweep
+    from ssrl.tools.bench import bench_sweep
 
     row = bench_sweep(n_seeds=2, trials_per_phase=1, rounds=1)
     assert row.unit == "seeds/min" and row.measured > 0 and row.baseline > 0

@@ -1,10 +1,10 @@
-"""`ssrl.timing.side_by_side`: the arithmetic every `ssrl bench` row shares."""
+"""`ssrl.engine.timing.side_by_side`: the arithmetic every `ssrl bench` row shares."""
 
 from __future__ import annotations
 
 import pytest
 
-from ssrl import timing
+from ssrl.engine import timing
 
 
 def test_side_by_side_warms_up_then_gives_medians_per_unit_and_their_ratio(monkeypatch):

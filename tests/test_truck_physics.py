@@ -8,10 +8,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from ssrl.experiments.physics_study import step_responses
-from ssrl.experiments.rollout import run_trial
+from ssrl.engine.rollout import run_trial
 from ssrl.followers.scripted import ConstantFollower, CopyFollower
 from ssrl.leader import PDLeader
+from ssrl.studies.physics import step_responses
 from tasks import truck
 
 STEERS = (-math.pi / 4, -math.pi / 8, 0.0, math.pi / 8, math.pi / 4)

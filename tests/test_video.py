@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from ssrl import video
+from ssrl.engine.replay import RunData, StepView, replay_trial
 from ssrl.experiments.exp1 import Exp1Config, make_env, run_exp1
-from ssrl.experiments.replay import RunData, StepView, replay_trial
 
 W, H = 160, 120
 EVERY = 8  # control steps per frame in the rendered trial
@@ -374,7 +374,7 @@ def test_unavailable_backend_is_a_clear_error(run_dir, tmp_path, forced):
 
 
 def test_bench_video_pipeline_reports_a_ratio():
-    from ssrl.bench import bench_video_pipeline
+    from ssrl.tools.bench import bench_video_pipeline
 
     row = bench_video_pipeline(frames=4, width=W, height=H, rounds=1)
     assert row.unit == "fps" and row.target == ">= 0.8"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ssrl.experiments.rollout import run_trial
+from ssrl.engine.rollout import run_trial
 from ssrl.followers.scripted import ConstantFollower, CopyFollower
 from ssrl.leader import PDLeader
 from tasks import truck

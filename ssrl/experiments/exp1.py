@@ -35,20 +35,20 @@ from pathlib import Path
 import numpy as np
 
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
-from ssrl.experiments import records, runs
-from ssrl.experiments.identifiability import SwitchProbe, attach_physics
-from ssrl.experiments.parallel import StopRequest, WorkerDied, run_members
-from ssrl.experiments.progress import Progress
-from ssrl.experiments.rollout import UNSTABLE, play_trial, record_columns
-from ssrl.experiments.runlock import follower_lock, run_lock
-from ssrl.experiments.runs import (
+from ssrl.engine import records, runs
+from ssrl.engine.identifiability import SwitchProbe, attach_physics
+from ssrl.engine.parallel import StopRequest, WorkerDied, run_members
+from ssrl.engine.progress import Progress
+from ssrl.engine.rollout import UNSTABLE, play_trial, record_columns
+from ssrl.engine.runlock import follower_lock, run_lock
+from ssrl.engine.runs import (
     CHECKPOINT_FORMAT_VERSION,
     RUN_FORMAT_VERSION,
     CheckpointError,
     RunInterrupted,
     json_ready,
 )
-from ssrl.experiments.stepper import StepBuffer, Stepper
+from ssrl.engine.stepper import StepBuffer, Stepper
 from ssrl.followers.registry import build_follower, check_follower_spec, file_label
 from ssrl.leader import GoalSchedule, PDLeader
 from ssrl.storage import atomic_savez, atomic_write_json, remove_stale_temporaries

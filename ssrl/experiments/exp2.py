@@ -46,9 +46,14 @@ from pathlib import Path
 import numpy as np
 
 from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
-from ssrl.experiments import records, runs
+from ssrl.engine import records, runs
+from ssrl.engine.identifiability import SwitchProbe, attach_physics
+from ssrl.engine.parallel import StopRequest, run_members
+from ssrl.engine.progress import Progress
+from ssrl.engine.runlock import follower_lock, run_lock
+from ssrl.engine.runs import RunInterrupted, json_ready
+from ssrl.engine.stepper import UNSTABLE, StepBuffer, Stepper
 from ssrl.experiments.exp1 import trial_seed
-from ssrl.experiments.identifiability import SwitchProbe, attach_physics
 from ssrl.experiments.metrics import (
     SITUATION_USE_SHARE,
     delay_stats,
@@ -57,11 +62,6 @@ from ssrl.experiments.metrics import (
     situation_map,
     situations_used,
 )
-from ssrl.experiments.parallel import StopRequest, run_members
-from ssrl.experiments.progress import Progress
-from ssrl.experiments.runlock import follower_lock, run_lock
-from ssrl.experiments.runs import RunInterrupted, json_ready
-from ssrl.experiments.stepper import UNSTABLE, StepBuffer, Stepper
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.bocpd import BocpdConfig, BocpdSSRLFollower
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower

@@ -290,7 +290,7 @@ IDENTIFIABILITY_DEFINITION = (
     "one control step simulated from the run's state with the Follower's actual action and the "
     "old goal's Leader command gives a next (x, y, heading, yaw rate) that differs from the "
     "run's by more than the tolerance (1e-4 m, 1e-4 m, 1e-4 rad, 1e-3 rad/s; "
-    "ssrl.experiments.identifiability); 'never' if no step of the switch's trial (Exp2: "
+    "ssrl.engine.identifiability); 'never' if no step of the switch's trial (Exp2: "
     "segment) does. excess_delay: detection delay minus identifiability delay, per "
     "identifiable switch; an undetected switch stays 'never'."
 )

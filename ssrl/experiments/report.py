@@ -257,7 +257,7 @@ def _ident_cells(e: Mapping, n: int, excess: bool = True) -> str:
 
 
 def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
-    from ssrl.experiments.progress import compact_seeds
+    from ssrl.engine.progress import compact_seeds
 
     done = sweep["completed_seeds"]
     text = f"{what}, {len(done)} seeds ({compact_seeds(done)}): {how}"

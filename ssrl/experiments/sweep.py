@@ -50,10 +50,10 @@ from typing import Any
 import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
-from ssrl.experiments import runs
+from ssrl.engine import runs
+from ssrl.engine.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
+from ssrl.engine.progress import SeedProgress, compact_seeds
 from ssrl.experiments.metrics import CONFIDENCE, merged_order, t_interval
-from ssrl.experiments.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
-from ssrl.experiments.progress import SeedProgress, compact_seeds
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
 
 SEED_MAX = 2**32 - 1  # Exp1Config.seed's range
@@ -363,8 +363,8 @@ def _exp2_check(config: Exp2Seed) -> None:
 
 
 def _exp2_run(config: Exp2Seed, run_dir: Path) -> dict:
+    from ssrl.engine.runlock import run_lock
     from ssrl.experiments.exp2 import prepare_run_dir, run_exp2
-    from ssrl.experiments.runlock import run_lock
 
     if config.exp1 is not None:
         # The Exp2 folder's config.json first: a seed stopped while its Exp1 trains (in

@@ -4,7 +4,7 @@ An implicit upper bound: never told the goal, it knows everything else. It knows
 PD law for every candidate goal (`ssrl.leader.PDLeader` with the Leader's gains) and is given
 a **predictor** of the shared physics: for a list of Leader commands and its own action, what
 it would sense next, (dx, dy, dheading, yaw rate) from its present reading. The predictor
-is the experiments layer's (`ssrl.experiments.identifiability.observation_predictor`, a
+is the experiments layer's (`ssrl.engine.identifiability.observation_predictor`, a
 fork of the run's MjData holding the full state); this module stays pure numpy and receives it
 through `attach_predictor`.
 

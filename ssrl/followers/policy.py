@@ -1,4 +1,4 @@
-"""A trained deep-RL policy as a Follower: RecurrentPPO from `ssrl.experiments.deeprl`.
+"""A trained deep-RL policy as a Follower: RecurrentPPO from `ssrl.studies.deeprl`.
 
     SSRL_POLICY=runs/rppo-k10 ssrl exp1 --followers ssrl,ssrl.followers.policy:make ...
 

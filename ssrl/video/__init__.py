@@ -44,7 +44,7 @@ Design choices:
 The package by responsibility: `gl` (backend choice, `OffscreenRenderer`), `overlay` (palette
 and text panel), `scene` (`FrameRenderer`, `Trail`), `encode` (`VideoFile`, `read_video`,
 `write_still`), `trial` (`render_trial`, `render_run`, `video_main`). The benchmark row is
-`ssrl.bench.bench_video_pipeline`.
+`ssrl.tools.bench.bench_video_pipeline`.
 """
 
 from ssrl.video.encode import VideoFile, check_fps, read_video, write_still

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from ssrl.experiments.replay import StepView
+    from ssrl.engine.replay import StepView
 
 #: Colour of situation j is SITUATION_COLORS[j % len]; "no situation" (-1) is NO_SITUATION.
 SITUATION_COLORS: tuple[tuple[float, float, float], ...] = (

@@ -12,7 +12,7 @@ from ssrl.video.gl import OffscreenRenderer, import_mujoco
 from ssrl.video.overlay import Caption, _Overlay, situation_color
 
 if TYPE_CHECKING:
-    from ssrl.experiments.replay import StepView
+    from ssrl.engine.replay import StepView
 
 CAMERAS = ("top_down", "overview", "chase")
 MAX_WIDTH, MAX_HEIGHT = 1280, 720  # models/truck.xml <visual><global offwidth/offheight>

@@ -21,14 +21,14 @@ from ssrl.video.overlay import Caption
 from ssrl.video.scene import CAMERAS, FrameRenderer, check_camera, check_size
 
 if TYPE_CHECKING:
-    from ssrl.experiments.replay import Replay, RunData
+    from ssrl.engine.replay import Replay, RunData
 
 
 def _import_replay():
     """Imports the replay layer and the task; dm_control refuses an invalid MUJOCO_GL on import."""
     import_mujoco()
     try:
-        from ssrl.experiments import replay
+        from ssrl.engine import replay
         from tasks import truck  # noqa: F401  (imports dm_control)
     except (ImportError, RuntimeError) as e:
         if any(k in str(e) for k in ("EGL", "OpenGL", "OSMesa", "GLFW", "MUJOCO_GL", "PYOPENGL")):

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from ssrl.timing import BenchRow
+    from ssrl.engine.timing import BenchRow
 
 
 def checkpoint_times(
@@ -29,7 +29,8 @@ def checkpoint_times(
     the same at trial 400 as at trial 4000, which is what the row compares.
     """
     from ssrl.config import to_dict
-    from ssrl.experiments import exp1, runs
+    from ssrl.engine import runs
+    from ssrl.experiments import exp1
     from ssrl.followers.registry import file_label
 
     per_phase = -(-trials // 3)
@@ -59,7 +60,7 @@ def checkpoint_times(
 
 def bench_checkpoint(trials: int = 4000, every: int = 100) -> BenchRow:
     """The `checkpoint` row: median checkpoint write at trials ~4000 against ~400, one run."""
-    from ssrl.timing import BenchRow
+    from ssrl.engine.timing import BenchRow
 
     times = checkpoint_times(trials, every)
     # Five checkpoints around each point.

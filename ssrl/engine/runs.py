@@ -31,8 +31,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from ssrl import __version__
-from ssrl.experiments import records
-from ssrl.experiments.runlock import follower_lock
+from ssrl.engine import records
+from ssrl.engine.runlock import follower_lock
 from ssrl.storage import (
     WriteError,
     atomic_savez,

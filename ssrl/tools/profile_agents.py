@@ -7,14 +7,14 @@ Follower first plays a few real trials in the truck environment while its observ
 recorded; the timed rounds then replay that stream (the Follower keeps learning from it, as
 the bench row of `ssrl bench` does). The Leader's PD law is timed on the same stream.
 
-    python -m ssrl.profile_agents                       # this checkout, us per decision
-    python -m ssrl.profile_agents --against ../other  # and another checkout, interleaved
+    python -m ssrl.tools.profile_agents                       # this checkout, us per decision
+    python -m ssrl.tools.profile_agents --against ../other  # and another checkout, interleaved
 
 `--against` runs one worker process per checkout and alternates their timed rounds, so both
 see the same machine load; each worker records its stream with its own code.
 
-It sits in the output layer beside `ssrl.bench`, whose `followers` row times `replayer` against
-raw physics; the environment is imported inside the functions that use it.
+It sits in the tools room beside `ssrl.tools.bench`, whose `followers` row times `replayer`
+against raw physics; the environment is imported inside the functions that use it.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ ALL_FOLLOWERS = ("ssrl", "single", "oracle", "ssrl-cusum", "mmrl")
 # per control step of one replay of its stream.
 _WORKER = r"""
 import json, sys, time
-from ssrl.experiments.rollout import run_trial
+from ssrl.engine.rollout import run_trial
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.registry import FOLLOWERS
 from ssrl.leader import PDLeader
@@ -172,7 +172,7 @@ def decision_costs(
 def replayer(name: str, n_trials: int, n_steps: int) -> tuple[Callable[[], None], int, object]:
     """A Follower `name` after `n_trials` real trials, and a function that replays its last
     `n_steps` observations through it as one trial; also the environment."""
-    from ssrl.experiments.rollout import run_trial
+    from ssrl.engine.rollout import run_trial
     from ssrl.followers.base import TrialOutcome
     from ssrl.followers.registry import FOLLOWERS
     from ssrl.leader import PDLeader
@@ -211,7 +211,9 @@ def replayer(name: str, n_trials: int, n_steps: int) -> tuple[Callable[[], None]
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m ssrl.profile_agents", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m ssrl.tools.profile_agents", description=__doc__
+    )
     parser.add_argument("--against", help="another checkout to time side by side with this one")
     parser.add_argument("--followers", default=",".join(ALL_FOLLOWERS))
     parser.add_argument("--rounds", type=int, default=9)

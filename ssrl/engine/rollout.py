@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ssrl.experiments.stepper import (
+from ssrl.engine.stepper import (
     PHYSICS_FAULTS,
     UNSTABLE,
     StepBuffer,

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.engine.records import read_steps
+from ssrl.engine.stepper import StepBuffer, Stepper
 from ssrl.experiments.exp1 import load_config, make_env, read_trials, trial_seed
-from ssrl.experiments.records import read_steps
-from ssrl.experiments.stepper import StepBuffer, Stepper
 from ssrl.followers.registry import file_label
 from ssrl.leader import PDLeader
 

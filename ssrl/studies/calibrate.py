@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ssrl.experiments.stepper import follower_observation
+from ssrl.engine.stepper import follower_observation
 from ssrl.followers.modular import predictor_features
 from ssrl.leader import PDLeader
 from ssrl.learners.qlearning import FOLLOWER_ACTIONS

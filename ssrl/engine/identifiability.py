@@ -79,7 +79,7 @@ class PhysicsFork:
     def predict(self, action: Sequence[float]) -> np.ndarray | None:
         """What the Follower would sense after one control step with the full 4-vector
         `action` from the run's present state; None if the fork's physics faulted."""
-        from ssrl.experiments.stepper import PHYSICS_FAULTS
+        from ssrl.engine.stepper import PHYSICS_FAULTS
 
         self.calls += 1
         src, dst = self.physics._raw_data, self.copy._raw_data

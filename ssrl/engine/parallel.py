@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ssrl.experiments.runs import RunInterrupted, signal_name
+from ssrl.engine.runs import RunInterrupted, signal_name
 
 STOP_WAIT = 60.0  # s an interrupted sweep task gets to finish its trial and save its checkpoint
 # job(config_dict, name, run_dir, report, stop): one Follower's run; module-level (picklable).

@@ -3,9 +3,9 @@
 The comparison of issue 14: a generic recurrent policy, which has to infer the Leader's goal from
 its own history, against SSRL's situation recognition. ``pip install '.[sb3]'``.
 
-    python -m ssrl.experiments.deeprl train --k 10 --steps 1000000 --seed 0 --out runs/rppo-k10
-    python -m ssrl.experiments.deeprl evaluate --policy runs/rppo-k10 --seed 0 --out runs/ev-k10
-    python -m ssrl.experiments.deeprl figure --run runs/rppo-k10 --out docs/figures/deeprl.png
+    python -m ssrl.studies.deeprl train --k 10 --steps 1000000 --seed 0 --out runs/rppo-k10
+    python -m ssrl.studies.deeprl evaluate --policy runs/rppo-k10 --seed 0 --out runs/ev-k10
+    python -m ssrl.studies.deeprl figure --run runs/rppo-k10 --out docs/figures/deeprl.png
 
 `train` runs RecurrentPPO on ``ssrl/TruckFollower-v0`` (the PD Leader inside, actions in
 [-1, 1]) with the Leader's goal changing as in Experiment 1's switching blocks: every k
@@ -521,8 +521,8 @@ def evaluate(
     Follower; the learning-phase trials are skipped (a frozen policy learns nothing in them).
     `blocks` ("k=1", "k=10", "mid", ...) restricts to some blocks; None runs them all.
     """
+    from ssrl.engine.rollout import run_trial
     from ssrl.experiments.exp1 import make_env, plan_trials, trial_seed
-    from ssrl.experiments.rollout import run_trial
     from ssrl.followers.policy import PolicyFollower
     from ssrl.leader import PDLeader
 
@@ -800,7 +800,7 @@ def draw_curves(
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m ssrl.experiments.deeprl", description=__doc__.split("\n")[0]
+        prog="python -m ssrl.studies.deeprl", description=__doc__.split("\n")[0]
     )
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train (or resume) RecurrentPPO on the Follower's seat")

@@ -21,16 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrl.experiments import records
-from ssrl.experiments.identifiability import TOLERANCE, SwitchProbe
-from ssrl.experiments.runlock import follower_lock, run_lock
+from ssrl.engine import records
+from ssrl.engine.identifiability import TOLERANCE, SwitchProbe
+from ssrl.engine.runlock import follower_lock, run_lock
 from ssrl.followers.registry import file_label
 
 
 def replay_flags(run, follower: str, log: Callable[[str], None] | None = None) -> np.ndarray:
     """The per-step `identified` flags of one Follower of an Exp1 run (`replay.RunData`)."""
+    from ssrl.engine.replay import replay_trial
     from ssrl.experiments.exp1 import make_env, plan_trials, switch_to_identify
-    from ssrl.experiments.replay import replay_trial
 
     plans = plan_trials(run.config)
     st = run.steps(follower)
@@ -67,8 +67,8 @@ def identify_run(
 
     Holds the run lock and every Follower's lock throughout: a run folder in use is refused
     (`RunLockedError`), as is an unfinished run or an Experiment 2 run."""
+    from ssrl.engine.replay import RunData
     from ssrl.experiments.exp1 import finish_exp1, load_config
-    from ssrl.experiments.replay import RunData
     from ssrl.storage import read_json
 
     run_dir = Path(run_dir)

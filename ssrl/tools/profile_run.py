@@ -1,14 +1,14 @@
 """A whole Experiment 1 run per control step against its physics, this checkout against another.
 
-    python -m ssrl.profile_run --against ../main              # 11 rounds, 10 trials per phase
-    python -m ssrl.profile_run --against ../main --rounds 5 --trials-per-phase 20
+    python -m ssrl.tools.profile_run --against ../main              # 11 rounds, 10 trials per phase
+    python -m ssrl.tools.profile_run --against ../main --rounds 5 --trials-per-phase 20
 
 Each checkout gets one worker process (its own code on its PYTHONPATH). A round asks each
 worker, in alternating order, for one `run_exp1` of the three paper Followers (one process,
 no figures) followed by raw `mj_step` for the same number of control steps, so both checkouts
 see the same machine load. It prints each side's medians, its ratio to the physics and the
 median per-round ratio of their run times. The worker uses only what every checkout of this
-project has (`run_exp1`, `Exp1Config`, `ssrl.bench.raw_physics`), so it runs an older
+project has (`run_exp1`, `Exp1Config`, `ssrl.tools.bench.raw_physics`), so it runs an older
 checkout's code unchanged. The `exp1` row of `ssrl bench` is one checkout's side of this.
 """
 
@@ -24,7 +24,7 @@ from pathlib import Path
 
 _WORKER = r"""
 import csv, json, sys, tempfile, time
-from ssrl.bench import raw_physics
+from ssrl.tools.bench import raw_physics
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
 from tasks import truck
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ssrl.timing import BenchRow, interleaved, side_by_side
+from ssrl.engine.timing import BenchRow, interleaved, side_by_side
 
 _ACTION = (0.2, 3.0, 0.2, 3.0)  # both agents pushing and turning: a typical control step
 
@@ -64,7 +64,7 @@ def bench_stepper(steps: int = 400, rounds: int = 9) -> BenchRow:
     """One control step of `Stepper.step` on its lean path (both agents' commands in, the
     Follower's view out: the Leader's PD law, the task's step, the fault check, the path
     record) against `mj_step` for the same substeps. The Follower's action is fixed."""
-    from ssrl.experiments.stepper import StepBuffer, Stepper
+    from ssrl.engine.stepper import StepBuffer, Stepper
     from ssrl.leader import PDLeader
     from tasks import truck
 
@@ -98,7 +98,7 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
 
     The Follower replays a recorded stream of observations, so only its own cost is timed.
     """
-    from ssrl.experiments.rollout import run_trial
+    from ssrl.engine.rollout import run_trial
     from ssrl.followers.base import TrialOutcome
     from ssrl.followers.modular import make_follower
     from ssrl.leader import PDLeader
@@ -200,8 +200,8 @@ def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
     only: a run's fixed costs (building the environments, the run folder's writes) are out."""
     import time
 
+    from ssrl.engine.stepper import Stepper
     from ssrl.experiments.exp1 import Exp1Config, Exp1Member
-    from ssrl.experiments.stepper import Stepper
 
     config = Exp1Config(trials_per_phase=trials_per_phase)
     lean_t, full_t, raw_t = [], [], []
@@ -242,7 +242,7 @@ def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
 
 def _bench_states(frames: int):
     """`frames` states of a cart driven in a curve, and step views whose situation switches."""
-    from ssrl.experiments.replay import StepView
+    from ssrl.engine.replay import StepView
     from tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0, "time_limit": 1e6})
@@ -356,14 +356,14 @@ def bench_sweep(n_seeds: int = 4, trials_per_phase: int = 10, rounds: int = 2) -
 
 def bench_physics() -> BenchRow:
     """One simulated second of bare mj_step: the chosen set-up against the old 5 ms one."""
-    from ssrl.experiments.physics_study import bench_physics_per_second
+    from ssrl.studies.physics import bench_physics_per_second
 
     return bench_physics_per_second()
 
 
 def bench_checkpoint() -> BenchRow:
     """A checkpoint write at trial ~4000 against one at trial ~400 of the same run."""
-    from ssrl.experiments.costs import bench_checkpoint as run
+    from ssrl.tools.costs import bench_checkpoint as run
 
     return run()
 
@@ -375,7 +375,7 @@ def bench_followers(rounds: int = 9, n_trials: int = 9, n_steps: int = 480) -> B
 
     Issue 12 gives the whole run 1.3x the physics; this is the agents' share of it.
     """
-    from ssrl.profile_agents import PAPER_FOLLOWERS, replayer
+    from ssrl.tools.profile_agents import PAPER_FOLLOWERS, replayer
 
     per_follower = []
     t_raw_all: list[float] = []

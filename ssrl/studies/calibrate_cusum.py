@@ -72,9 +72,9 @@ class GoalData:
 def play(run_dir, cusum: CusumConfig, trials: int, seed_offset: int) -> list[GoalData]:
     """`trials` trials per fixed Leader goal, each goal with a fresh copy of the run's trained
     ssrl as ssrl-cusum under `cusum` (it keeps learning across the goal's trials, as in a run)."""
+    from ssrl.engine.rollout import run_trial
     from ssrl.experiments.exp1 import load_config, make_env, trial_seed
     from ssrl.experiments.exp2 import load_exp2_follower
-    from ssrl.experiments.rollout import run_trial
     from ssrl.leader import PDLeader
 
     run_dir = Path(run_dir)

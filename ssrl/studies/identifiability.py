@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ssrl.experiments.identifiability import (
+from ssrl.engine.identifiability import (
     SENSED,
     TOLERANCE,
     SwitchProbe,
@@ -19,7 +19,7 @@ from ssrl.leader import PDLeader
 
 
 def _study_trial(env, old, new, partner, switch_step, probe, seed):
-    from ssrl.experiments.rollout import run_trial
+    from ssrl.engine.rollout import run_trial
     from ssrl.followers.scripted import ConstantFollower, CopyFollower
 
     env.task.random.seed(seed)
@@ -97,6 +97,8 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
     (`metrics`). Trial 0 only sets the goal before the block; the Followers play 1..trials."""
     from pathlib import Path
 
+    from ssrl.engine.rollout import play_trial, record_columns
+    from ssrl.engine.stepper import StepBuffer, Stepper
     from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env, trial_seed
     from ssrl.experiments.exp2 import load_exp2_follower, told_oracle_from
     from ssrl.experiments.metrics import (
@@ -106,8 +108,6 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
         goal_of_situation,
         identifiability_entry,
     )
-    from ssrl.experiments.rollout import play_trial, record_columns
-    from ssrl.experiments.stepper import StepBuffer, Stepper
     from ssrl.followers.ideal import IdealObserverFollower
     from ssrl.leader import GoalSchedule
 
@@ -291,7 +291,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.replay:
         import time
 
-        from ssrl.experiments.posthoc import identify_run
+        from ssrl.studies.posthoc import identify_run
 
         t0 = time.perf_counter()
         identify_run(args.replay, figures=not args.no_figures)

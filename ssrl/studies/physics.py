@@ -12,8 +12,8 @@ round by round with `OLD`, medians) and each fidelity test's measured error, wit
 inputs and the same tolerances as the tests in tests/test_truck_physics.py,
 tests/test_truck_task.py and tests/test_checkpoints_task.py:
 
-    python -m ssrl.experiments.physics_study            # the whole study (~5-10 min, 2 cores)
-    python -m ssrl.experiments.physics_study --quick    # 2,000 instead of 100,000 random steps
+    python -m ssrl.studies.physics            # the whole study (~5-10 min, 2 cores)
+    python -m ssrl.studies.physics --quick    # 2,000 instead of 100,000 random steps
 
 The control interval is fixed at `truck.CONTROL_TIMESTEP` (0.1 s) throughout. `CHOSEN` is the
 set-up `models/truck.xml` now has (a test checks that they compile to the same model), and
@@ -289,7 +289,7 @@ def check_bicycle(setup: Setup) -> Check:
 
 def check_leader_needs_follower(setup: Setup, seeds: Sequence[int] = (0, 1, 2)) -> Check:
     """tests/test_truck_physics.py: test_leader_needs_the_follower."""
-    from ssrl.experiments.rollout import run_trial
+    from ssrl.engine.rollout import run_trial
     from ssrl.followers.scripted import ConstantFollower, CopyFollower
     from ssrl.leader import PDLeader
 
@@ -636,7 +636,7 @@ def machine() -> str:
 def bench_physics_per_second(seconds: float = 20.0, rounds: int = 9):
     """`ssrl bench` row: one simulated second of bare mj_step, chosen set-up against `OLD`,
     interleaved round by round (the ratio is the speed-up the set-up buys)."""
-    from ssrl.timing import side_by_side
+    from ssrl.engine.timing import side_by_side
 
     new, old = _physics_runner(CHOSEN, seconds), _physics_runner(OLD, seconds)
     return side_by_side(
@@ -653,7 +653,7 @@ def bench_physics_per_second(seconds: float = 20.0, rounds: int = 9):
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m ssrl.experiments.physics_study", description=__doc__.split("\n")[0]
+        prog="python -m ssrl.studies.physics", description=__doc__.split("\n")[0]
     )
     parser.add_argument(
         "--quick", action="store_true", help="2,000 random control steps instead of 100,000"

@@ -40,8 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.engine.replay import RunData, replay_trial
 from ssrl.experiments.metrics import delay_stats, delays_until_correct, false_switches
-from ssrl.experiments.replay import RunData, replay_trial
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector
 from ssrl.followers.modular import predictor_features
 from ssrl.storage import atomic_write_json

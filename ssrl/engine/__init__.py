@@ -1,0 +1,1 @@
+"""The run engine: the machinery every experiment runs on."""

@@ -1,0 +1,1 @@
+"""Tools: benchmarks, profilers and costs; they measure everything and nothing imports them."""
