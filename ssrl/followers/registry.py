@@ -21,9 +21,11 @@ from ssrl.followers.cusum import CusumSSRLFollower
 from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import FOLLOWERS as _MODULAR
+from ssrl.followers.reactive import FOLLOWERS as _REACTIVE
 
 # Ours, by name: the paper's method, its baseline in three readings and the oracle
-# (`modular`), the detectors beyond it, and the implicit upper bound.
+# (`modular`), the detectors beyond it, the implicit upper bound, and the compliance
+# baselines that know no goal (`reactive`).
 FOLLOWERS = {
     **_MODULAR,
     "ssrl-cusum": CusumSSRLFollower,
@@ -31,6 +33,7 @@ FOLLOWERS = {
     "mmrl": MMRLFollower,
     # The implicit upper bound; needs the physics predictor an experiment attaches.
     "ideal-observer": IdealObserverFollower,
+    **_REACTIVE,
 }
 
 FollowerFactory = Callable[
