@@ -43,6 +43,8 @@ from dm_control.utils import containers
 
 from models import model_path
 from tasks import truck
+from tasks.conditions import NAMES as CONDITIONS
+from tasks.conditions import Conditions, ConditionState, edit_model
 
 MOVES: dict[str, tuple[float, float]] = dict(truck.DEFAULT_GOALS)  # name -> (dx, dy), m
 MOVE_NAMES = tuple(MOVES)  # ("up", "upper_right", "right")
@@ -179,11 +181,13 @@ def _ground_boxes(
 
 
 def get_model_and_assets(
-    lattice: Lattice | None = None, margin: float = 4.0
+    lattice: Lattice | None = None, margin: float = 4.0, conditions: Conditions | None = None
 ) -> tuple[str, dict[str, bytes]]:
-    """The truck model on pitted ground, with checkpoint, final-goal and pit markers."""
+    """The truck model on pitted ground, with checkpoint, final-goal and pit markers;
+    `conditions` as in `truck.get_model_and_assets`."""
     lattice = lattice or build_lattice()
     root = ET.parse(model_path("truck.xml")).getroot()
+    edit_model(root, conditions or Conditions())
     worldbody = root.find("worldbody")
     # The body collides here (it never can on flat ground, so truck.xml leaves it out): a cart
     # in a pit rests on the pit's edge with its deck or axle instead of sinking through it.
@@ -279,8 +283,14 @@ class Checkpoints(base.Task):
         heading_noise: float = 0.05,
         segment_time_limit: float = SEGMENT_TIME_LIMIT,
         random: np.random.RandomState | int | None = None,
+        **conditions,
     ) -> None:
+        """`conditions`: `tasks.conditions.Conditions` by keyword, as for `truck.Push`; the
+        episode's time (release_after, the drop-out windows) counts from its start."""
         self.lattice = lattice or build_lattice()
+        self.conditions = Conditions(**conditions)
+        self._conditions = ConditionState(self.conditions)
+        self._conditioned = self.conditions != Conditions()
         if not (math.isfinite(segment_time_limit) and segment_time_limit > 0):
             raise ValueError(f"segment_time_limit must be > 0, got {segment_time_limit!r}")
         self.kappa = float(kappa)
@@ -309,6 +319,8 @@ class Checkpoints(base.Task):
         dh = r.uniform(-self.heading_noise, self.heading_noise)
         sx, sy = self.lattice.nodes[0]
         physics.set_pose(sx + dx, sy + dy, truck.START_HEADING + dh)
+        if self._conditioned:  # drawn after the start pose, so its draws stay the paper's
+            self._conditions.begin(r, physics)
         self.status = "running"
         self.reached = None
         self._time = self._segment_start = physics.data.time
@@ -318,15 +330,15 @@ class Checkpoints(base.Task):
         return truck.Push.action_spec(self, physics)
 
     def before_step(self, action: np.ndarray, physics: Physics) -> None:
-        physics.set_control(truck.check_action(action))
+        truck.Push.before_step(self, action, physics)
 
     def after_step(self, physics: Physics) -> None:
         self._time = physics.data.time
+        truck.Push.after_step(self, physics)
 
-    def cart_reading(self, physics: Physics) -> tuple[float, float, float, float, float]:
-        """The observation's position, heading and yaw rate entries (`Physics.cart_reading`):
-        all that the stepper's lean path reads of it."""
-        return physics.cart_reading()
+    leader_holds = truck.Push.leader_holds
+    cart_reading = truck.Push.cart_reading
+    follower_reading = truck.Push.follower_reading
 
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
         """Cart sensors only (what truck.Push reports, less the goals, plus the height)."""
@@ -384,7 +396,9 @@ def make_environment(
     **task_kwargs,
 ) -> control.Environment:
     task = Checkpoints(random=random, segment_time_limit=segment_time_limit, **task_kwargs)
-    physics = Physics.from_xml_string(*get_model_and_assets(task.lattice))
+    physics = Physics.from_xml_string(
+        *get_model_and_assets(task.lattice, conditions=task.conditions)
+    )
     kwargs = dict(environment_kwargs or {})
     kwargs.setdefault("control_timestep", truck.CONTROL_TIMESTEP)
     # The task ends every episode itself; this only bounds a runner that never sets sub-goals.
@@ -413,7 +427,7 @@ def load(
         raise ValueError(f"unknown checkpoints task {task_name!r}; available: {sorted(SUITE)}")
     kwargs = dict(task_kwargs or {})
     allowed = {"random", "segment_time_limit", "lattice", "kappa", "position_noise"}
-    allowed.add("heading_noise")
+    allowed.update(("heading_noise", *CONDITIONS))
     unknown = sorted(set(kwargs) - allowed)
     if unknown:
         raise ValueError(f"unknown task argument(s) {unknown}; accepted: {sorted(allowed)}")

@@ -47,6 +47,8 @@ from dm_control.utils import containers
 from dm_env import specs
 
 from models import model_path
+from tasks.conditions import NAMES as CONDITIONS
+from tasks.conditions import Conditions, ConditionState, edit_model
 
 CONTROL_TIMESTEP = 0.1  # s, one decision of either agent.
 DEFAULT_TIME_LIMIT = 16.0  # s: 160 decisions; an agent alone (half speed) covers 3.6 m.
@@ -102,10 +104,13 @@ def validate_goals(goals: Mapping[str, Sequence[float]]) -> dict[str, tuple[floa
 def get_model_and_assets(
     goals: Mapping[str, Sequence[float]] | None = None,
     arena_half_size: float = DEFAULT_ARENA_HALF_SIZE,
+    conditions: Conditions | None = None,
 ) -> tuple[str, dict[str, bytes]]:
-    """Returns the truck model's XML with goal markers and an arena border, and its assets."""
+    """Returns the truck model's XML with goal markers and an arena border, and its assets;
+    `conditions` (`tasks.conditions`) sets the servos' shares and the Leader's grip."""
     goals = validate_goals(DEFAULT_GOALS if goals is None else goals)
     root = ET.parse(model_path("truck.xml")).getroot()
+    edit_model(root, conditions or Conditions())
     worldbody = root.find("worldbody")
     ground = worldbody.find("geom[@name='ground']")
     half = arena_half_size + 5.0
@@ -295,6 +300,7 @@ class Push(base.Task):
         heading_noise: float = 0.05,
         arena_half_size: float = DEFAULT_ARENA_HALF_SIZE,
         random: np.random.RandomState | int | None = None,
+        **conditions,
     ) -> None:
         """Args:
         goals: ``{name: (x, y)}`` in m; default `DEFAULT_GOALS`.
@@ -304,7 +310,10 @@ class Push(base.Task):
         position_noise: half-width in m of the uniform noise on each start coordinate.
         heading_noise: half-width in rad of the uniform noise on the start heading.
         arena_half_size: leaving the square |x|, |y| < this (m) ends the episode.
-        random: seed or RandomState for the start-pose noise.
+        random: seed or RandomState for the start-pose noise (and the conditions' draws).
+        conditions: `tasks.conditions.Conditions` by keyword (authority, release_after,
+          leader_duty, dropout_window, yaw_rate_noise, heading_reading_noise,
+          position_reading_noise, leader_delay); the defaults are the paper's task.
         """
         self.goals = validate_goals(DEFAULT_GOALS if goals is None else goals)
         self._goal_names = tuple(self.goals)
@@ -327,6 +336,9 @@ class Push(base.Task):
         self.position_noise = float(position_noise)
         self.heading_noise = float(heading_noise)
         self.arena_half_size = float(arena_half_size)
+        self.conditions = Conditions(**conditions)
+        self._conditions = ConditionState(self.conditions)
+        self._conditioned = self.conditions != Conditions()
         self._goal_index = 0
         self.set_goal(self._goal_names[0] if goal is None else goal)
         self.status = "running"
@@ -353,6 +365,8 @@ class Push(base.Task):
         physics.set_pose(
             self.start_position[0] + dx, self.start_position[1] + dy, self.start_heading + dh
         )
+        if self._conditioned:  # drawn after the start pose, so its draws stay the paper's
+            self._conditions.begin(r, physics)
         self.status = "running"
         super().initialize_episode(physics)
 
@@ -367,12 +381,31 @@ class Push(base.Task):
         )
 
     def before_step(self, action: np.ndarray, physics: Physics) -> None:
-        physics.set_control(check_action(action))
+        if self._conditioned:
+            physics.set_control(self._conditions.apply(check_action(action), physics))
+        else:
+            physics.set_control(check_action(action))
+
+    def after_step(self, physics: Physics) -> None:
+        # Also called by initialize_episode: the first reading's noise is drawn there.
+        if self._conditioned:
+            self._conditions.after_step()
+        base.Task.after_step(self, physics)  # the suite's reward colours (Checkpoints shares it)
+
+    @property
+    def leader_holds(self) -> bool:
+        """Whether the Leader held the handle in the last control step (always, by default)."""
+        return self._conditions.leader_holds
 
     def cart_reading(self, physics: Physics) -> tuple[float, float, float, float, float]:
         """The observation's position, heading and yaw rate entries (`Physics.cart_reading`):
         all that the stepper's lean path reads of it."""
         return physics.cart_reading()
+
+    def follower_reading(self, physics: Physics) -> tuple[float, float, float, float, float]:
+        """`cart_reading` as the Follower's sensors give it: with this trial's sensor noise,
+        the same values however often it is read within a control step."""
+        return self._conditions.noisy_reading(physics.cart_reading())
 
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
         """Cart state only: what a sensor on the cart reads. Nothing says which goal is active."""
@@ -468,7 +501,9 @@ def make_environment(
     """Builds a push environment on any arena (see `Push` for the task arguments)."""
     _check_positive("time_limit", time_limit)
     task = Push(random=random, **task_kwargs)
-    physics = Physics.from_xml_string(*get_model_and_assets(task.goals, task.arena_half_size))
+    physics = Physics.from_xml_string(
+        *get_model_and_assets(task.goals, task.arena_half_size, task.conditions)
+    )
     environment_kwargs = dict(environment_kwargs or {})
     environment_kwargs.setdefault("control_timestep", CONTROL_TIMESTEP)
     return control.Environment(physics, task, time_limit=time_limit, **environment_kwargs)
@@ -515,4 +550,5 @@ _PUSH_ARGS = (
     "position_noise",
     "heading_noise",
     "arena_half_size",
+    *CONDITIONS,
 )
