@@ -22,6 +22,29 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _task_kwargs(text: str | None) -> dict:
+    """--task-kwargs: a JSON object, or @FILE naming a JSON file that holds one."""
+    import json
+
+    from ssrl.config import ConfigError
+
+    if not text:
+        return {}
+    source = "--task-kwargs"
+    if text.startswith("@"):
+        from pathlib import Path
+
+        source = text[1:]
+        text = Path(source).read_text()
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{source}: not JSON ({e})") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"{source}: must be a JSON object of task conditions, got {value!r}")
+    return value
+
+
 def _exp1(args: argparse.Namespace) -> int:
     from ssrl.config import ConfigError, FollowerConfig, from_dict
     from ssrl.experiments.exp1 import Exp1Config, run_exp1
@@ -43,6 +66,7 @@ def _exp1(args: argparse.Namespace) -> int:
         switch_every=_int_list(args.switch_every, "--switch-every"),
         trials_per_k=args.trials_per_k,
         mid_trial_trials=args.mid_trial_trials,
+        task_kwargs=_task_kwargs(args.task_kwargs),
     )
     out = args.out or f"runs/exp1-seed{config.seed}"
     summary = run_exp1(config, out, workers=args.workers, fresh=args.fresh)
@@ -93,6 +117,7 @@ def _exp2(args: argparse.Namespace) -> int:
         args.workers,
         args.fresh,
         checkpoint_every=args.checkpoint_every,
+        task_kwargs=_task_kwargs(args.task_kwargs),
     )
 
 
@@ -289,6 +314,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="start over: delete what an earlier exp1 run wrote in --out (refused for a "
         "folder that is not an exp1 run)",
     )
+    p.add_argument(
+        "--task-kwargs",
+        help="task conditions as a JSON object, or @FILE of one, e.g. "
+        "'{\"release_after\": 2.0}' (tasks/conditions.py; default: the paper's task)",
+    )
     p.set_defaults(func=_exp1)
 
     p = sub.add_parser(
@@ -331,6 +361,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="start over: delete what an earlier exp2 run wrote in --out (refused for a "
         "folder that is not an exp2 run)",
+    )
+    p.add_argument(
+        "--task-kwargs",
+        help="task conditions as a JSON object, or @FILE of one, e.g. "
+        "'{\"release_after\": 2.0}' (tasks/conditions.py; default: the paper's task)",
     )
     p.set_defaults(func=_exp2)
 

@@ -61,6 +61,26 @@ def _fmt(bound: float) -> str:
     return str(bound) if isinstance(bound, int) else f"{bound:g}"
 
 
+def check_task_kwargs(owner: str, value: Any) -> dict[str, Any]:
+    """The task conditions an experiment passes to its task (`tasks.conditions`), checked: a
+    mapping of condition names to valid values, returned as a plain dict. The experiment
+    sets the task's seed, goals and time limits itself, so only conditions are accepted."""
+    from tasks.conditions import NAMES, Conditions
+
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{owner}.task_kwargs must be a mapping, got {value!r}")
+    unknown = sorted(set(value) - set(NAMES))
+    if unknown:
+        raise ConfigError(
+            f"{owner}.task_kwargs: unknown key(s) {unknown}; the task conditions are {list(NAMES)}"
+        )
+    try:
+        Conditions(**value)
+    except ValueError as e:
+        raise ConfigError(f"{owner}.task_kwargs: {e}") from None
+    return dict(value)
+
+
 def to_dict(config: Any) -> dict[str, Any]:
     """A JSON-ready dict of a (nested) config dataclass; tuples become lists."""
     return dataclasses.asdict(config)

@@ -216,3 +216,52 @@ def test_leader_delay_shifts_the_leaders_command():
         expected = sent[i - 3][:2] if i >= 3 else [0.0, 0.0]
         np.testing.assert_allclose(ctrl[:2], expected)
         np.testing.assert_allclose(ctrl[2:], a[2:])  # the Follower's own is never late
+
+
+def test_stepper_gives_the_follower_the_noisy_view_and_the_leader_the_truth():
+    from ssrl.engine.stepper import Stepper
+    from ssrl.leader import PDLeader
+
+    env = truck.load("push", task_kwargs={"random": 0, "position_reading_noise": 0.5})
+    stepper = Stepper(env, PDLeader(truck.DEFAULT_GOALS))
+    assert stepper.noisy and stepper.lean
+    stepper.reset()
+    twin = PDLeader(truck.DEFAULT_GOALS)
+    twin.reset()
+    for t in range(5):
+        true = env.task.cart_reading(env.physics)
+        obs = stepper.observe(t)
+        assert obs.position[0] != true[0]  # the Follower's view is the noisy one
+        assert obs.position[0] == env.task.follower_reading(env.physics)[0]
+        expected = twin.act(true[:2], math.atan2(true[3], true[2]), "up")
+        stepper.step(obs, "up", (0.0, 3.0))
+        np.testing.assert_allclose(env.physics.data.ctrl[:2], expected)  # by the true pose
+
+
+def test_experiment_configs_take_checked_task_kwargs(tmp_path):
+    from ssrl.config import ConfigError, from_dict, to_dict
+    from ssrl.experiments.exp1 import Exp1Config, make_env, run_exp1
+    from ssrl.experiments.exp2 import Exp2Config
+    from ssrl.storage import read_json
+
+    assert Exp1Config().task_kwargs == {} and Exp2Config().task_kwargs == {}
+    for cls in (Exp1Config, Exp2Config):
+        with pytest.raises(ConfigError, match=r"task_kwargs.*authority"):
+            cls(task_kwargs={"authority": 2.0})
+        with pytest.raises(ConfigError, match=r"task_kwargs.*'goal'"):
+            cls(task_kwargs={"goal": "up"})  # the experiment sets its goals itself
+    # An old config (no task_kwargs) loads as the paper's task.
+    old = to_dict(Exp1Config())
+    del old["task_kwargs"]
+    assert from_dict(Exp1Config, old) == Exp1Config()
+    config = Exp1Config(
+        schedule=("up",),
+        trials_per_phase=2,
+        followers=("reactive",),
+        task_kwargs={"release_after": 0.0},
+    )
+    assert make_env(config).task.conditions.release_after == 0.0
+    run_exp1(config, tmp_path / "run", workers=1, figures=False, quiet=True)
+    written = read_json(tmp_path / "run" / "config.json")["config"]
+    assert written["task_kwargs"] == {"release_after": 0.0}
+    assert from_dict(Exp1Config, written) == config

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from ssrl.config import FollowerConfig
-from ssrl.experiments.rollout import run_trial
-from ssrl.experiments.stepper import follower_observation
+from ssrl.engine.rollout import run_trial
+from ssrl.engine.stepper import follower_observation
 from ssrl.followers import reactive
 from ssrl.followers.base import Follower, FollowerObservation, TrialOutcome
 from ssrl.followers.registry import FOLLOWERS, build_follower

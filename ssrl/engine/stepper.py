@@ -166,6 +166,10 @@ class Stepper:
                 "the lean path needs a control.Environment whose task has cart_reading"
             )
         self.lean = can if lean is None else bool(lean)
+        # A task whose Follower's sensors are noisy (`tasks.conditions`): the Follower gets
+        # the task's `follower_reading`, the Leader keeps steering by the true pose.
+        conditions = getattr(getattr(env, "task", None), "conditions", None)
+        self.noisy = bool(getattr(conditions, "noisy", False))
         self._timestep: dm_env.TimeStep | None = None
         # The lean path's last finite step: (x, y, cos h, sin h, yaw rate), reward, discount,
         # whether it was the last, and whether the physics has moved on since (a fault).
@@ -239,10 +243,14 @@ class Stepper:
         return True
 
     def observe(self, step: int, message: str | None = None) -> FollowerObservation:
-        """The Follower's view of the last finite step (`follower_observation`, same values)."""
-        if self._reading is None:
+        """The Follower's view of the last finite step (`follower_observation`, same values),
+        through the task's `follower_reading` where its sensors are noisy."""
+        if self.noisy and not self._stale:
+            x, y, c, s, w = self.env.task.follower_reading(self.env.physics)
+        elif self._reading is None:
             return follower_observation(self.timestep, step, message)
-        x, y, c, s, w = self._reading
+        else:
+            x, y, c, s, w = self._reading
         return FollowerObservation(
             position=np.array([x, y]),
             heading=math.atan2(s, c),
@@ -254,12 +262,25 @@ class Stepper:
     def last(self) -> bool:
         return self._last
 
+    def _true_pose(self) -> tuple[tuple[float, float], float]:
+        """The cart's position and heading at the last finite step, as the sensors read it."""
+        if self._reading is not None:
+            x, y, c, s, _ = self._reading
+        else:
+            o = self.timestep.observation
+            (x, y), (c, s) = o["position"].tolist(), o["heading"].tolist()
+        return (x, y), math.atan2(s, c)
+
     def step(
         self, obs: FollowerObservation, leader_goal: str, follower_action: Sequence[float]
     ) -> bool:
         """One control step: the Leader's PD command toward `leader_goal` from `obs`, with the
-        Follower's (theta_F, omega_F). False on a physics fault (the step is not counted)."""
-        theta_l, omega_l = self.leader.act(obs.position, obs.heading, leader_goal)
+        Follower's (theta_F, omega_F). False on a physics fault (the step is not counted).
+        Where the Follower's sensors are noisy the Leader steers by the true pose instead."""
+        if self.noisy:
+            theta_l, omega_l = self.leader.act(*self._true_pose(), leader_goal)
+        else:
+            theta_l, omega_l = self.leader.act(obs.position, obs.heading, leader_goal)
         theta_f, omega_f = follower_action
         if self.buffer is not None:
             self.buffer.reserve(self.steps)  # room for the path row after this step

@@ -31,10 +31,18 @@ import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
+from ssrl.config import (
+    ConfigError,
+    FollowerConfig,
+    check_range,
+    check_task_kwargs,
+    from_dict,
+    to_dict,
+)
 from ssrl.engine import records, runs
 from ssrl.engine.identifiability import SwitchProbe, attach_physics
 from ssrl.engine.parallel import StopRequest, WorkerDied, run_members
@@ -129,9 +137,13 @@ class Exp1Config:
     # Then a block in which the Leader changes goal once inside every trial, at a random step.
     mid_trial_trials: int = 0
     mid_trial_steps: tuple[int, int] = (20, 80)  # the switch step is uniform in this range
+    # The task's conditions (`tasks.conditions`: authority, an intermittent Leader, sensor
+    # noise, leader_delay); empty: the paper's task.
+    task_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         o = type(self).__name__
+        object.__setattr__(self, "task_kwargs", check_task_kwargs(o, self.task_kwargs))
         object.__setattr__(self, "schedule", parse_schedule(self.schedule))
         check_range(o, "trials_per_phase", self.trials_per_phase, 1, None, integer=True)
         check_range(o, "seed", self.seed, 0, 2**32 - 1, integer=True)
@@ -243,7 +255,9 @@ def follower_seed(seed: int, name: str) -> np.random.SeedSequence:
 def make_env(config: Exp1Config):
     from tasks import truck
 
-    return truck.load("push", task_kwargs={"random": 0, "time_limit": config.time_limit})
+    return truck.load(
+        "push", task_kwargs={"random": 0, "time_limit": config.time_limit, **config.task_kwargs}
+    )
 
 
 # -- one Follower's run --------------------------------------------------------------------
@@ -435,6 +449,8 @@ def prepare_run_dir(run_dir: Path, config_json: dict, fresh: bool) -> bool:
         lambda data: _check_config(data, run_dir / "config.json"),
         RUN_KIND,
         lambda d: _finished(d, config_json),
+        # A folder written before a field existed (task_kwargs) holds it at its default.
+        lambda data: to_dict(from_dict(Exp1Config, data)),
     )
 
 

@@ -42,10 +42,18 @@ import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ssrl.config import ConfigError, FollowerConfig, check_range, from_dict, to_dict
+from ssrl.config import (
+    ConfigError,
+    FollowerConfig,
+    check_range,
+    check_task_kwargs,
+    from_dict,
+    to_dict,
+)
 from ssrl.engine import records, runs
 from ssrl.engine.identifiability import SwitchProbe, attach_physics
 from ssrl.engine.parallel import StopRequest, run_members
@@ -151,9 +159,13 @@ class Exp2Config:
     cusum: CusumConfig = field(default_factory=CusumConfig)
     bocpd: BocpdConfig = field(default_factory=BocpdConfig)
     mmrl: MMRLConfig = field(default_factory=MMRLConfig)
+    # The task's conditions (`tasks.conditions`), for the arena and for the Exp1 this run
+    # trains first; empty: the paper's task.
+    task_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         o = type(self).__name__
+        object.__setattr__(self, "task_kwargs", check_task_kwargs(o, self.task_kwargs))
         check_range(o, "seed", self.seed, 0, 2**32 - 1, integer=True)
         check_range(o, "episodes", self.episodes, 1, None, integer=True)
         check_range(o, "exp1_trials_per_phase", self.exp1_trials_per_phase, 1, None, integer=True)
@@ -423,7 +435,11 @@ def make_env(config: Exp2Config):
     from tasks import checkpoints
 
     return checkpoints.load(
-        task_kwargs={"random": 0, "segment_time_limit": config.segment_time_limit}
+        task_kwargs={
+            "random": 0,
+            "segment_time_limit": config.segment_time_limit,
+            **config.task_kwargs,
+        }
     )
 
 
@@ -824,7 +840,10 @@ def train_exp1(config: Exp2Config, run_dir: Path, workers: int | None, quiet: bo
     base = tuple(dict.fromkeys(BASE_FILE.get(n, n) for n in config.followers))
     exp1_dir = run_dir / "exp1"
     cfg = Exp1Config(
-        trials_per_phase=config.exp1_trials_per_phase, seed=config.seed, followers=base
+        trials_per_phase=config.exp1_trials_per_phase,
+        seed=config.seed,
+        followers=base,
+        task_kwargs=config.task_kwargs,
     )
     run_exp1(cfg, exp1_dir, workers=workers, figures=False, quiet=quiet)
     return exp1_dir
@@ -956,6 +975,7 @@ def exp2_main(
     fresh: bool,
     checkpoint_every: int = Exp2Config.checkpoint_every,
     quiet: bool = False,
+    task_kwargs: dict | None = None,
 ) -> int:
     """`ssrl exp2`: runs Experiment 2 and prints its summary; returns the exit status."""
     names = tuple(f.strip() for f in followers.split(",") if f.strip())
@@ -965,6 +985,7 @@ def exp2_main(
         followers=names,
         from_dir=from_dir,
         checkpoint_every=checkpoint_every,
+        task_kwargs=task_kwargs or {},
     )
     out = out or f"runs/exp2-seed{seed}"
     summary = run_exp2(config, out, workers=workers, fresh=fresh, quiet=quiet)
