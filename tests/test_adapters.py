@@ -1,8 +1,6 @@
-"""The Gymnasium and PettingZoo adapters, and the runnable snippets of the README."""
+"""The Gymnasium and PettingZoo adapters (their doc snippets run in tests/test_snippets.py)."""
 
 import math
-import re
-import sys
 import warnings
 from pathlib import Path
 
@@ -314,66 +312,3 @@ def test_parallel_env_renders_the_cart():
     assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8 and frame.std() > 0
     env.close()
     assert TruckParallelEnv().render() is None
-
-
-# -- the README snippets ----------------------------------------------------------------------
-
-
-def _doc_blocks() -> list[tuple[str, str]]:
-    """(section heading, code) of every python block of the doc."""
-    blocks, section = [], ""
-    for part in re.split(r"(^## .*$)", DOC.read_text(), flags=re.M):
-        if part.startswith("## "):
-            section = part[3:].strip()
-            continue
-        for code in re.findall(r"^```python\n(.*?)^```", part, flags=re.M | re.S):
-            blocks.append((section, code))
-    return blocks
-
-
-def test_every_section_of_the_doc_has_a_runnable_snippet():
-    sections = {s for s, _ in _doc_blocks()}
-    assert sections >= {
-        "Sweeps",
-        "Gymnasium",
-        "Training with Stable-Baselines3",
-        "PettingZoo",
-        "Bring your own follower",
-    }
-
-
-_SB3_MODULES = ("stable_baselines3", "sb3_contrib")
-
-
-def _doc_params() -> list:
-    """Every snippet; those that train with Stable-Baselines3 under the sb3 marker."""
-    return [
-        pytest.param(
-            section,
-            code,
-            id=f"{section}-{i}",
-            marks=[pytest.mark.sb3] if any(m in code for m in _SB3_MODULES) else [],
-        )
-        for i, (section, code) in enumerate(_doc_blocks())
-    ]
-
-
-@pytest.mark.parametrize("section, code", _doc_params())
-def test_doc_snippet_runs(section, code, tmp_path, monkeypatch, capsys):
-    for module in ("gymnasium", "pettingzoo", *_SB3_MODULES):
-        if re.search(rf"\b{module}\b", code):
-            pytest.importorskip(module, reason=f"this snippet needs {module}")
-    monkeypatch.chdir(tmp_path)  # snippets write to runs/...
-    # `examples` is the checkout's folder, not an installed package; appended, so the installed
-    # ssrl still wins.
-    monkeypatch.setattr(sys, "path", [*sys.path, str(ROOT)])
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=f".*({'|'.join(KNOWN_ADVICE)})")
-        exec(compile(code, f"{DOC.name}:{section}", "exec"), {"__name__": "__doc_snippet__"})
-    printed = capsys.readouterr().out
-    if "print(" in code:
-        assert printed.strip(), "the snippet printed nothing"
-    if section == "Sweeps":
-        assert (tmp_path / "runs/sweep-demo/sweep.json").exists()
-    if section == "Bring your own follower":
-        assert "examples.custom_follower:make" in printed

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from docs_text import docs_text
 
 from ssrl.cli import main
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
@@ -105,7 +106,7 @@ def test_the_readme_table_is_the_committed_sweep():
     result = json.loads(
         (root / "docs/results/detect-sweep-exp1-switch-seed0/detect_sweep.json").read_text()
     )
-    assert ds.best_table(result) in (root / "README.md").read_text()
+    assert ds.best_table(result) in docs_text()
 
 
 # -- crossing: one Follower's path, another's predictors ------------------------------------
@@ -263,4 +264,4 @@ def test_the_readme_crossed_table_is_the_committed_sweeps():
     results = [json.loads(p.read_text()) for p in files]
     for p, r in zip(files, results, strict=True):
         assert p.parent.name == f"{r['follower']}-path_{r['predictors']}-preds-seed{r['seed']}"
-    assert ds.crossed_table(results) in (root / "README.md").read_text()
+    assert ds.crossed_table(results) in docs_text()

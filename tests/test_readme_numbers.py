@@ -1,20 +1,19 @@
-"""The README's numbers are what the commands print: each block is regenerated and compared."""
+"""The numbers of the README and the docs are what the commands print: each block is regenerated
+and compared."""
 
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pytest
+from docs_text import README, docs_text
 
 from ssrl.experiments.demo import run_demo
 
-README = Path(__file__).resolve().parents[1] / "README.md"
-
 
 def _block_after(marker: str) -> str:
-    """The first fenced block after `marker` in the README."""
-    text = README.read_text()
+    """The first fenced block after `marker` in the README or the docs."""
+    text = docs_text()
     start = text.index(marker)
     m = re.search(r"```\n(.*?)```", text[start:], re.S)
     assert m, f"no fenced block after {marker!r}"
@@ -49,7 +48,7 @@ def test_the_short_cusum_calibration_puts_the_student_t_below_the_bound():
     assert summary["trials_per_goal"] == 20
     row = summary["models"]["student-t"]
     assert row["measured_arl"] < row["wald_bound"]
-    assert "the plain Student-t measures a\n  run below e⁸" in README.read_text()
+    assert "the plain Student-t measures a\n  run below e⁸" in docs_text()
 
 
 # Committed sweeps (docs/results/<sweep>/sweep.json): each one's `ssrl report` is in the README
@@ -64,7 +63,7 @@ def test_each_sweep_table_is_what_ssrl_report_prints(path):
     # Aggregates and per-seed values only: about 50 kB per Follower at 4 seeds.
     assert path.stat().st_size < 600_000, f"{path} is too large to be aggregates only"
     printed = report([path.parent])
-    assert printed in README.read_text(), (
+    assert printed in docs_text(), (
         f"the README's tables of {path.parent.name} differ from `ssrl report "
         f"{path.parent.relative_to(README.parent)}`:\n" + printed
     )
@@ -83,7 +82,7 @@ def test_the_ideal_observer_table_is_what_ssrl_identifiability_summary_prints():
     assert files, f"no --compare JSON committed under {IDENT_COMPARE}"
     results = sorted((read_json(f) for f in files), key=lambda r: r["seed"])
     printed = summary_table(results)
-    assert printed in README.read_text(), (
+    assert printed in docs_text(), (
         "the README's ideal-observer table differs from `ssrl identifiability --summary "
         + " ".join(str(f.relative_to(README.parent)) for f in sorted(files))
         + "`:\n"
@@ -97,4 +96,4 @@ def test_the_deep_rl_table_is_what_ssrl_deeprl_table_prints():
     from ssrl.studies.deeprl import table
 
     summary = read_json(RESULTS / "deeprl.json")
-    assert table(summary) in README.read_text()
+    assert table(summary) in docs_text()
