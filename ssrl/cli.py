@@ -242,6 +242,30 @@ def format_exp1_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def add_play_parser(sub) -> None:
+    """`ssrl play`: a person leads through a web page, the Follower infers their goal."""
+    p = sub.add_parser("play", help="lead the cart yourself in a web page; the Follower follows")
+    p.add_argument("--follower", default="ssrl", help="a registered or 'package.module:Factory'")
+    p.add_argument("--from", dest="from_run", help="an Exp1 run folder with the trained Follower")
+    p.add_argument("--out", help="the session's new folder (default: play-sessions/<time>)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
+    p.add_argument("--port", type=int, default=8765)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--schedule", choices=("every", "mid", "free"), default="every")
+    p.add_argument("-k", type=int, default=3, help="with --schedule every: trials per goal")
+    p.add_argument("--time-limit", type=float, default=20.0, help="seconds per trial")
+
+    def run(args: argparse.Namespace) -> int:
+        from ssrl.play.app import play_main
+
+        options = vars(args).copy()
+        for name in ("command", "func"):
+            options.pop(name, None)
+        return play_main(**options)
+
+    p.set_defaults(func=run)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ssrl", description="Situation-Sensitive Reinforcement Learning on a shared cart."
@@ -517,6 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--only", nargs="*", help="benchmark rows to run (default: all)")
     p.add_argument("--json", help="also write the rows to this JSON file")
     p.set_defaults(func=_bench)
+    add_play_parser(sub)
     return parser
 
 
