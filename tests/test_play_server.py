@@ -117,13 +117,17 @@ def test_a_flood_is_cut(tmp_path):
             await until(ws, "role")
             for i in range(600):
                 await ws.send_json({"type": "key", "key": "up", "down": i % 2 == 0})
-            err = await until(ws, "error")
-            assert "too many messages" in err["error"]
-            while True:  # past FLOOD_CLOSE refused messages the server hangs up
+            errors = []
+            while True:  # past FLOOD_CLOSE refused messages the server says so and hangs up
                 msg = await ws.receive()
                 if msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED):
                     break
+                data = json.loads(msg.data)
+                if data["type"] == "error":
+                    errors.append(data["error"])
             assert ws.close_code == 1008
+            assert any("too many messages" in e for e in errors[:-1])
+            assert "disconnected: over" in errors[-1]
             again = await h.client()  # and keeps serving others
             assert (await until(again, "role"))["role"] == "play"
 

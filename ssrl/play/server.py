@@ -82,7 +82,8 @@ class PlayServer:
         self.keys = 0
         self.stick = (0.0, 0.0)
         self.seq: int | None = None  # the last input's sequence number
-        self._input_at: float | None = None  # when the last input arrived (perf_counter)
+        # When each input since the last step arrived (perf_counter), for the benchmark.
+        self._inputs_at: collections.deque[float] = collections.deque(maxlen=256)
         self.input_to_step: collections.deque[float] = collections.deque(maxlen=LATENCY_KEEP)
         self._count = 0
         self._ticker: asyncio.Task | None = None
@@ -154,6 +155,10 @@ class PlayServer:
                 elif msg.type == WSMsgType.ERROR:
                     break
                 if client.limiter.refused > FLOOD_CLOSE:
+                    why = f"disconnected: over {FLOOD_CLOSE} messages refused for flooding"
+                    while client.notices:  # what it was told so far, then why it goes
+                        await ws.send_str(client.notices.popleft())
+                    await ws.send_str(json.dumps({"type": "error", "error": why}))
                     await ws.close(code=1008, message=b"too many messages")
                     break
         finally:
@@ -235,7 +240,7 @@ class PlayServer:
     def _input(self, seq: int | None) -> None:
         if seq is not None:
             self.seq = seq
-        self._input_at = time.perf_counter()
+        self._inputs_at.append(time.perf_counter())
 
     # -- the clock -------------------------------------------------------------------------
 
@@ -269,9 +274,9 @@ class PlayServer:
             self._one_step()
 
     def _one_step(self) -> None:
-        if self._input_at is not None:
-            self.input_to_step.append(time.perf_counter() - self._input_at)
-            self._input_at = None
+        now = time.perf_counter()
+        self.input_to_step.extend(now - t for t in self._inputs_at)
+        self._inputs_at.clear()
         row = self.session.step(self.keys, person_command(self.keys, self.stick))
         self._broadcast_state()
         if row is not None:
