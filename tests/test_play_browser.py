@@ -88,9 +88,11 @@ def test_held_keys_steer_and_the_trial_replays(browser, served):
     out = served.session.out
     st = read_steps(out, "ssrl")
     theta = st["leader_action"][:, 0]
-    # The recorded theta_L follows the keys: left (+max) first, then right (-max), then 0.
+    # The recorded theta_L follows the keys: left (+max) first, then right (-max), then 0
+    # (a step may fall between one key's release and the next one's press: 0 there).
     changes = [theta[0]] + [b for a, b in zip(theta[:-1], theta[1:], strict=True) if b != a]
-    assert changes == [MAX_STEER, -MAX_STEER, 0.0]
+    assert [v for v in changes if v != 0.0] == [MAX_STEER, -MAX_STEER] and theta[-1] == 0.0
+    assert np.sum(theta == MAX_STEER) >= 4 and np.sum(theta == -MAX_STEER) >= 4
     assert np.all(st["leader_action"][:, 1] == 3.0)  # up was held throughout
     r = replay_play_trial(out, 0)
     assert np.array_equal(r.path, r.recorded_path)

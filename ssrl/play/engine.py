@@ -1,12 +1,12 @@
 """The pieces of the run engine a play session is built on, imported in this one place."""
 
+from ssrl.engine.records import ChunkWriter, read_rows, read_steps, steps_folder
+from ssrl.engine.runlock import RunLockedError, run_lock
+from ssrl.engine.runs import RUN_FORMAT_VERSION, ensure_writable, read_csv_rows
+from ssrl.engine.stepper import UNSTABLE, StepBuffer, Stepper
 from ssrl.experiments.exp1 import TRIAL_COLUMNS, follower_seed, trial_seed
 from ssrl.experiments.exp2 import load_exp2_follower
 from ssrl.experiments.metrics import delay_stats, delays_until_correct
-from ssrl.experiments.records import ChunkWriter, read_rows, read_steps, steps_folder
-from ssrl.experiments.runlock import RunLockedError, run_lock
-from ssrl.experiments.runs import RUN_FORMAT_VERSION, ensure_writable, read_csv_rows
-from ssrl.experiments.stepper import UNSTABLE, StepBuffer, Stepper
 
 __all__ = [
     "RUN_FORMAT_VERSION",
