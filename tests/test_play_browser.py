@@ -75,9 +75,9 @@ def test_page_loads_and_draws(browser, served, tmp_path):
 
 def test_held_keys_steer_and_the_trial_replays(browser, served):
     page = open_page(browser, served)
-    page.keyboard.press("Space")
-    page.keyboard.down("ArrowUp")
+    page.keyboard.down("ArrowUp")  # held before the trial starts: its first step has them
     page.keyboard.down("ArrowLeft")
+    page.keyboard.press("Space")
     wait_for(page, "window.__ssrl.state.step >= 8")
     page.keyboard.up("ArrowLeft")
     page.keyboard.down("ArrowRight")
