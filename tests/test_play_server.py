@@ -153,3 +153,48 @@ def test_foreign_origin_host_and_paths_are_refused(tmp_path):
                 await c.close()
 
     run(go())
+
+
+def test_ssrl_play_serves_and_ctrl_c_keeps_the_session(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    out = tmp_path / "session"
+    cmd = [sys.executable, "-m", "ssrl.cli", "play", "--port", "0", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        line = proc.stdout.readline()
+        assert "open http://127.0.0.1:" in line, line
+        url = line.split("open ")[1].split()[0]
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert b"/static/play.js" in r.read()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and "0 trial(s) saved" in rest
+    assert (out / "config.json").is_file()
+
+
+def test_a_trained_follower_comes_from_its_run_folder(tmp_path):
+    import numpy as np
+
+    from ssrl.config import FollowerConfig
+    from ssrl.followers.registry import build_follower
+    from ssrl.play.session import load_trained
+    from ssrl.storage import atomic_savez
+    from tasks import truck
+
+    trained = build_follower(
+        "ssrl", truck.DEFAULT_GOALS, FollowerConfig(), np.random.SeedSequence(1)
+    )
+    run = tmp_path / "exp1-run"
+    run.mkdir()
+    atomic_savez(run / "follower_ssrl.npz", trained.state_dict())
+    follower, name, digest = load_trained(run, "ssrl")
+    assert name == "exp1-run" and len(digest) == 64
+    s = PlaySession(PlayConfig(from_run=name, follower_sha256=digest), tmp_path / "s", follower)
+    s.close()
+    with pytest.raises(FileNotFoundError, match="no trained Follower 'single'"):
+        load_trained(run, "single")
