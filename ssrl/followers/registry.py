@@ -18,6 +18,7 @@ from ssrl.config import ConfigError, FollowerConfig
 from ssrl.followers.base import Follower
 from ssrl.followers.bocpd import BocpdSSRLFollower
 from ssrl.followers.cusum import CusumSSRLFollower
+from ssrl.followers.fixed import FOLLOWERS as _FIXED
 from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import FOLLOWERS as _MODULAR
@@ -25,7 +26,7 @@ from ssrl.followers.reactive import FOLLOWERS as _REACTIVE
 
 # Ours, by name: the paper's method, its baseline in three readings and the oracle
 # (`modular`), the detectors beyond it, the implicit upper bound, and the compliance
-# baselines that know no goal (`reactive`).
+# baselines that know no goal (`reactive`), and a random and a fixed policy (`fixed`).
 FOLLOWERS = {
     **_MODULAR,
     "ssrl-cusum": CusumSSRLFollower,
@@ -34,6 +35,7 @@ FOLLOWERS = {
     # The implicit upper bound; needs the physics predictor an experiment attaches.
     "ideal-observer": IdealObserverFollower,
     **_REACTIVE,
+    **_FIXED,
 }
 
 FollowerFactory = Callable[
