@@ -133,11 +133,16 @@ class LinearPredictor:
 
     where ``e = y - W^T phi`` is the a-priori prediction error.
 
-    Numerical stability: P is symmetrized, ``P <- (P + P^T) / 2``, after every update. The
-    downdate ``u k^T`` is symmetric only in exact arithmetic; over hundreds of thousands of
-    updates rounding would accumulate an antisymmetric part in P, which feeds back into the
-    gain and can destroy positive definiteness. An update whose result would not be finite is
-    rejected as a whole.
+    The state is one block ``B = [P; W^T]`` of shape (d + n_outputs, d), so that one
+    matrix-vector product ``B phi = [u; W^T phi]`` gives the gain direction and the prediction
+    together, and the whole update is one rank-one downdate of B (`_downdated`).
+
+    Numerical stability: the downdate of P is formed as ``v v^T`` with ``v = u / sqrt(1 + phi^T
+    u)``, whose entries ``v_i v_j`` and ``v_j v_i`` are the same floating-point product, so P
+    stays exactly symmetric from update to update (starting from the symmetric ``I / ridge``).
+    Over hundreds of thousands of updates an asymmetric rounding of ``u k^T`` would accumulate
+    an antisymmetric part in P, which feeds back into the gain and can destroy positive
+    definiteness. An update whose result would not be finite is rejected as a whole.
 
     The model has no implicit bias term: append a constant feature to phi for an affine F^j.
 
@@ -152,8 +157,7 @@ class LinearPredictor:
         self._n_features = _check_int("n_features", n_features, minimum=1)
         self._n_outputs = _check_int("n_outputs", n_outputs, minimum=1)
         self._ridge = _check_float("ridge", ridge, low=0.0, low_open=True)
-        self._weights = np.zeros((self._n_features, self._n_outputs))
-        self._inverse_gram = np.eye(self._n_features) / self._ridge
+        self._block = _fresh_block(self._n_features, self._n_outputs, self._ridge)
         self._n_samples = 0
 
     # -- properties -------------------------------------------------------------------------
@@ -183,7 +187,19 @@ class LinearPredictor:
     @property
     def inverse_gram(self) -> np.ndarray:
         """Read-only view of P = (ridge I + sum phi phi^T)^-1, shape (n_features, n_features)."""
-        return _readonly(self._inverse_gram)
+        return _readonly(self._block[: self._n_features])
+
+    @property
+    def _weights(self) -> np.ndarray:
+        # W as a view of the block's last rows (W^T); an update replaces the block, so a view
+        # handed out earlier keeps the weights it showed.
+        return self._block[self._n_features :].T
+
+    @_weights.setter
+    def _weights(self, weights: np.ndarray) -> None:
+        block = self._block.copy()
+        block[self._n_features :] = np.asarray(weights, dtype=np.float64).T
+        self._block = block
 
     # -- prediction and learning ------------------------------------------------------------
 
@@ -210,14 +226,7 @@ class LinearPredictor:
 
     def copy(self) -> LinearPredictor:
         """Independent deep copy."""
-        new = LinearPredictor.__new__(LinearPredictor)
-        new._n_features = self._n_features
-        new._n_outputs = self._n_outputs
-        new._ridge = self._ridge
-        new._weights = self._weights.copy()
-        new._inverse_gram = self._inverse_gram.copy()
-        new._n_samples = self._n_samples
-        return new
+        return _from_block(self._block.copy(), self._ridge, self._n_samples)
 
     # -- persistence ------------------------------------------------------------------------
 
@@ -229,7 +238,7 @@ class LinearPredictor:
             "ridge": self._ridge,
             "n_samples": self._n_samples,
             "weights": self._weights.copy(),
-            "inverse_gram": self._inverse_gram.copy(),
+            "inverse_gram": self._block[: self._n_features].copy(),
         }
 
     @classmethod
@@ -241,8 +250,9 @@ class LinearPredictor:
             _state_scalar(d, "ridge"),
         )
         new._n_samples = _check_int("n_samples", _state_scalar(d, "n_samples"), minimum=0)
-        new._weights = _state_array(d, "weights", (new._n_features, new._n_outputs))
-        new._inverse_gram = _state_array(d, "inverse_gram", (new._n_features, new._n_features))
+        weights = _state_array(d, "weights", (new._n_features, new._n_outputs))
+        inverse_gram = _state_array(d, "inverse_gram", (new._n_features, new._n_features))
+        new._block = np.concatenate([inverse_gram, weights.T])
         return new
 
     def __repr__(self) -> str:
@@ -254,7 +264,7 @@ class LinearPredictor:
     # -- unchecked internals, for callers that validated phi and y already -------------------
 
     def _predict(self, phi: np.ndarray) -> np.ndarray:
-        return self._weights.T @ phi
+        return self._block[self._n_features :] @ phi
 
     def _error(self, phi: np.ndarray, y: np.ndarray) -> float:
         # An error too large for float64 is reported as inf rather than warned about; the
@@ -265,13 +275,11 @@ class LinearPredictor:
     def _error_quiet(self, phi: np.ndarray, y: np.ndarray) -> float:
         """_error for a caller that already holds ``np.errstate(over=..., invalid=...)``
         ignoring; one context per control step instead of one per predictor."""
+        residual = y - self._block[self._n_features :] @ phi
         if self._n_outputs == 1:
-            # The same W^T phi; for one output the residual's square needs no second dot
-            # product (a length-1 dot is that one product). Python floats overflow to inf
-            # silently, as the errstate asks of numpy.
-            r = y.item() - (self._weights.T @ phi).item()
+            # Python floats overflow to inf silently, as the errstate asks of numpy.
+            r = residual.item()
             return r * r
-        residual = y - self._weights.T @ phi
         return float(residual @ residual)
 
     def _update(self, phi: np.ndarray, y: np.ndarray) -> None:
@@ -283,84 +291,95 @@ class LinearPredictor:
 
         Raises ValueError (state unchanged) where the result would not be finite.
         """
-        # The same numpy reductions as the textbook form (P @ phi, phi @ u, W^T phi) on the
-        # same shapes, so the result is bit-for-bit that of the closed-form recursion; only
-        # elementwise work (exactly rounded whatever the order) is rearranged to allocate
-        # less.
-        u = self._inverse_gram @ phi
-        # 1 + phi^T P phi >= 1 in exact arithmetic because P is positive definite; rounding
-        # in a nearly singular direction could push it below, so do not let it shrink.
-        denom = max(1.0 + float(phi @ u), 1.0)
-        gain = u / denom
-        residual = y - self._weights.T @ phi
-        weights = gain[:, None] * residual  # np.outer(gain, residual)
-        weights += self._weights
-        downdate = u[:, None] * gain  # np.outer(u, gain)
-        np.subtract(self._inverse_gram, downdate, out=downdate)
-        inverse_gram = downdate + downdate.T
-        inverse_gram *= 0.5
-        # Checking denom too: with |phi| ~ 1e200, phi^T u overflows to inf, the gain becomes 0
-        # and the "update" would silently assimilate nothing. The intermediates u and the
-        # residual need no test of their own: with P and W finite and denom finite, a
-        # non-finite u_i makes the diagonal u_i^2 / denom of the downdate inf or NaN, and a
-        # non-finite residual makes the gain column inf or NaN (0 * inf is NaN), so either
-        # shows in the new P or W. A finite sum proves every entry finite (an inf or NaN
-        # entry makes it inf or NaN); only a sum that is not finite needs the elementwise
-        # test.
-        finite = math.isfinite(denom) and (
-            math.isfinite(float(_sum(weights, None)) + float(_sum(inverse_gram, None)))
-            or _all_finite(weights, inverse_gram)
-        )
-        if not finite:
-            raise ValueError(
-                "update rejected: it would make the predictor state non-finite "
-                f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
-            )
-        self._weights = weights
-        self._inverse_gram = inverse_gram
+        g = self._block @ phi
+        g[self._n_features :] -= y
+        block = _downdated(self._block, phi, g)
+        if block is None:
+            raise _rejected(phi, y)
+        self._block = block
         self._n_samples += 1
 
 
 _sum = np.add.reduce
 
 
+def _fresh_block(n_features: int, n_outputs: int, ridge: float) -> np.ndarray:
+    """[P; W^T] of a predictor that has seen nothing: P = I / ridge, W = 0."""
+    block = np.zeros((n_features + n_outputs, n_features))
+    block[:n_features] = np.eye(n_features) / ridge
+    return block
+
+
+def _from_block(block: np.ndarray, ridge: float, n_samples: int) -> LinearPredictor:
+    """A LinearPredictor owning `block` ([P; W^T], shape (d + n_outputs, d))."""
+    new = LinearPredictor.__new__(LinearPredictor)
+    new._n_features = block.shape[1]
+    new._n_outputs = block.shape[0] - block.shape[1]
+    new._ridge = ridge
+    new._block = block
+    new._n_samples = n_samples
+    return new
+
+
+def _downdated(block: np.ndarray, phi: np.ndarray, g: np.ndarray) -> np.ndarray | None:
+    """The RLS update of one predictor's block ``B = [P; W^T]``, as a new array; None where
+    the result would not be finite. The caller holds ``np.errstate`` ignoring over and invalid.
+
+    ``g = B phi - [0; y] = [u; W^T phi - y]`` is given (the recognizer has it from the product
+    that gave every predictor's error). With ``h = g / sqrt(1 + phi^T u)`` the update is
+    ``B <- B - h h[:d]^T``: ``P - u u^T / (1 + phi^T u)`` and ``W^T + e u^T / (1 + phi^T u)``
+    (``e = y - W^T phi``), the Sherman-Morrison recursion of `LinearPredictor`.
+    """
+    d = phi.shape[0]
+    u = g[:d]
+    # 1 + phi^T P phi >= 1 in exact arithmetic because P is positive definite; rounding
+    # in a nearly singular direction could push it below, so do not let it shrink.
+    denom = max(1.0 + float(u @ phi), 1.0)
+    h = g * (1.0 / math.sqrt(denom))
+    new = np.multiply.outer(h, h[:d])
+    np.subtract(block, new, out=new)
+    # Checking denom too: with |phi| ~ 1e200, phi^T u overflows to inf, h becomes 0 and the
+    # "update" would silently assimilate nothing. A non-finite u_i or residual shows in the
+    # new block (its square or product is inf or NaN there). A finite sum proves every entry
+    # finite (an inf or NaN entry makes it inf or NaN); only a sum that is not finite needs
+    # the elementwise test.
+    if math.isfinite(denom) and (
+        math.isfinite(float(_sum(new, None))) or bool(np.isfinite(new).all())
+    ):
+        return new
+    return None
+
+
+def _rejected(phi: np.ndarray, y: Any) -> ValueError:
+    return ValueError(
+        "update rejected: it would make the predictor state non-finite "
+        f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
+    )
+
+
 def _update_batch(predictors: list[LinearPredictor], phis: np.ndarray, ys: np.ndarray) -> None:
     """predictors[i]._update(phis[i], ys[i]) for every i, as one batch of stacked arrays.
 
-    For several predictors of one shape (MMRL's modules, which all learn every sample). The
-    batched matmuls run the same BLAS call per stacked item as the single update (gemv for
-    P phi, a dot product for phi^T u and W^T phi), and everything else is elementwise, so
-    each predictor ends bit-for-bit where its own _update would leave it (pinned by
-    tests/test_learners_reference.py). Where any result would not be finite, the updates run
-    one by one instead, which raises for the first bad one exactly as a loop of _update does.
+    For several predictors of one shape (MMRL's modules, which all learn every sample): the
+    same downdate as `_downdated`, on the stacked blocks. Where any result would not be
+    finite, the updates run one by one instead, which raises for the first bad one exactly as
+    a loop of _update does.
     """
     with np.errstate(over="ignore", invalid="ignore"):
-        inverse_grams = np.array([p._inverse_gram for p in predictors])
-        old_weights = np.array([p._weights for p in predictors])
-        u = np.matmul(inverse_grams, phis[:, :, None])[:, :, 0]
-        denom = np.maximum(1.0 + np.matmul(phis[:, None, :], u[:, :, None])[:, 0, 0], 1.0)
-        gain = u / denom[:, None]
-        residual = ys - np.matmul(old_weights.transpose(0, 2, 1), phis[:, :, None])[:, :, 0]
-        weights = gain[:, :, None] * residual[:, None, :]
-        weights += old_weights
-        downdate = u[:, :, None] * gain[:, None, :]
-        np.subtract(inverse_grams, downdate, out=downdate)
-        new_grams = downdate + downdate.transpose(0, 2, 1)
-        new_grams *= 0.5
-        # As in _update_quiet: finite denominators, P and W imply finite u and residuals.
-        finite = math.isfinite(
-            float(_sum(denom, None)) + float(_sum(weights, None)) + float(_sum(new_grams, None))
-        )
+        d = phis.shape[1]
+        blocks = np.array([p._block for p in predictors])
+        g = np.matmul(blocks, phis[:, :, None])[:, :, 0]
+        g[:, d:] -= ys
+        denom = np.maximum(1.0 + _sum(g[:, :d] * phis, 1), 1.0)
+        h = g / np.sqrt(denom)[:, None]
+        new = h[:, :, None] * h[:, None, :d]
+        np.subtract(blocks, new, out=new)
+        finite = math.isfinite(float(_sum(denom, None)) + float(_sum(new, None)))
     if not finite:
         for p, phi, y in zip(predictors, phis, ys, strict=True):
             p._update(phi, y)
         return
-    for p, w, g in zip(predictors, weights, new_grams, strict=True):
-        # Views into the batch: a predictor never writes its arrays in place.
-        p._weights = w
-        p._inverse_gram = g
+    for p, block in zip(predictors, new, strict=True):
+        # Views into the batch: a predictor never writes its block in place.
+        p._block = block
         p._n_samples += 1
-
-
-def _all_finite(*arrays: np.ndarray) -> bool:
-    return all(bool(np.all(np.isfinite(a))) for a in arrays)

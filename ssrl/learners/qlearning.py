@@ -160,23 +160,39 @@ def _boltzmann(values: np.ndarray, beta: float) -> np.ndarray:
         return np.full(values.shape, 1.0 / values.size)
     row = values.tolist()
     if math.isfinite(sum(row)):
-        # The shift and scaling on Python floats, which round exactly as numpy's elementwise
-        # operations and overflow to -inf silently (exp(-inf) = 0 is the right weight); the
-        # exp and the sum stay numpy's, whose rounding and summation order Python's would not
-        # reproduce.
-        top = max(row)
-        weights = np.exp([(v - top) * beta for v in row])
-    else:  # a NaN or inf among the values: numpy's NaN propagation decides
-        with np.errstate(over="ignore", invalid="ignore"):
-            weights = np.exp((values - values.max()) * beta)
+        weights = _exp_weights(row, beta)
+        total = sum(weights)
+        return np.array([w / total for w in weights])
+    # A NaN or inf among the values: numpy's NaN propagation decides.
+    with np.errstate(over="ignore", invalid="ignore"):
+        weights = np.exp((values - values.max()) * beta)
     weights /= np.add.reduce(weights)
     return weights
 
 
-def _sample(probabilities: np.ndarray, rng: np.random.Generator) -> int:
+def _exp_weights(row: list[float], beta: float) -> list[float]:
+    """The unnormalised weights exp(beta (v - max v)) of a finite row, on Python floats: for a
+    handful of entries numpy's per-call overhead costs more than the arithmetic. Every
+    exponent is <= 0, so math.exp cannot overflow (an exponent that overflows to -inf gives
+    the right weight, 0), and the largest entry's weight is exactly 1."""
+    top = max(row)
+    return [math.exp((v - top) * beta) for v in row]
+
+
+def _draw(row: list[float], beta: float, rng: np.random.Generator) -> int:
+    """An index drawn from the Boltzmann distribution of `row` (Python floats) at inverse
+    temperature `beta`: `_sample_unchecked(_boltzmann(row, beta), rng)`, without building the
+    normalised probabilities (the inverse CDF scales the draw by the total instead)."""
+    if beta == 0.0 or not math.isfinite(sum(row)):
+        return _sample_unchecked(_boltzmann(np.array(row), beta), rng)
+    cdf = list(itertools.accumulate(_exp_weights(row, beta)))
+    choice = bisect.bisect_right(cdf, rng.random() * cdf[-1])
+    return min(choice, len(cdf) - 1)
+
+
+def _check_rng(rng: Any) -> None:
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    return _sample_unchecked(probabilities, rng)
 
 
 def _sample_unchecked(probabilities: np.ndarray, rng: np.random.Generator) -> int:
@@ -270,11 +286,14 @@ class QTable:
 
     def boltzmann(self, s: int, beta: float, rng: np.random.Generator) -> int:
         """Draw an action from the Boltzmann distribution of eq. 9."""
-        return _sample(self.probabilities(s, beta), rng)
+        s = _check_index("s", s, self._n_states)
+        beta = _check_float("beta", beta, low=0.0)
+        _check_rng(rng)
+        return _draw(self._values[s].tolist(), beta, rng)
 
     def _boltzmann(self, s: int, beta: float, rng: np.random.Generator) -> int:
         """boltzmann() for an in-range int s, a finite float beta >= 0 and a Generator."""
-        return _sample_unchecked(_boltzmann(self._values[s], beta), rng)
+        return _draw(self._values[s].tolist(), beta, rng)
 
     def state_dict(self) -> StateDict:
         return {

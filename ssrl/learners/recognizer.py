@@ -24,7 +24,11 @@ from ssrl.learners.predictors import (
     _as_vector,
     _check_float,
     _check_int,
+    _downdated,
+    _fresh_block,
+    _from_block,
     _readonly,
+    _rejected,
     _state_array,
     _state_scalar,
 )
@@ -72,21 +76,19 @@ def _posterior(e: np.ndarray, sigma: float) -> np.ndarray:
 
 def _posterior_quiet(e: np.ndarray, sigma: float) -> np.ndarray:
     """_posterior for a caller that already holds ``np.errstate(over="ignore")``."""
-    return _posterior_values(e.tolist(), sigma)
+    return np.array(_posterior_values(e.tolist(), sigma))
 
 
-def _posterior_values(values: list[float], sigma: float) -> np.ndarray:
-    """_posterior_quiet of the averaged errors as a list of Python floats."""
-    # Overflow to +inf in the scaled exponent is intended: exp(-inf) = 0 is the right weight.
-    # The elementwise steps on Python floats round exactly as numpy's (IEEE arithmetic, the
-    # same operations in the same order) and cost less for a handful of situations; Python
-    # floats overflow to inf silently. The exp and the sum stay numpy's, whose rounding and
-    # summation order Python's would not reproduce.
+def _posterior_values(values: list[float], sigma: float) -> list[float]:
+    """The posterior of the averaged errors given as Python floats, as Python floats."""
+    # On Python floats: for a handful of situations numpy's per-call overhead would cost more
+    # than the arithmetic. Every exponent is <= 0 (the smallest error is subtracted), so
+    # math.exp cannot overflow; one that overflows to -inf in the scaling gives weight 0, the
+    # right weight. The best situation's weight is exp(0) = 1, so the sum is >= 1.
     best = min(values)
-    weights = np.array([-((v - best) / sigma / sigma / 2.0) for v in values])
-    np.exp(weights, out=weights)
-    weights /= np.add.reduce(weights)
-    return weights
+    weights = [math.exp(-((v - best) / sigma / sigma / 2.0)) for v in values]
+    total = sum(weights)
+    return [w / total for w in weights]
 
 
 def _argmin(values: list[float]) -> int:
@@ -94,10 +96,17 @@ def _argmin(values: list[float]) -> int:
     return min(range(len(values)), key=values.__getitem__)
 
 
-def _frozen(values: list[float] | np.ndarray) -> np.ndarray:
-    arr = np.array(values, dtype=np.float64)
-    arr.flags.writeable = False
-    return arr
+_NO_ROWS = np.empty((3, 0))
+_NO_ROWS.flags.writeable = False
+
+
+def _frozen_rows(errors: list[float], avg: list[float], post: list[float]) -> np.ndarray:
+    """errors, averaged errors and posterior as the rows of one read-only (3, p) array."""
+    if not avg:
+        return _NO_ROWS
+    rows = np.array((errors, avg, post))
+    rows.flags.writeable = False
+    return rows
 
 
 @dataclass(frozen=True)
@@ -236,11 +245,20 @@ class SituationRecognizer:
         self._config = config
         self._n_features = _check_int("n_features", n_features, minimum=1)
         self._n_outputs = _check_int("n_outputs", n_outputs, minimum=1)
-        self._predictors: list[LinearPredictor] = []
+        # Every predictor's state [P; W^T] is one slot of a stack (`LinearPredictor` has the
+        # layout): slots 0..p-1 the established predictors, slot p the candidate while one is
+        # active (there is one only below the cap, so max_predictors slots suffice). One
+        # matrix-vector product over the stack gives every predictor's error and gain.
+        self._blocks = np.zeros((min(config.max_predictors, 4), n_features + n_outputs, n_features))
+        self._fresh = _fresh_block(self._n_features, self._n_outputs, config.ridge)
+        self._n_samples: list[int] = []  # per slot in use
+        self._n_est = 0
+        self._candidate_on = False
+        self._avg_list: list[float] = []
         self._avg_errors = np.empty(0)
-        self._candidate: LinearPredictor | None = None
         self._candidate_avg_error = 0.0
         self._candidate_streak = 0
+        self._target = np.zeros(n_features + n_outputs)  # [0; y], subtracted from B phi
 
     # -- read-only views -----------------------------------------------------------------------
 
@@ -259,12 +277,12 @@ class SituationRecognizer:
     @property
     def n_situations(self) -> int:
         """Number of established predictors p (the candidate is not counted)."""
-        return len(self._predictors)
+        return self._n_est
 
     @property
     def predictors(self) -> tuple[LinearPredictor, ...]:
         """Copies of the established predictors; changing them does not affect the recognizer."""
-        return tuple(p.copy() for p in self._predictors)
+        return tuple(self._predictor(j) for j in range(self._n_est))
 
     @property
     def avg_errors(self) -> np.ndarray:
@@ -273,7 +291,10 @@ class SituationRecognizer:
 
     @property
     def candidate_active(self) -> bool:
-        return self._candidate is not None
+        return self._candidate_on
+
+    def _predictor(self, slot: int) -> LinearPredictor:
+        return _from_block(self._blocks[slot].copy(), self._config.ridge, self._n_samples[slot])
 
     # -- the algorithm -------------------------------------------------------------------------
 
@@ -288,27 +309,69 @@ class SituationRecognizer:
         y = _as_vector("y", y, self._n_outputs)
         return self._step(phi, y)
 
-    def _step(self, phi: np.ndarray, y: np.ndarray) -> Recognition:
-        """step() for finite float64 phi (n_features,) and y (n_outputs,), checked already."""
+    def _step(self, phi: np.ndarray, y: Any) -> Recognition:
+        """step() for a finite float64 phi (n_features,) and finite y (n_outputs floats, an
+        array or a sequence), checked already."""
         # One floating-point context for the whole step: an error or update too large for
         # float64 is caught by the finiteness tests below, not warned about.
         with np.errstate(over="ignore", invalid="ignore"):
             return self._step_quiet(phi, y)
 
-    def _step_quiet(self, phi: np.ndarray, y: np.ndarray) -> Recognition:
+    def _errors(self, phi: np.ndarray, y: Any, n: int) -> tuple[np.ndarray, list[float]]:
+        """For slots 0..n-1: the rows g = B phi - [0; y] = [u; W^T phi - y], and each
+        predictor's a-priori squared error e = ||y - W^T phi||^2 (eq. 4)."""
+        d, k = self._n_features, self._n_features + self._n_outputs
+        target = self._target
+        target[d:] = y
+        g = (self._blocks[:n].reshape(n * k, d) @ phi).reshape(n, k)
+        g -= target
+        if k == d + 1:
+            # Python floats overflow to inf silently, as the errstate asks of numpy.
+            return g, [r * r for r in g[:, d].tolist()]
+        residual = g[:, d:]
+        return g, np.add.reduce(residual * residual, 1).tolist()
+
+    def _assimilate(self, slot: int, phi: np.ndarray, g: np.ndarray, y: Any) -> None:
+        """Slot `slot` learns the sample (g its row of `_errors`); raises, unchanged, where
+        the result would not be finite."""
+        block = _downdated(self._blocks[slot], phi, g)
+        if block is None:
+            raise _rejected(phi, y)
+        self._blocks[slot] = block
+        self._n_samples[slot] += 1
+
+    def _allocate(self, slot: int, phi: np.ndarray, y: Any) -> None:
+        """A fresh predictor in slot `slot` (free until now) learns the sample."""
+        if slot == self._blocks.shape[0]:
+            self._blocks = np.concatenate([self._blocks, np.zeros_like(self._blocks)])
+        self._blocks[slot] = self._fresh
+        g = self._blocks[slot] @ phi
+        g -= self._target
+        block = _downdated(self._fresh, phi, g)
+        if block is None:
+            raise _rejected(phi, y)
+        self._blocks[slot] = block
+        del self._n_samples[slot:]
+        self._n_samples.append(1)
+
+    def _step_quiet(self, phi: np.ndarray, y: Any) -> Recognition:
         cfg = self._config
         lam = cfg.decay
-        n_est = len(self._predictors)
-        candidate = self._candidate
+        n_est = self._n_est
+        candidate = self._candidate_on
 
         # (a) Errors are a-priori (before any predictor learns from this sample), which is
-        # what makes them evidence about the situation. The bookkeeping runs on Python floats,
-        # whose elementwise arithmetic rounds exactly as numpy's; arrays are built once, for
-        # the Recognition.
-        errors = [p._error_quiet(phi, y) for p in self._predictors]
+        # what makes them evidence about the situation. The bookkeeping runs on Python floats;
+        # arrays are built once, for the Recognition.
+        n = n_est + candidate
+        if n:
+            g, errors = self._errors(phi, y, n)
+        else:
+            self._target[self._n_features :] = y
+            g, errors = None, []
+        cand_err = errors.pop() if candidate else 0.0
         keep = 1.0 - lam
-        avg = [keep * a + lam * e for a, e in zip(self._avg_errors.tolist(), errors, strict=True)]
-        cand_err = candidate._error_quiet(phi, y) if candidate is not None else 0.0
+        avg = [keep * a + lam * e for a, e in zip(self._avg_list, errors, strict=True)]
         cand_avg = keep * self._candidate_avg_error + lam * cand_err
         # A finite sum proves every average finite; the elementwise test only runs otherwise.
         if not (
@@ -319,72 +382,70 @@ class SituationRecognizer:
                 f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
             )
 
-        # All failure points (the _update calls) come before any attribute is reassigned,
-        # so a rejected sample leaves the recognizer as it was.
+        # All failure points (_assimilate, _allocate) come before any attribute but the slot
+        # they write is reassigned, and they write only a slot they own (a free slot, or the
+        # one whose update succeeded), so a rejected sample leaves the recognizer as it was.
         allocated = promoted = dropped = False
         streak = self._candidate_streak
-        new_candidate: LinearPredictor | None = candidate
+        new_candidate = candidate
         case: Case
-        if n_est == 0 and candidate is None:  # (b)
-            new_candidate = self._fresh_predictor(phi, y)
-            cand_avg, streak = cfg.delta_u, 0
+        if n_est == 0 and not candidate:  # (b)
+            self._allocate(0, phi, y)
+            new_candidate, cand_avg, streak = True, cfg.delta_u, 0
             case, allocated, selected = "allocate", True, 0
-        elif candidate is not None:  # (c)
+        elif candidate:  # (c)
             if n_est and min(avg) < cfg.delta_l:
                 selected = _argmin(avg)
-                self._predictors[selected]._update_quiet(phi, y)
-                new_candidate, streak = None, 0
+                self._assimilate(selected, phi, g[selected], y)
+                new_candidate, streak = False, 0
                 case, dropped = "assimilate", True
+                del self._n_samples[n_est:]
             else:
-                candidate._update_quiet(phi, y)
+                self._assimilate(n_est, phi, g[n_est], y)
                 streak = streak + 1 if cand_avg < cfg.delta_l else 0
                 case, selected = "candidate", n_est
                 if streak >= cfg.promote_steps:
-                    self._predictors.append(candidate)
+                    self._n_est = n_est + 1
                     errors.append(cand_err)
                     avg.append(cand_avg)
-                    new_candidate, streak, promoted = None, 0, True
+                    new_candidate, streak, promoted = False, 0, True
         else:  # (d)
             selected = _argmin(avg)
             best = avg[selected]
             if best < cfg.delta_l:
-                self._predictors[selected]._update_quiet(phi, y)
+                self._assimilate(selected, phi, g[selected], y)
                 case = "assimilate"
             elif best > cfg.delta_u:
                 if n_est < cfg.max_predictors:
-                    new_candidate = self._fresh_predictor(phi, y)
-                    cand_avg, streak = best, 0
+                    self._allocate(n_est, phi, y)
+                    new_candidate, cand_avg, streak = True, best, 0
                     case, allocated, selected = "allocate", True, n_est
                 else:
                     case = "capped"
             else:
                 case = "ignore"
 
-        # Fresh arrays, never written again (the next step builds new ones): the Recognition
-        # may share them read-only with the recognizer.
-        avg_array = _frozen(avg)
-        self._avg_errors = avg_array
-        self._candidate = new_candidate
-        self._candidate_avg_error = cand_avg if new_candidate is not None else 0.0
-        self._candidate_streak = streak if new_candidate is not None else 0
+        # One fresh array, never written again (the next step builds a new one): the
+        # Recognition shares its rows read-only with the recognizer.
+        rows = _frozen_rows(errors, avg, _posterior_values(avg, cfg.sigma) if avg else [])
+        self._avg_list = avg
+        self._avg_errors = rows[1]
+        self._candidate_on = new_candidate
+        self._candidate_avg_error = cand_avg if new_candidate else 0.0
+        self._candidate_streak = streak if new_candidate else 0
 
         return Recognition(
-            errors=_frozen(errors),
-            avg_errors=avg_array,
-            posterior=_frozen(_posterior_values(avg, cfg.sigma) if avg else np.empty(0)),
+            errors=rows[0],
+            avg_errors=rows[1],
+            posterior=rows[2],
             selected=selected,
             case=case,
             allocated=allocated,
             promoted=promoted,
             dropped=dropped,
-            n_situations=len(self._predictors),
-            candidate_avg_error=cand_avg if new_candidate is not None else math.nan,
+            n_situations=self._n_est,
+            candidate_avg_error=cand_avg if new_candidate else math.nan,
         )
-
-    def _fresh_predictor(self, phi: np.ndarray, y: np.ndarray) -> LinearPredictor:
-        predictor = LinearPredictor(self._n_features, self._n_outputs, self._config.ridge)
-        predictor._update_quiet(phi, y)
-        return predictor
 
     # -- persistence ---------------------------------------------------------------------------
 
@@ -394,16 +455,16 @@ class SituationRecognizer:
         d: StateDict = {"n_features": self._n_features, "n_outputs": self._n_outputs}
         for field in dataclasses.fields(RecognizerConfig):
             d[f"config.{field.name}"] = getattr(self._config, field.name)
-        d["n_situations"] = len(self._predictors)
+        d["n_situations"] = self._n_est
         d["avg_errors"] = self._avg_errors.copy()
-        for j, predictor in enumerate(self._predictors):
-            for key, value in predictor.state_dict().items():
+        for j in range(self._n_est):
+            for key, value in self._predictor(j).state_dict().items():
                 d[f"predictor.{j}.{key}"] = value
-        d["candidate_active"] = self._candidate is not None
+        d["candidate_active"] = self._candidate_on
         d["candidate_avg_error"] = self._candidate_avg_error
         d["candidate_streak"] = self._candidate_streak
-        if self._candidate is not None:
-            for key, value in self._candidate.state_dict().items():
+        if self._candidate_on:
+            for key, value in self._predictor(self._n_est).state_dict().items():
                 d[f"candidate.{key}"] = value
         return d
 
@@ -423,15 +484,29 @@ class SituationRecognizer:
                 f"state dict has {n_est} predictors, above max_predictors={config.max_predictors}"
             )
         new._avg_errors = _state_array(d, "avg_errors", (n_est,))
-        new._predictors = [new._load_predictor(d, f"predictor.{j}.") for j in range(n_est)]
+        new._avg_errors.flags.writeable = False
+        new._avg_list = new._avg_errors.tolist()
+        predictors = [new._load_predictor(d, f"predictor.{j}.") for j in range(n_est)]
         if bool(_state_scalar(d, "candidate_active")):
-            new._candidate = new._load_predictor(d, "candidate.")
+            if n_est >= config.max_predictors:
+                raise ValueError(
+                    f"state dict has a candidate beside {n_est} predictors, at "
+                    f"max_predictors={config.max_predictors}"
+                )
+            predictors.append(new._load_predictor(d, "candidate."))
+            new._candidate_on = True
             new._candidate_avg_error = _check_float(
                 "candidate_avg_error", _state_scalar(d, "candidate_avg_error")
             )
             new._candidate_streak = _check_int(
                 "candidate_streak", _state_scalar(d, "candidate_streak"), minimum=0
             )
+        slots = max(new._blocks.shape[0], len(predictors))
+        new._blocks = np.zeros((slots, *new._fresh.shape))
+        for j, predictor in enumerate(predictors):
+            new._blocks[j] = predictor._block
+        new._n_samples = [p.n_samples for p in predictors]
+        new._n_est = n_est
         return new
 
     def _load_predictor(self, d: Mapping[str, Any], prefix: str) -> LinearPredictor:
@@ -441,6 +516,11 @@ class SituationRecognizer:
             raise ValueError(
                 f"state dict predictor {prefix!r} has shape ({predictor.n_features}, "
                 f"{predictor.n_outputs}), expected ({self._n_features}, {self._n_outputs})"
+            )
+        if predictor.ridge != self._config.ridge:
+            raise ValueError(
+                f"state dict predictor {prefix!r} has ridge {predictor.ridge!r}, the config "
+                f"{self._config.ridge!r}"
             )
         return predictor
 
