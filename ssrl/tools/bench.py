@@ -10,6 +10,7 @@ import json
 import platform
 import statistics
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
@@ -56,7 +57,7 @@ def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
         raw(steps)
 
     return side_by_side(
-        f"env.step() vs {n_sub} x mj_step", run_env, run_raw, steps, rounds, "us", "<= 1.5"
+        f"env.step() vs {n_sub} x mj_step", run_env, run_raw, steps, rounds, "us", "<= 1.3"
     )
 
 
@@ -148,7 +149,7 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
         len(stream),
         rounds,
         "us",
-        "< 1",
+        "<= 0.1",
     )
 
 
@@ -191,6 +192,108 @@ def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
     )
 
 
+_EXP1_LINE: dict[tuple[int, int, int], dict[str, float]] = {}
+
+
+def exp1_line(small: int = 2, large: int = 100, rounds: int = 3) -> dict[str, float]:
+    """A line through the costs of two whole Experiment 1 runs (ssrl, single, oracle; one
+    process; `small` and `large` trials per phase), each run interleaved round by round with
+    raw physics for its control steps: the run's cost per control step once its fixed costs
+    are amortized (the slope), those fixed costs (the intercept: building the environments,
+    the run folder, summary and figures-free finish), and the physics per control step.
+    Medians over rounds; measured once per argument set and shared by the rows below."""
+    key = (small, large, rounds)
+    if key in _EXP1_LINE:
+        return _EXP1_LINE[key]
+    import csv
+
+    from ssrl.experiments.exp1 import Exp1Config, run_exp1
+    from tasks import truck
+
+    raw, _ = raw_physics(truck.load("push"))
+    samples: dict[int, list[tuple[float, float, int]]] = {small: [], large: []}
+    for _ in range(rounds):
+        for tpp in (small, large):
+            config = Exp1Config(
+                trials_per_phase=tpp, checkpoint_every=10**6, followers=("ssrl", "single", "oracle")
+            )
+            with tempfile.TemporaryDirectory() as d:
+                t0 = time.perf_counter()
+                run_exp1(config, d, workers=1, figures=False, quiet=True, fresh=True)
+                t_run = time.perf_counter() - t0
+                with open(f"{d}/trials.csv") as f:
+                    steps = sum(int(r["steps"]) for r in csv.DictReader(f))
+            t0 = time.perf_counter()
+            raw(steps)
+            samples[tpp].append((t_run, time.perf_counter() - t0, steps))
+    t_small, t_large = (statistics.median(r[0] for r in samples[n]) for n in (small, large))
+    n_small, n_large = (statistics.median(r[2] for r in samples[n]) for n in (small, large))
+    phys = statistics.median(r[1] / r[2] for n in (small, large) for r in samples[n])
+    per_step = (t_large - t_small) / (n_large - n_small)
+    out = {
+        "small": small,
+        "large": large,
+        "per_step": per_step,
+        "fixed": t_small - per_step * n_small,
+        "physics": phys,
+        "steps_large": n_large,
+        "trials_large": 3 * large,
+    }
+    _EXP1_LINE[key] = out
+    return out
+
+
+def bench_exp1_amortized() -> BenchRow:
+    """A whole Experiment 1's cost per control step with its fixed costs amortized (the slope
+    of `exp1_line`), against raw physics per control step."""
+    line = exp1_line()
+    return BenchRow(
+        name=f"Experiment 1 run per control step, fixed costs apart (slope {line['small']} -> "
+        f"{line['large']} trials/phase; ssrl, single, oracle; 1 process) vs physics",
+        unit="us",
+        measured=line["per_step"] * 1e6,
+        baseline=line["physics"] * 1e6,
+        ratio=line["per_step"] / line["physics"],
+        target="<= 1.3",
+    )
+
+
+def bench_exp1_fixed() -> BenchRow:
+    """The fixed costs of one Experiment 1 run (three Followers: environments, run folder,
+    summary; the intercept of `exp1_line`), against the physics of the large run."""
+    line = exp1_line()
+    physics = line["physics"] * line["steps_large"]
+    return BenchRow(
+        name=f"Experiment 1 fixed costs per run (environments, run folder, summary) vs the "
+        f"physics of a {line['large']}-trials/phase run",
+        unit="ms",
+        measured=line["fixed"] * 1e3,
+        baseline=physics * 1e3,
+        ratio=line["fixed"] / physics,
+        target="its own row (amortized at paper scale)",
+    )
+
+
+def bench_exp1_paper(trials: int = 4000) -> BenchRow:
+    """One Follower's `trials` trials at paper scale, from `exp1_line`: a third of the fixed
+    costs plus the slope times the control steps (at the large run's steps per trial),
+    against the bare physics of those control steps. An estimate: the command it stands
+    for, `ssrl exp1`, takes minutes."""
+    line = exp1_line()
+    steps = trials * line["steps_large"] / line["trials_large"]
+    wall = line["fixed"] / 3 + line["per_step"] * steps
+    physics = line["physics"] * steps
+    return BenchRow(
+        name=f"paper-scale Experiment 1, one Follower, {trials} trials ({steps:.0f} control "
+        "steps, from the line above) vs their bare physics",
+        unit="s",
+        measured=wall,
+        baseline=physics,
+        ratio=wall / physics,
+        target="<= 1.3",
+    )
+
+
 def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
     """Experiment 1's trials (ssrl, single, oracle) on the stepper's lean path per control step,
     against raw physics for each trial's control steps; the same trials through `env.step`
@@ -198,8 +301,6 @@ def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
     second, identical member whose results must be equal. Medians over trials of the per-trial
     costs per step; the name carries the `env.step` path's ratio from the same run. Trials
     only: a run's fixed costs (building the environments, the run folder's writes) are out."""
-    import time
-
     from ssrl.engine.stepper import Stepper
     from ssrl.experiments.exp1 import Exp1Config, Exp1Member
 
@@ -404,6 +505,9 @@ BENCHES: dict[str, Callable[[], BenchRow]] = {
     "follower_decision": bench_follower_decision,
     "exp1": bench_exp1,
     "exp1_trials": bench_exp1_trials,
+    "exp1_amortized": bench_exp1_amortized,
+    "exp1_fixed": bench_exp1_fixed,
+    "exp1_paper": bench_exp1_paper,
     "video": bench_video_pipeline,
     "sweep": bench_sweep,
     "physics": bench_physics,
