@@ -293,6 +293,12 @@ class SituationRecognizer:
     def candidate_active(self) -> bool:
         return self._candidate_on
 
+    @property
+    def _candidate(self) -> LinearPredictor | None:
+        """A copy of the active candidate predictor, or None (for Followers that read the
+        candidate's own prediction before a step)."""
+        return self._predictor(self._n_est) if self._candidate_on else None
+
     def _predictor(self, slot: int) -> LinearPredictor:
         return _from_block(self._blocks[slot].copy(), self._config.ridge, self._n_samples[slot])
 
