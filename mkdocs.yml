@@ -18,6 +18,8 @@ markdown_extensions:
   - pymdownx.superfences
 nav:
   - Home: index.md
+  - A first experiment: first-experiment.md
+  - Does the task need intention?: compliance.md
   - The task and its physics: task.md
   - The Follower: follower.md
   - Experiment 1: experiment1.md

@@ -97,3 +97,12 @@ def test_the_deep_rl_table_is_what_ssrl_deeprl_table_prints():
 
     summary = read_json(RESULTS / "deeprl.json")
     assert table(summary) in docs_text()
+
+
+def test_the_first_experiment_table_is_what_ssrl_report_prints():
+    """docs/first-experiment.md: `ssrl report docs/results/first-experiment` (one committed run)."""
+    from ssrl.experiments.report import report
+
+    printed = report([RESULTS / "first-experiment"])
+    assert printed.startswith("One run, seed 0.")
+    assert printed in docs_text(), printed

@@ -411,3 +411,14 @@ def test_per_seed_refuses_a_folder_that_is_not_a_sweep_by_name(tmp_path, capsys)
     captured = capsys.readouterr()
     assert captured.out == ""
     assert f"{run} is not one" in captured.err
+
+
+def test_a_single_run_is_headed_as_one_run(tmp_path):
+    """One run is not a sweep: its header names the seed and no spread over seeds."""
+    from ssrl.experiments.report import report
+
+    src = Path(__file__).resolve().parents[1] / "docs" / "results" / "first-experiment"
+    (tmp_path / "summary.json").write_text((src / "summary.json").read_text())
+    printed = report([tmp_path])
+    assert printed.splitlines()[0] == "One run, seed 0."
+    assert "over seeds" not in printed.splitlines()[0]

@@ -57,7 +57,12 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     summaries = [read_json(Path(d) / "summary.json") for d in run_dirs]
     seeds = [s["seed"] for s in summaries]
     followers = list(summaries[0]["followers"])
-    lines = [f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds).", ""]
+    head = (
+        f"One run, seed {seeds[0]}."
+        if len(seeds) == 1
+        else f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds)."
+    )
+    lines = [head, ""]
     lines.append(
         "| follower | phase | Leader goal | success_last100 | recovery_trials | goal_match | "
         "situation_purity | situations | situations used |"
