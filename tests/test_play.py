@@ -255,3 +255,17 @@ def test_fluency_measures_against_hand_counts():
     assert f["detection_delay"] == 1.0  # switch at step 1, the Follower's goal right at step 2
     arrays["goal"] = np.array([0, 0, 0, 0])
     assert math.isinf(fluency.trial_fluency(arrays, 0.1, switch_step=1)["detection_delay"])
+
+
+def test_ssrl_report_reads_a_play_session(tmp_path):
+    """A play session is a run folder the rest of the project reads: `ssrl report` tabulates it."""
+    from ssrl.experiments.report import report
+
+    s = PlaySession(PlayConfig(schedule="free", time_limit=30.0), tmp_path / "alice")
+    play(s, lambda trial, t: 4)  # straight ahead reaches "up"
+    s.close()
+    printed = report([tmp_path / "alice"])
+    row = next(line for line in printed.splitlines() if line.startswith("| alice |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[:4] == ["alice", "ssrl", "1", "1.00"]
+    assert cells[-1] == "-"  # free play: no goal switch, so no detection delay

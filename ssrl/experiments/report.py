@@ -569,7 +569,44 @@ def report(run_dirs: Sequence[str | os.PathLike]) -> str:
     kinds = {read_json(Path(d) / "summary.json").get("experiment", "exp1") for d in run_dirs}
     if len(kinds) > 1:
         raise ValueError(f"ssrl report takes runs of one experiment, got {sorted(kinds)}")
+    if kinds == {"play"}:
+        return play_report(run_dirs)
     return exp2_report(run_dirs) if kinds == {"exp2"} else exp1_report(run_dirs)
+
+
+def play_report(session_dirs: Sequence[str | os.PathLike]) -> str:
+    """`ssrl play` sessions (a person as the Leader), one row each: success and the fluency
+    measures of their summary.json."""
+    lines = [
+        "Play sessions: a person leads; the push shares are of the session's time.",
+        "",
+        "| session | Follower | trials | success | disagreement (rad) | Leader alone "
+        "| Follower alone | both push | neither | detection delay median (steps) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for d in session_dirs:
+        s = read_json(Path(d) / "summary.json")
+        config = read_json(Path(d) / "config.json") if (Path(d) / "config.json").exists() else {}
+        share = s.get("push_share", {})
+        delay = (s.get("detection_delay") or {}).get("median")
+        cells = [
+            Path(d).name,
+            str(config.get("config", config).get("follower", "-")),
+            str(s["trials"]),
+            _cell(s.get("success_rate"), "{:.2f}"),
+            _cell(s.get("disagreement"), "{:.3f}"),
+            *(_cell(share.get(k), "{:.2f}") for k in _PUSH_SHARES),
+            _cell(delay, "{:.0f}"),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+_PUSH_SHARES = ("leader_push", "follower_push", "both_push", "neither_push")
+
+
+def _cell(value, fmt: str) -> str:
+    return "-" if value is None else fmt.format(value)
 
 
 def per_seed_report(sweep_dirs: Sequence[str | os.PathLike]) -> str:
