@@ -31,6 +31,7 @@ nav:
   - Gymnasium, PettingZoo, SB3: adapters.md
   - A deep-RL Follower: deeprl.md
   - Bring your own Follower: your-follower.md
+  - Play, a person leads: play.md
   - Reliability: reliability.md
   - Glossary: glossary.md
 validation:
