@@ -368,6 +368,7 @@ EXP1_BAD = {
     "trials_per_k": [0],
     "mid_trial_trials": [-1],
     "mid_trial_steps": [(0, 10), (50, 20), (1, 2, 3), 20],
+    "task_kwargs": ["release_after=2", {"gravity": 1.0}, {"authority": 1.5}, {"leader_delay": -1}],
 }
 
 

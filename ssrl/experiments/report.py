@@ -593,10 +593,10 @@ def play_report(session_dirs: Sequence[str | os.PathLike]) -> str:
             Path(d).name,
             str(config.get("config", config).get("follower", "-")),
             str(s["trials"]),
-            _cell(s.get("success_rate"), "{:.2f}"),
-            _cell(s.get("disagreement"), "{:.3f}"),
-            *(_cell(share.get(k), "{:.2f}") for k in _PUSH_SHARES),
-            _cell(delay, "{:.0f}"),
+            _formatted(s.get("success_rate"), "{:.2f}"),
+            _formatted(s.get("disagreement"), "{:.3f}"),
+            *(_formatted(share.get(k), "{:.2f}") for k in _PUSH_SHARES),
+            _formatted(delay, "{:.0f}"),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -605,7 +605,7 @@ def play_report(session_dirs: Sequence[str | os.PathLike]) -> str:
 _PUSH_SHARES = ("leader_push", "follower_push", "both_push", "neither_push")
 
 
-def _cell(value, fmt: str) -> str:
+def _formatted(value, fmt: str) -> str:
     return "-" if value is None else fmt.format(value)
 
 
