@@ -106,3 +106,21 @@ def test_the_first_experiment_table_is_what_ssrl_report_prints():
     printed = report([RESULTS / "first-experiment"])
     assert printed.startswith("One run, seed 0.")
     assert printed in docs_text(), printed
+
+
+# The "What reproduces" table: `python -m ssrl.experiments.reproduce` over the committed Exp1
+# and Exp2 sweeps, numbers and verdicts included.
+REPRODUCE_SWEEPS = ("sweep-exp1-switch", "sweep-exp1-readings", "sweep-exp2", "sweep-exp2-readings")
+
+
+def test_the_reproduce_table_is_what_ssrl_experiments_reproduce_prints():
+    from ssrl.experiments.reproduce import load_sweeps, reproduce_table
+
+    printed = reproduce_table(load_sweeps([RESULTS / s for s in REPRODUCE_SWEEPS]))
+    page = (README.parent / "docs" / "reproduce.md").read_text()
+    assert printed in page, (
+        "docs/reproduce.md's table differs from `python -m ssrl.experiments.reproduce "
+        + " ".join(f"docs/results/{s}" for s in REPRODUCE_SWEEPS)
+        + "`:\n"
+        + printed
+    )
