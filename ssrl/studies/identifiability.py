@@ -269,7 +269,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "EXP1_DIR's Q-tables, oracle against ideal-observer (and that SSRL)",
     )
     parser.add_argument("--k", default="1", help="--compare's k, a comma list (default 1)")
-    parser.add_argument("--json", metavar="FILE", help="--compare: write the numbers here")
+    parser.add_argument(
+        "--json", metavar="FILE", help="write the numbers here (--compare, or the tolerance study)"
+    )
+    parser.add_argument(
+        "--tolerance-summary",
+        metavar="FILE",
+        help="instead: the tolerance study's table from the JSON its --json wrote",
+    )
     parser.add_argument(
         "--summary",
         nargs="+",
@@ -311,24 +318,32 @@ def main(argv: Sequence[str] | None = None) -> int:
             atomic_write_json(args.json, r)
         print(format_compare(r))
         return 0
+    if args.tolerance_summary:
+        from ssrl.storage import read_json
+
+        print(format_tolerance(read_json(args.tolerance_summary)))
+        return 0
     r = tolerance_study(range(args.seeds))
+    if args.json:
+        import sys
+
+        from ssrl.play.session import source_commit
+        from ssrl.storage import atomic_write_json
+
+        record = {k: v for k, v in r.items() if not k.startswith("seconds_")}
+        record["delays"] = {f"{scale:g}": d for scale, d in r["delays"].items()}
+        record["seeds"] = args.seeds
+        record["commit"] = source_commit()
+        record["dirty"] = _source_dirty()
+        record["command"] = "ssrl identifiability " + " ".join(
+            sys.argv[1:] if argv is None else argv
+        )
+        atomic_write_json(args.json, record)
     print(
         f"tolerance {dict(zip(SENSED, TOLERANCE.tolist(), strict=True))}; {r['cases']} switches "
         "(every ordered goal pair, at a trial's start and at step 40, copying and straight partner)"
     )
-    from ssrl.experiments.metrics import delay_stats
-
-    print("scale  median  p90  max  never  same delay as at tol")
-    base = r["delays"][1.0]
-    for scale, d in r["delays"].items():
-        vals = [np.inf if x is None else float(x) for x in d]
-        st = delay_stats(vals)
-        fin = [v for v in vals if np.isfinite(v)]
-        same = sum(x == y for x, y in zip(d, base, strict=True))
-        print(
-            f"{scale:>5g}  {st['median']}  {st['p90']}  {max(fin) if fin else None}  "
-            f"{st['undetected']:5d}  {same}/{len(d)}"
-        )
+    print(format_tolerance(r))
     a, b = r["seconds_without_probe"], r["seconds_with_probe"]
     n = 3 * r["cases"]
     print(
@@ -336,3 +351,44 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"(+{100 * (b - a) / a:.1f} %; {r['forks'] / n:.1f} forked control steps per switch)"
     )
     return 0
+
+
+def _source_dirty() -> bool | None:
+    """Whether the ssrl checkout has uncommitted changes (None outside a git checkout)."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return bool(out.stdout.strip()) if out.returncode == 0 else None
+
+
+def format_tolerance(r: dict) -> str:
+    """The tolerance study's table: per tolerance scale, the delays' median, p90 and max, the
+    switches never identified, and how many have the same delay as at the tolerance itself.
+    `r` is `tolerance_study`'s result or the JSON that `--json` wrote from it."""
+    from ssrl.experiments.metrics import delay_stats
+
+    delays = {float(scale): d for scale, d in r["delays"].items()}
+    if 1.0 not in delays:
+        raise ValueError(f"the tolerance study has no scale 1 to compare with: {sorted(delays)}")
+    base = delays[1.0]
+    lines = ["scale  median  p90  max  never  same delay as at tol"]
+    for scale, d in delays.items():
+        vals = [np.inf if x is None else float(x) for x in d]
+        st = delay_stats(vals)
+        fin = [v for v in vals if np.isfinite(v)]
+        same = sum(x == y for x, y in zip(d, base, strict=True))
+        lines.append(
+            f"{scale:>5g}  {st['median']}  {st['p90']}  {max(fin) if fin else None}  "
+            f"{st['undetected']:5d}  {same}/{len(d)}"
+        )
+    return "\n".join(lines)
