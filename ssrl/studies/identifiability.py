@@ -353,15 +353,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+CODE_PATHS = ("ssrl", "tasks", "models", "pyproject.toml")
+
+
 def _source_dirty() -> bool | None:
-    """Whether the ssrl checkout has uncommitted changes (None outside a git checkout)."""
+    """Whether the code (ssrl/, tasks/, models/, pyproject.toml) has uncommitted changes; None
+    outside a git checkout. Edits to docs or tests do not change what the study computes."""
     import subprocess
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[2]
     try:
         out = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            ["git", "-C", str(root), "status", "--porcelain", "--", *CODE_PATHS],
             capture_output=True,
             text=True,
             timeout=5,
