@@ -124,3 +124,18 @@ def test_the_reproduce_table_is_what_ssrl_experiments_reproduce_prints():
         + "`:\n"
         + printed
     )
+
+
+# The identifiability delay's tolerance study: `ssrl identifiability --tolerance-summary` over
+# the committed JSON that its `--json` wrote.
+def test_the_tolerance_study_is_what_ssrl_identifiability_tolerance_summary_prints():
+    from ssrl.storage import read_json
+    from ssrl.studies.identifiability import format_tolerance
+
+    study = read_json(RESULTS / "identifiability-tolerance.json")
+    assert study["commit"], "the tolerance study records no commit"
+    printed = format_tolerance(study)
+    assert (
+        _block_after("--tolerance-summary docs/results/identifiability-tolerance.json` prints")
+        == printed
+    )
