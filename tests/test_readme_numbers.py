@@ -139,3 +139,85 @@ def test_the_tolerance_study_is_what_ssrl_identifiability_tolerance_summary_prin
         _block_after("--tolerance-summary docs/results/identifiability-tolerance.json` prints")
         == printed
     )
+
+
+def _figures(text: str) -> list[str]:
+    """The numbers written in `text`: decimals and integers, thousands commas dropped."""
+    return [m.replace(",", "") for m in re.findall(r"(?<![\w.])\d[\d,]*(?:\.\d+)?", text)]
+
+
+def _quoted_numbers_are_printed(prose: str, printed: str) -> list[str]:
+    """The decimals and the integers of 100 or more in `prose` that no number of `printed`
+    gives at the prose's precision (small integers are counts and marks, not quotations)."""
+    values = [float(x) for x in _figures(printed)]
+    missing = []
+    for x in _figures(prose):
+        digits = len(x.split(".")[1]) if "." in x else 0
+        if digits == 0 and float(x) < 100:
+            continue
+        if not any(round(v, digits) == float(x) for v in values):
+            missing.append(x)
+    return missing
+
+
+def test_the_cusum_calibration_bullets_quote_only_what_the_summary_prints():
+    from ssrl.storage import read_json
+    from ssrl.studies.calibrate_cusum import format_summary
+
+    text = docs_text()
+    start = text.index("- **σ = 0.05 is not the problem; the shape is.**")
+    prose = text[start : text.index("What a fitted model does", start)]
+    printed = format_summary(read_json(RESULTS / "cusum-calibration.json"))
+    assert _quoted_numbers_are_printed(prose, printed) == []
+
+
+def test_a_number_the_summary_does_not_print_is_found():
+    assert _quoted_numbers_are_printed("runs 181 and 0.058, e⁸ 2×", "181 0.0580") == []
+    assert _quoted_numbers_are_printed("a run of 1994 steps, 0.57", "1993 0.5") == ["1994", "0.57"]
+
+
+# Every quoted number of the science pages' prose is one a held command prints. Loose on
+# purpose (a number may match any cell of any held output), it catches a number typed into
+# the prose that no committed file gives; the tests above hold each table cell by cell.
+SCIENCE_PAGES = ("reproduce", "experiment1", "switching", "experiment2", "deeprl")
+# Numbers of the set-up, not of a result: schedule and trial counts, a commit, a year (Adams &
+# MacKay 2007), the prior's per-goal switch probability, an offset of the arena, RecurrentPPO's
+# rollout, batch and checkpoint sizes.
+SET_UP = {"1000", "3000", "5494890", "2007", "0.005", "4.95", "500", "1024", "256", "50000", "4000"}
+
+
+def _held_outputs() -> str:
+    from ssrl.experiments.report import report
+    from ssrl.experiments.reproduce import load_sweeps, reproduce_table
+    from ssrl.storage import read_json
+    from ssrl.studies import detect_sweep as ds
+    from ssrl.studies.calibrate_cusum import format_summary
+    from ssrl.studies.deeprl import table
+    from ssrl.studies.identifiability import format_tolerance, summary_table
+
+    ident = sorted(
+        (read_json(f) for f in IDENT_COMPARE.glob("seed-*.json")), key=lambda r: r["seed"]
+    )
+    crossed = sorted((RESULTS / "detect-crossed").glob("*/detect_sweep.json"))
+    return "\n".join(
+        [
+            *(report([p.parent]) for p in SWEEPS),
+            summary_table(ident),
+            table(read_json(RESULTS / "deeprl.json")),
+            format_summary(read_json(RESULTS / "cusum-calibration.json")),
+            format_tolerance(read_json(RESULTS / "identifiability-tolerance.json")),
+            ds.best_table(read_json(RESULTS / "detect-sweep-exp1-switch-seed0/detect_sweep.json")),
+            ds.crossed_table([read_json(f) for f in crossed]),
+            reproduce_table(load_sweeps([RESULTS / s for s in REPRODUCE_SWEEPS])),
+        ]
+    )
+
+
+def test_the_science_pages_prose_quotes_only_numbers_a_held_command_prints():
+    printed = _held_outputs()
+    for page in SCIENCE_PAGES:
+        text = (README.parent / "docs" / f"{page}.md").read_text()
+        text = re.sub(r"```.*?```", "", text, flags=re.S)  # commands and printed blocks
+        prose = "\n".join(line for line in text.splitlines() if not line.startswith("|"))
+        missing = set(_quoted_numbers_are_printed(prose, printed)) - SET_UP
+        assert not missing, f"docs/{page}.md quotes numbers no held command prints: {missing}"
