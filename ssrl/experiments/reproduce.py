@@ -216,7 +216,7 @@ def _k_verdict(groups: dict[str, list]) -> str:
     return ", ".join(parts)
 
 
-def _block_verdict(ssrl: dict, other: dict) -> tuple[str, str]:
+def _block_verdict(ssrl: dict, other: dict) -> str:
     """Recovery after the two switches (fewer trials is better) and the two phases'
     success_last100: SSRL is better where it is apart and ahead on either."""
     rec = {
@@ -228,10 +228,10 @@ def _block_verdict(ssrl: dict, other: dict) -> tuple[str, str]:
         for p in (1, 2)
     }
     if succ == {"above"} or (rec == {"below"} and "below" not in succ):
-        return "yes", "ahead"
+        return "yes"
     if rec == {"above"} and succ <= {"inside"}:
-        return "no", "behind"
-    return "unsettled", "inside"
+        return "no"
+    return "unsettled"
 
 
 def _performs_better(e1: dict) -> list[Row]:
@@ -244,7 +244,7 @@ def _performs_better(e1: dict) -> list[Row]:
     )
     for i, (reading, name, why) in enumerate(readings):
         f = e1[name]
-        block, _ = _block_verdict(ssrl, f)
+        block = _block_verdict(ssrl, f)
         groups = _by_k(ssrl, f)
         ours = (
             f"block schedule: after the two switches SSRL {_recovers(ssrl)}, "
@@ -313,7 +313,8 @@ def _exp2_ceiling(e2: dict, n_seeds: int) -> list[Row]:
     )
     ours = (
         f"SSRL {fmt(s, interval=True)}; {lag_text} (identifiability {fmt(ident, 0)}, "
-        f"`ssrl-cusum` {fmt(dc, 0)} steps)"
+        f"`ssrl-cusum` {fmt(dc, 0)} steps; the mark for lag: a median delay never detected in "
+        "some seed, or an interval above the identifiability delay's)"
     )
     verdict = (
         f"detection lag {'yes' if lag else 'no'}, the 40 % ceiling "
