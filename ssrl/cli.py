@@ -266,6 +266,15 @@ def add_play_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+def add_compliance_parser(sub) -> None:
+    """`ssrl compliance`: the study of where knowing the goal beats complying with the motion."""
+    from ssrl.studies import compliance
+
+    p = sub.add_parser("compliance", help=compliance.__doc__.split("\n")[0])
+    compliance.add_arguments(p)
+    p.set_defaults(func=compliance.run_from_args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ssrl", description="Situation-Sensitive Reinforcement Learning on a shared cart."
@@ -542,6 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="also write the rows to this JSON file")
     p.set_defaults(func=_bench)
     add_play_parser(sub)
+    add_compliance_parser(sub)
     return parser
 
 

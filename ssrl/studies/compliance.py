@@ -1,0 +1,599 @@
+"""The compliance study: where does knowing the Leader's goal beat complying with its motion?
+
+For each task condition (`tasks.conditions`) and each of its values, and each seed:
+
+1. Experiment 1's learning schedule trains the learners (`trained`: `oracle`, `ssrl`) under
+   that condition, by the normal `run_exp1` path, in ``<out>/<point>/seed<N>/train``
+   (resumable: running the same command again continues where it stopped).
+2. One k = 1 switching block (the Leader picks a new random goal every trial; learning stays
+   on, as in Experiment 1) is played by every Follower on the same trials, the ones that
+   Experiment 1 with ``switch_every=(1,)`` would play after that schedule (same goals, same
+   start poses): the trained learners from their end-of-schedule state; the reactive
+   Followers as they are (they learn nothing); the ideal observer with a copy of the oracle's
+   end-of-schedule Q-tables. The ideal observer learns its own tables from its MAP goal just
+   as the oracle does from the told one, so over a schedule whose goal is fixed per phase the
+   two would train alike wherever the goal can be identified; sharing the tables saves its
+   7x cost per step over the schedule, and where the goal cannot be identified it can only
+   help it. Each block is one ``kblock_<follower>.json`` beside ``train/``.
+3. ``summary.json`` (committed size): success per Follower per condition value, per seed and,
+   over more than one seed, the mean with its t-interval; the scale, the git commit, a dirty
+   flag, the package version and the command line. `summary_table` and `draw_figures` are
+   pure functions of it: ``ssrl compliance --summary FILE`` reprints the table and redraws
+   the figures without running anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import subprocess
+import sys
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ssrl.config import ConfigError, check_range, to_dict
+from ssrl.followers.base import FollowerObservation
+from ssrl.followers.ideal import IdealObserverFollower
+from ssrl.leader import PDLeader
+from ssrl.studies.compliance_report import (
+    FORMAT_VERSION,
+    draw_figures,
+    point_label,
+    summary_table,
+    value_label,
+)
+
+__all__ = [
+    "ComplianceConfig",
+    "FORMAT_VERSION",
+    "build_summary",
+    "draw_figures",
+    "main",
+    "point_label",
+    "summary_table",
+]
+
+REACTIVE = ("reactive", "reactive-filtered", "reactive-hold", "reactive-admittance")
+IDEAL = "ideal-observer"
+TOLD_COPY = "ssrl.studies.compliance:told_copy"
+IDEAL_COPY = "ssrl.studies.compliance:ideal_copy"
+DEFAULT_SWEEPS: dict[str, tuple] = {
+    "release_after": (0.0, 1.0, 2.0, 4.0, None),
+    "leader_duty": (0.3, 0.6, 1.0),
+    "authority": (0.1, 0.25, 0.5),
+}
+
+
+@dataclass(frozen=True)
+class ComplianceConfig:
+    """The study's grid and scale. Defaults: the scale of the committed summary."""
+
+    sweeps: dict[str, tuple] = field(default_factory=lambda: dict(DEFAULT_SWEEPS))
+    """Condition name (a `tasks.conditions.Conditions` field) -> the values to run. A value
+    equal to the condition's default is the paper's task, one run shared by every sweep;
+    ``None`` is allowed where it is the default (release_after: the Leader never lets go)."""
+    seeds: tuple[int, ...] = (0,)
+    """Independently trained seeds per value: start poses, Leader goals, Followers."""
+    schedule: tuple[str, ...] = ("up", "upper_right", "right")
+    """Experiment 1's learning schedule: the Leader's goal per phase."""
+    trials_per_phase: int = 400
+    """Trials per phase of the schedule (the oracle needs about 300 per goal on the paper's
+    task before it succeeds at 90 %)."""
+    trials_per_k: int = 90
+    """Trials of the k = 1 block that every Follower plays after the schedule."""
+    trained: tuple[str, ...] = ("oracle", "ssrl")
+    """Followers trained over the schedule under the condition (`run_exp1`)."""
+    evaluated: tuple[str, ...] = (*REACTIVE, IDEAL, TOLD_COPY, IDEAL_COPY)
+    """Followers that play only the k = 1 block: the reactive ones (no learning), the ideal
+    observer (the oracle's end-of-schedule Q-tables; needs `oracle` in `trained`), and two
+    that drive by the Leader's own PD law instead of a learned table, so that what they show
+    is the goal's worth, not a learner's driving: `told_copy` (told the goal: is it reachable?)
+    and `ideal_copy` (the ideal observer's MAP goal: is it identifiable in time?)."""
+    trained_sweeps: tuple[str, ...] | None = ("release_after",)
+    """The sweeps (keys of `sweeps`) at whose values the learners are trained; None: all. At
+    the other values only the Followers that need no training play (the reactive ones and
+    the two PD-driven ones); a value shared with a trained sweep (the paper's task) is
+    trained. Training costs ~100x the block, so the grid's learners go where they tell most."""
+    out: str = "runs/compliance"
+    """The folder of the runs, one sub-folder per condition value and seed."""
+    workers: int | None = None
+    """Processes at once (default: one per core)."""
+
+    def __post_init__(self) -> None:
+        from ssrl.experiments.exp1 import parse_schedule
+        from ssrl.followers.registry import check_follower_spec
+
+        o = type(self).__name__
+        object.__setattr__(self, "sweeps", _check_sweeps(o, self.sweeps))
+        for name in ("seeds", "trained", "evaluated"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not isinstance(value, Sequence) or not value:
+                raise ConfigError(f"{o}.{name} must be a non-empty sequence, got {value!r}")
+            object.__setattr__(self, name, tuple(value))
+        for s in self.seeds:
+            check_range(o, "seeds", s, 0, 2**32 - 1, integer=True)
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"{o}.seeds lists a seed twice: {list(self.seeds)}")
+        object.__setattr__(self, "schedule", parse_schedule(self.schedule))
+        check_range(o, "trials_per_phase", self.trials_per_phase, 1, None, integer=True)
+        check_range(o, "trials_per_k", self.trials_per_k, 1, None, integer=True)
+        if IDEAL in self.trained:
+            raise ConfigError(f"{o}.trained: {IDEAL} plays the k = 1 block only (evaluated)")
+        names = (*self.trained, *self.evaluated)
+        for name in names:
+            try:
+                check_follower_spec(name)
+            except ConfigError as e:
+                raise ConfigError(f"{o}: {e}") from None
+        if len(set(names)) != len(names):
+            raise ConfigError(f"{o}: a follower is listed twice in trained + evaluated: {names}")
+        if IDEAL in self.evaluated and "oracle" not in self.trained:
+            raise ConfigError(f"{o}.evaluated: {IDEAL} needs 'oracle' in trained (its tables)")
+        if not isinstance(self.out, str) or not self.out:
+            raise ConfigError(f"{o}.out must be a folder path, got {self.out!r}")
+        if self.workers is not None:
+            check_range(o, "workers", self.workers, 1, None, integer=True)
+        if self.trained_sweeps is not None:
+            if isinstance(self.trained_sweeps, str) or not isinstance(
+                self.trained_sweeps, Sequence
+            ):
+                raise ConfigError(
+                    f"{o}.trained_sweeps must be a sequence of sweep names or None, "
+                    f"got {self.trained_sweeps!r}"
+                )
+            object.__setattr__(self, "trained_sweeps", tuple(self.trained_sweeps))
+            for key in self.trained_sweeps:
+                if key not in self.sweeps:
+                    raise ConfigError(
+                        f"{o}.trained_sweeps: {key!r} is not one of the sweeps {list(self.sweeps)}"
+                    )
+
+    @property
+    def followers(self) -> tuple[str, ...]:
+        return (*self.evaluated, *self.trained)
+
+    def untrained(self) -> tuple[str, ...]:
+        """The Followers that play the block without any training of their own."""
+        return tuple(n for n in self.evaluated if n != IDEAL)
+
+    def plan(self) -> dict[str, tuple[dict, bool]]:
+        """Point label -> (task_kwargs, whether its learners are trained), each point once."""
+        out: dict[str, tuple[dict, bool]] = {}
+        for key, _, kw in self.points():
+            train = self.trained_sweeps is None or key in self.trained_sweeps
+            label = point_label(kw)
+            out[label] = (kw, train or out.get(label, (kw, False))[1])
+        return out
+
+    def points(self) -> list[tuple[str, Any, dict]]:
+        """(condition, value, task_kwargs) of every point of every sweep, in order."""
+        from tasks.conditions import Conditions
+
+        default = Conditions()
+        return [
+            (key, v, {} if v == getattr(default, key) else {key: v})
+            for key, values in self.sweeps.items()
+            for v in values
+        ]
+
+
+def told_copy(goals, config, seed):
+    """The reachability reference: told the Leader's goal, it issues the Leader's own PD
+    commands (`scripted.CopyFollower`), so where the Leader lets go it carries on as the Leader
+    would have. No learning; a registry factory (goals, config, seed)."""
+    from ssrl.followers.scripted import CopyFollower
+
+    return CopyFollower(goals)
+
+
+def ideal_copy(goals, config, seed):
+    """The ideal observer's exact posterior over the Leader's goal, driving by the Leader's PD
+    law toward its MAP goal (`IdealCopyFollower`). A registry factory (goals, config, seed)."""
+    return IdealCopyFollower(goals, config, seed)
+
+
+class IdealCopyFollower(IdealObserverFollower):
+    """Infers the goal as the ideal observer does (the same filter, fed its own action) and
+    steers as the Leader would toward the goal it believes; it learns nothing. It tells the
+    goal's identifiability from the learners' skill: under full authority (a Leader that
+    lets go) a learned table that still explores loses trials the goal's knowledge would win."""
+
+    name = "ideal-copy"
+
+    def __init__(self, goals, config=None, seed=0) -> None:
+        super().__init__(goals, config, seed)
+        self._drive = PDLeader(dict(zip(self.goal_names, self._goal_list, strict=True)))
+
+    def begin_trial(self, trial: int) -> None:
+        super().begin_trial(trial)
+        self._drive.reset()
+
+    def act(self, obs: FollowerObservation) -> tuple[float, float]:
+        self._absorb(obs)
+        # The goal is set directly, not through the tables' bookkeeping: nothing is learned.
+        self.goal = self._map_goal()
+        action = self._drive.act(obs.position, obs.heading, self.goal_names[self.goal])
+        self._predict(obs, action)
+        return action
+
+
+def _check_sweeps(owner: str, sweeps: Any) -> dict[str, tuple]:
+    from tasks.conditions import NAMES, Conditions, conditions_from
+
+    if not isinstance(sweeps, Mapping) or not sweeps:
+        raise ConfigError(f"{owner}.sweeps must be a non-empty mapping, got {sweeps!r}")
+    out = {}
+    for key, values in sweeps.items():
+        if key not in NAMES:
+            raise ConfigError(f"{owner}.sweeps: unknown condition {key!r}; choose from {NAMES}")
+        if isinstance(values, str) or not isinstance(values, Sequence) or not values:
+            raise ConfigError(f"{owner}.sweeps[{key!r}] must be a non-empty list, got {values!r}")
+        for v in values:
+            if v is None and getattr(Conditions(), key) is not None:
+                raise ConfigError(f"{owner}.sweeps[{key!r}]: None is not a value of {key}")
+            if v is not None:
+                try:
+                    conditions_from({key: v})
+                except ValueError as e:
+                    raise ConfigError(f"{owner}.sweeps[{key!r}]: {e}") from None
+        if len(set(values)) != len(values):
+            raise ConfigError(f"{owner}.sweeps[{key!r}] lists a value twice: {list(values)}")
+        out[key] = tuple(values)
+    return out
+
+
+# -- the runs ------------------------------------------------------------------------------
+
+
+def _train_config(config: ComplianceConfig, seed: int, task_kwargs: dict):
+    from ssrl.experiments.exp1 import Exp1Config
+
+    return Exp1Config(
+        schedule=config.schedule,
+        trials_per_phase=config.trials_per_phase,
+        seed=seed,
+        followers=config.trained,
+        task_kwargs=task_kwargs,
+    )
+
+
+def _block_config(config: ComplianceConfig, seed: int, task_kwargs: dict):
+    from dataclasses import replace
+
+    train = _train_config(config, seed, task_kwargs)
+    return replace(train, switch_every=(1,), trials_per_k=config.trials_per_k)
+
+
+def seed_dir(config: ComplianceConfig, task_kwargs: dict, seed: int) -> Path:
+    return Path(config.out) / point_label(task_kwargs) / f"seed{seed}"
+
+
+def play_block(config_json: dict, name: str, run_dir: str, tables_from: str | None) -> dict:
+    """One Follower's k = 1 block after the schedule (`Exp1Member.run_trial`, learning on),
+    from the end-of-schedule state in ``run_dir/train`` (its own, or `tables_from`'s Q-tables,
+    or none for a Follower that learns nothing)."""
+    from ssrl.config import from_dict
+    from ssrl.engine.runs import json_ready
+    from ssrl.experiments.exp1 import Exp1Config, Exp1Member
+    from ssrl.followers.registry import file_label
+    from ssrl.storage import atomic_write_json, load_npz, read_json
+
+    block = from_dict(Exp1Config, config_json)
+    path = Path(run_dir) / f"kblock_{file_label(name)}.json"
+    if path.exists():
+        saved = read_json(path)
+        if saved.get("config") == json_ready(config_json) and saved.get("follower") == name:
+            return saved
+    member = Exp1Member(block, name)
+    member.probe = None  # identifiability delays are not this study's measure
+    train = Path(run_dir) / "train"
+    source = tables_from or (name if name in block.followers else None)
+    if source is not None:
+        donor = member if source == name else Exp1Member(block, source)
+        state = load_npz(train / f"follower_{file_label(source)}.npz")
+        donor.load_state_dict({f"follower.{k}": v for k, v in state.items()})
+        if donor is not member:
+            member.follower.q = donor.follower.copied_q_tables(member.follower.name)
+    first = len(block.schedule) * block.trials_per_phase
+    rows = [member.run_trial(t)[0] for t in range(first, block.n_trials)]
+    out = {
+        "follower": name,
+        "tables_from": tables_from,
+        "config": json_ready(config_json),
+        "first_trial": first,
+        "success": [r["success"] for r in rows],
+        "leader_goal": [r["leader_goal"] for r in rows],
+        "follower_goal": [r["follower_goal"] for r in rows],
+        "status": [r["status"] for r in rows],
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path, out)
+    return out
+
+
+def _train(config: ComplianceConfig, seed: int, task_kwargs: dict, workers: int) -> None:
+    from ssrl.experiments.exp1 import run_exp1
+
+    train = _train_config(config, seed, task_kwargs)
+    run_exp1(
+        train,
+        seed_dir(config, task_kwargs, seed) / "train",
+        workers=workers,
+        figures=False,
+        quiet=True,
+    )
+
+
+def run_study(config: ComplianceConfig, quiet: bool = False) -> None:
+    """Trains every point's learners (resuming), then plays every Follower's k = 1 block."""
+    workers = config.workers or os.cpu_count() or 1
+    plan = config.plan()
+    for label, (kw, trained) in plan.items():
+        for seed in config.seeds if trained else ():
+            if not quiet:
+                print(f"training {label} seed {seed}", flush=True)
+            _train(config, seed, kw, workers)
+    jobs = []
+    for kw, trained in plan.values():
+        for seed in config.seeds:
+            block = to_dict(_block_config(config, seed, kw))
+            folder = str(seed_dir(config, kw, seed))
+            for name in config.followers if trained else config.untrained():
+                source = "oracle" if name == IDEAL else None
+                jobs.append((block, name, folder, source))
+    if workers == 1:
+        for job in jobs:
+            play_block(*job)
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for done in pool.map(play_block, *zip(*jobs, strict=True)):
+            if not quiet:
+                print(f"k = 1 block done: {done['follower']}", flush=True)
+
+
+# -- the summary -----------------------------------------------------------------------------
+
+
+def _t_interval(values: Sequence[float]) -> dict:
+    from ssrl.experiments.metrics import t_interval
+
+    return t_interval(values)
+
+
+def _learned(run_dir: Path) -> dict[str, list[float]]:
+    """Each trained Follower's success over the last 100 trials of each phase."""
+    from ssrl.storage import read_json
+
+    summary = read_json(run_dir / "train" / "summary.json")
+    return {
+        name: [p["success_last100"] for p in f["phases"]]
+        for name, f in summary["followers"].items()
+    }
+
+
+def _relative(path: str) -> str:
+    return os.path.relpath(path) if os.path.isabs(path) else path
+
+
+def command_line(config: ComplianceConfig, results: str, figures: str) -> str:
+    """The `ssrl compliance` command that reruns `config` (relative paths)."""
+    parts = ["ssrl", "compliance"]
+    for key, values in config.sweeps.items():
+        parts += ["--sweep", f"{key}={','.join(value_label(v) for v in values)}"]
+    parts += ["--seeds", ",".join(map(str, config.seeds))]
+    trained = config.trained_sweeps
+    parts += ["--train-sweeps", "all" if trained is None else ",".join(trained)]
+    parts += ["--trials-per-phase", str(config.trials_per_phase)]
+    parts += ["--trials-per-k", str(config.trials_per_k), "--out", _relative(config.out)]
+    parts += ["--results", _relative(results), "--figures", _relative(figures)]
+    return shlex.join(parts)
+
+
+def provenance(command: str) -> dict:
+    """The commit, whether the checkout had uncommitted changes, the version, the command."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str | None:
+        try:
+            r = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=30)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return r.stdout.strip() if r.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no")
+    try:
+        package = version("ssrl")
+    except PackageNotFoundError:
+        package = None
+    return {
+        "commit": commit,
+        "dirty": None if status is None else bool(status),
+        "version": package,
+        "command": command,
+    }
+
+
+def build_summary(config: ComplianceConfig, command: str = "") -> dict:
+    """summary.json from the finished runs in `config.out` (relative paths only)."""
+    from ssrl.storage import read_json
+
+    points = []
+    plan = config.plan()
+    for key, value, kw in config.points():
+        label = point_label(kw)
+        trained = plan[label][1]
+        per_follower: dict[str, dict] = {}
+        learned: dict[str, dict] = {n: {} for n in config.trained} if trained else {}
+        for seed in config.seeds:
+            d = seed_dir(config, kw, seed)
+            for name in config.followers if trained else config.untrained():
+                from ssrl.followers.registry import file_label
+
+                block = read_json(d / f"kblock_{file_label(name)}.json")
+                s = block["success"]
+                entry = per_follower.setdefault(
+                    name, {"per_seed": {}, "goal_match_per_seed": {}, "trials": len(s)}
+                )
+                entry["per_seed"][str(seed)] = sum(s) / len(s)
+                match = zip(block["follower_goal"], block["leader_goal"], strict=True)
+                entry["goal_match_per_seed"][str(seed)] = sum(f == g for f, g in match) / len(s)
+            for name, phases in (_learned(d) if trained else {}).items():
+                learned[name][str(seed)] = phases
+        for entry in per_follower.values():
+            entry.update(_t_interval(list(entry["per_seed"].values())))
+        points.append(
+            {
+                "condition": key,
+                "value": value,
+                "task_kwargs": kw,
+                "run": f"{Path(config.out).name}/{label}",
+                "learners_trained": trained,
+                "success": per_follower,
+                "learning_last100": learned,
+            }
+        )
+    return {
+        "format_version": FORMAT_VERSION,
+        "study": "compliance",
+        "provenance": provenance(command),
+        "scale": {
+            "seeds": list(config.seeds),
+            "schedule": list(config.schedule),
+            "trials_per_phase": config.trials_per_phase,
+            "k": 1,
+            "trials_per_k": config.trials_per_k,
+            "time_limit_s": 16.0,
+        },
+        "method": (
+            "Per condition value and seed: oracle and ssrl trained over Experiment 1's schedule "
+            "under the condition (run_exp1); then every Follower plays the same k = 1 block "
+            "(the trials Exp1 with switch_every=(1,) plays next), learning on: the learners "
+            "from their end-of-schedule state, the reactive Followers as they are, the ideal "
+            "observer with a copy of the oracle's end-of-schedule Q-tables. success: share of "
+            "the block's trials that reach the goal; over seeds, mean with the 95 % t-interval. "
+            "goal_match: share of the block's trials whose Follower ends on the Leader's goal "
+            "(the told and inferring Followers' belief; the reactive ones have none)."
+        ),
+        "trained": list(config.trained),
+        "trained_sweeps": None if config.trained_sweeps is None else list(config.trained_sweeps),
+        "followers": list(config.followers),
+        "points": points,
+    }
+
+
+# -- the command -----------------------------------------------------------------------------
+
+
+def _parse_sweep(text: str) -> tuple[str, tuple]:
+    key, sep, values = text.partition("=")
+    if not sep or not values:
+        raise ConfigError(f"--sweep takes KEY=V1,V2,... got {text!r}")
+    out: list[Any] = []
+    for raw in values.split(","):
+        raw = raw.strip()
+        if raw == "never":
+            out.append(None)
+            continue
+        try:
+            out.append(int(raw) if key.strip() == "leader_delay" else float(raw))
+        except ValueError:
+            raise ConfigError(f"--sweep {key}: {raw!r} is not a number") from None
+    return key.strip(), tuple(out)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `ssrl compliance`; their defaults are ComplianceConfig's."""
+    d = ComplianceConfig()
+    p.add_argument(
+        "--summary",
+        help="print the table of this summary.json and redraw its figures; run nothing",
+    )
+    p.add_argument(
+        "--sweep",
+        action="append",
+        help="KEY=V1,V2,... one condition's values ('never' for release_after's default); "
+        "repeat for more (default: "
+        + "; ".join(f"{k}={','.join(value_label(v) for v in vs)}" for k, vs in d.sweeps.items())
+        + ")",
+    )
+    p.add_argument("--seeds", help="comma list (default 0)")
+    p.add_argument(
+        "--train-sweeps",
+        help="comma list of the sweeps whose values train the learners, or 'all' (default "
+        f"{','.join(d.trained_sweeps or ())}); elsewhere only the untrained Followers play",
+    )
+    p.add_argument(
+        "--trials-per-phase",
+        type=int,
+        default=d.trials_per_phase,
+        help=f"learning trials per phase of the schedule (default {d.trials_per_phase})",
+    )
+    p.add_argument(
+        "--trials-per-k",
+        type=int,
+        default=d.trials_per_k,
+        help=f"trials of the k = 1 block (default {d.trials_per_k})",
+    )
+    p.add_argument("--out", default=d.out, help=f"the runs (default {d.out})")
+    p.add_argument("--results", default="docs/results/compliance", help="summary.json's folder")
+    p.add_argument("--figures", default="docs/figures", help="compliance_<condition>.png folder")
+    p.add_argument("--workers", type=int, help="processes at once (default: one per core)")
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Runs the study of the options (resuming) and writes its summary, table and figures;
+    with --summary only reprints and redraws."""
+    from ssrl.storage import atomic_write_json, read_json
+
+    if args.summary:
+        summary = read_json(args.summary)
+        print(summary_table(summary))
+        for path in draw_figures(summary, args.figures):
+            print(f"figure: {path}")
+        return 0
+    sweeps = dict(_parse_sweep(s) for s in args.sweep) if args.sweep else dict(DEFAULT_SWEEPS)
+    try:
+        seeds = tuple(int(s) for s in args.seeds.split(",")) if args.seeds else (0,)
+    except ValueError:
+        raise ConfigError(f"--seeds takes a comma list of integers, got {args.seeds!r}") from None
+    trained_sweeps = ComplianceConfig.trained_sweeps
+    if args.train_sweeps:
+        text = args.train_sweeps.strip()
+        trained_sweeps = None if text == "all" else tuple(t.strip() for t in text.split(","))
+    config = ComplianceConfig(
+        sweeps=sweeps,
+        seeds=seeds,
+        trained_sweeps=trained_sweeps,
+        trials_per_phase=args.trials_per_phase,
+        trials_per_k=args.trials_per_k,
+        out=args.out,
+        workers=args.workers,
+    )
+    run_study(config)
+    summary = build_summary(config, command_line(config, args.results, args.figures))
+    path = Path(args.results) / "summary.json"
+    atomic_write_json(path, summary)
+    print(summary_table(summary))
+    print(f"summary: {path}")
+    for fig in draw_figures(read_json(path), args.figures):
+        print(f"figure: {fig}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`ssrl compliance [options]` (or `python -m ssrl.studies.compliance`)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(prog="ssrl compliance", description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return run_from_args(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,198 @@
+"""The compliance study's table and figures: pure functions of its summary.json.
+
+`summary_table` gives one Markdown table per condition (success per Follower against the
+condition's value), and below each the values where (a) the told oracle and the ideal
+observer still succeed and (b) the best reactive Follower falls well below both.
+`draw_figures` draws success against the value, one PNG per condition.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+FORMAT_VERSION = 1
+REACTIVE_PREFIX = "reactive"
+# The study's two questions, as thresholds on the k = 1 block's success rate: (a) the oracle
+# and the ideal observer "still succeed" at SUCCEED or more; (b) the best reactive Follower
+# is "well below" them at GAP or more under the lower of the two.
+SUCCEED = 0.8
+GAP = 0.2
+
+
+# The pairs whose success must hold for the goal's knowledge to pay: the learners told and
+# inferring the goal (their driving is a learned table), and the same two driving by the
+# Leader's own PD law (`compliance.told_copy`, `compliance.ideal_copy`).
+REFERENCES = {
+    "learned": ("oracle", "ideal-observer"),
+    "PD-driven": ("ssrl.studies.compliance:told_copy", "ssrl.studies.compliance:ideal_copy"),
+}
+
+
+def display(name: str) -> str:
+    """A Follower's name in tables: a study factory 'module:told_copy' as 'told-copy'."""
+    return name.rsplit(":", 1)[-1].replace("_", "-")
+
+
+def point_label(task_kwargs: Mapping[str, Any]) -> str:
+    """A condition value's folder name: 'paper-task', or 'key=value' joined by '+'."""
+    if not task_kwargs:
+        return "paper-task"
+    return "+".join(f"{k}={value_label(v)}" for k, v in sorted(task_kwargs.items()))
+
+
+def value_label(v: Any) -> str:
+    return "never" if v is None else f"{v:g}"
+
+
+def _check(summary: Mapping) -> None:
+    found = summary.get("format_version") if isinstance(summary, Mapping) else None
+    if found != FORMAT_VERSION or summary.get("study") != "compliance":
+        raise ValueError(
+            f"not a compliance summary of format {FORMAT_VERSION} (format_version {found!r})"
+        )
+
+
+def conditions(summary: Mapping) -> dict[str, list[dict]]:
+    """The summary's points grouped by condition, in their order."""
+    _check(summary)
+    out: dict[str, list[dict]] = {}
+    for p in summary["points"]:
+        out.setdefault(p["condition"], []).append(p)
+    return out
+
+
+def _mean(entry: Mapping | None) -> float | None:
+    return None if entry is None else entry.get("mean")
+
+
+def reactive_best(point: Mapping) -> tuple[str | None, float | None]:
+    """The reactive Follower with the highest mean success at this point, and that mean."""
+    best: tuple[str | None, float | None] = (None, None)
+    for name, entry in point["success"].items():
+        m = _mean(entry)
+        if name.startswith(REACTIVE_PREFIX) and m is not None and (best[1] is None or m > best[1]):
+            best = (name, m)
+    return best
+
+
+def discriminates(
+    point: Mapping,
+    succeed: float = SUCCEED,
+    gap: float = GAP,
+    references: Sequence[str] = REFERENCES["learned"],
+) -> bool:
+    """(a) the told and the inferring Follower (`references`) both at `succeed` or more and
+    (b) the best reactive Follower at least `gap` below the lower of them."""
+    told = [_mean(point["success"].get(n)) for n in references]
+    _, best = reactive_best(point)
+    if any(m is None for m in told) or best is None:
+        return False
+    return min(told) >= succeed and best <= min(told) - gap
+
+
+def _cell(entry: Mapping | None) -> str:
+    if entry is None or entry.get("mean") is None:
+        return "-"
+    if entry.get("n", 1) >= 2 and entry.get("ci_low") is not None:
+        return f"{entry['mean']:.2f} [{entry['ci_low']:.2f}, {entry['ci_high']:.2f}]"
+    return f"{entry['mean']:.2f}"
+
+
+def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) -> str:
+    """Markdown: per condition, success in the k = 1 block per Follower and value; "gap": the
+    lower of a reference pair (`REFERENCES`) minus the best reactive Follower."""
+    groups = conditions(summary)
+    names = list(summary["followers"])
+    scale = summary["scale"]
+    seeds = scale["seeds"]
+    how = "mean [95 % t-interval]" if len(seeds) > 1 else "success rate"
+    lines = [
+        f"Compliance study: success in the k = 1 block ({scale['trials_per_k']} trials), "
+        f"{how}; seeds {', '.join(map(str, seeds))}; learners trained "
+        f"{scale['trials_per_phase']} trials per phase of {','.join(scale['schedule'])}.",
+    ]
+    refs = {what: r for what, r in REFERENCES.items() if all(n in names for n in r)}
+    for key, points in groups.items():
+        head = [key, *(f"`{display(n)}`" for n in names), "best reactive"]
+        head += [f"gap {what}" for what in refs]
+        lines += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for p in points:
+            best_name, best = reactive_best(p)
+            cells = [value_label(p["value"]), *(_cell(p["success"].get(n)) for n in names)]
+            cells.append("-" if best_name is None else f"`{best_name}`")
+            for pair in refs.values():
+                told = [_mean(p["success"].get(n)) for n in pair]
+                ok = best is not None and None not in told
+                cells.append(f"{min(told) - best:+.2f}" if ok else "-")
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+        for what, pair in refs.items():
+            hits = [value_label(p["value"]) for p in points if discriminates(p, succeed, gap, pair)]
+            lines.append(
+                f"{key}, {what}: {' and '.join(display(r) for r in pair)} >= {succeed:.2f} with "
+                f"the best reactive Follower >= {gap:.2f} below both at: "
+                f"{', '.join(hits) if hits else 'no value'}."
+            )
+    return "\n".join(lines)
+
+
+def _positions(values: Sequence[Any]) -> tuple[list[float], list[str]]:
+    """x positions and tick labels; None ('never') one step right of the largest value."""
+    finite = [float(v) for v in values if v is not None]
+    top = max(finite, default=0.0)
+    step = (top - min(finite, default=0.0)) / max(len(finite) - 1, 1) or 1.0
+    xs = [top + step if v is None else float(v) for v in values]
+    return xs, [value_label(v) for v in values]
+
+
+def draw_figures(summary: Mapping, folder: str | os.PathLike) -> list[Path]:
+    """compliance_<condition>.png in `folder`: success against the condition's value, one
+    line per Follower (reactive ones dashed), seed intervals as error bars."""
+    # Figure + Agg canvas directly: no pyplot, so the caller's matplotlib backend is untouched.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    groups = conditions(summary)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for key, points in groups.items():
+        points = sorted(points, key=lambda p: math.inf if p["value"] is None else p["value"])
+        xs, labels = _positions([p["value"] for p in points])
+        fig = Figure(figsize=(6.4, 4.0))
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        for name in summary["followers"]:
+            ys, lo, hi = [], [], []
+            for p in points:
+                e = p["success"].get(name) or {}
+                m = e.get("mean")
+                ys.append(math.nan if m is None else m)
+                has_ci = e.get("ci_low") is not None and m is not None
+                lo.append(m - e["ci_low"] if has_ci else 0.0)
+                hi.append(e["ci_high"] - m if has_ci else 0.0)
+            style = "--" if name.startswith(REACTIVE_PREFIX) else "-"
+            ax.errorbar(
+                xs, ys, yerr=[lo, hi], fmt=style, marker="o", ms=4, capsize=3, label=display(name)
+            )
+        ax.set_xticks(xs, labels)
+        ax.set_xlabel(key)
+        ax.set_ylabel("success, k = 1 block")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+        scale = summary["scale"]
+        ax.set_title(
+            f"{key}: {scale['trials_per_phase']}/phase, {scale['trials_per_k']} k=1 trials, "
+            f"seeds {','.join(map(str, scale['seeds']))}",
+            fontsize=9,
+        )
+        fig.tight_layout()
+        path = folder / f"compliance_{key}.png"
+        fig.savefig(path, dpi=110)
+        written.append(path)
+    return written
