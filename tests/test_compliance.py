@@ -148,7 +148,8 @@ def test_summary_command_reprints_and_redraws(tmp_path, capsys):
         ({"trained": ("ssrl",)}, "needs 'oracle'"),
         ({"trained": ("oracle", "ideal-observer")}, "k = 1 block only"),
         ({"evaluated": ("nobody",)}, "unknown follower 'nobody'"),
-        ({"trained_sweeps": ("authority", "grip")}, "'grip' is not one of the sweeps"),
+        ({"train_at": {"grip": (1.0,)}}, "'grip' is not one of the sweeps"),
+        ({"train_at": {"authority": (0.3,)}}, "0.3 is not one of the sweep's values"),
     ],
 )
 def test_config_refuses_bad_values(kwargs, match):
@@ -167,7 +168,7 @@ def test_default_values_share_the_papers_task():
 def test_two_trials_end_to_end(tmp_path):
     config = ComplianceConfig(
         sweeps={"release_after": (1.0,), "leader_duty": (0.5,)},
-        trained_sweeps=("release_after",),
+        train_at={"release_after": (1.0,)},
         schedule=("up",),
         trials_per_phase=1,
         trials_per_k=1,

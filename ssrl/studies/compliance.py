@@ -93,11 +93,17 @@ class ComplianceConfig:
     that drive by the Leader's own PD law instead of a learned table, so that what they show
     is the goal's worth, not a learner's driving: `told_copy` (told the goal: is it reachable?)
     and `ideal_copy` (the ideal observer's MAP goal: is it identifiable in time?)."""
-    trained_sweeps: tuple[str, ...] | None = ("release_after",)
-    """The sweeps (keys of `sweeps`) at whose values the learners are trained; None: all. At
-    the other values only the Followers that need no training play (the reactive ones and
-    the two PD-driven ones); a value shared with a trained sweep (the paper's task) is
-    trained. Training costs ~100x the block, so the grid's learners go where they tell most."""
+    train_at: dict[str, tuple] | None = field(
+        default_factory=lambda: {
+            "release_after": DEFAULT_SWEEPS["release_after"],
+            "leader_duty": (0.3,),
+            "authority": (0.1,),
+        }
+    )
+    """Sweep -> the values at which the learners are trained (None: every value). At the
+    other values only the Followers that need no training play (the reactive ones and the
+    two PD-driven ones); a value shared with a trained one (the paper's task) is trained.
+    Training costs ~100x the block, so the learners go where they tell most."""
     out: str = "runs/compliance"
     """The folder of the runs, one sub-folder per condition value and seed."""
     workers: int | None = None
@@ -137,20 +143,28 @@ class ComplianceConfig:
             raise ConfigError(f"{o}.out must be a folder path, got {self.out!r}")
         if self.workers is not None:
             check_range(o, "workers", self.workers, 1, None, integer=True)
-        if self.trained_sweeps is not None:
-            if isinstance(self.trained_sweeps, str) or not isinstance(
-                self.trained_sweeps, Sequence
-            ):
+        if self.train_at is not None:
+            if not isinstance(self.train_at, Mapping):
                 raise ConfigError(
-                    f"{o}.trained_sweeps must be a sequence of sweep names or None, "
-                    f"got {self.trained_sweeps!r}"
+                    f"{o}.train_at must be a mapping of sweep -> values or None, "
+                    f"got {self.train_at!r}"
                 )
-            object.__setattr__(self, "trained_sweeps", tuple(self.trained_sweeps))
-            for key in self.trained_sweeps:
+            train_at = {}
+            for key, values in self.train_at.items():
                 if key not in self.sweeps:
                     raise ConfigError(
-                        f"{o}.trained_sweeps: {key!r} is not one of the sweeps {list(self.sweeps)}"
+                        f"{o}.train_at: {key!r} is not one of the sweeps {list(self.sweeps)}"
                     )
+                if isinstance(values, str) or not isinstance(values, Sequence):
+                    raise ConfigError(f"{o}.train_at[{key!r}] must be a list, got {values!r}")
+                for v in values:
+                    if v not in self.sweeps[key]:
+                        raise ConfigError(
+                            f"{o}.train_at[{key!r}]: {v!r} is not one of the sweep's values "
+                            f"{list(self.sweeps[key])}"
+                        )
+                train_at[key] = tuple(values)
+            object.__setattr__(self, "train_at", train_at)
 
     @property
     def followers(self) -> tuple[str, ...]:
@@ -163,8 +177,8 @@ class ComplianceConfig:
     def plan(self) -> dict[str, tuple[dict, bool]]:
         """Point label -> (task_kwargs, whether its learners are trained), each point once."""
         out: dict[str, tuple[dict, bool]] = {}
-        for key, _, kw in self.points():
-            train = self.trained_sweeps is None or key in self.trained_sweeps
+        for key, value, kw in self.points():
+            train = self.train_at is None or value in self.train_at.get(key, ())
             label = point_label(kw)
             out[label] = (kw, train or out.get(label, (kw, False))[1])
         return out
@@ -385,8 +399,10 @@ def command_line(config: ComplianceConfig, results: str, figures: str) -> str:
     for key, values in config.sweeps.items():
         parts += ["--sweep", f"{key}={','.join(value_label(v) for v in values)}"]
     parts += ["--seeds", ",".join(map(str, config.seeds))]
-    trained = config.trained_sweeps
-    parts += ["--train-sweeps", "all" if trained is None else ",".join(trained)]
+    if config.train_at is None:
+        parts += ["--train-at", "all"]
+    for key, values in (config.train_at or {}).items():
+        parts += ["--train-at", f"{key}={','.join(value_label(v) for v in values)}"]
     parts += ["--trials-per-phase", str(config.trials_per_phase)]
     parts += ["--trials-per-k", str(config.trials_per_k), "--out", _relative(config.out)]
     parts += ["--results", _relative(results), "--figures", _relative(figures)]
@@ -482,7 +498,9 @@ def build_summary(config: ComplianceConfig, command: str = "") -> dict:
             "(the told and inferring Followers' belief; the reactive ones have none)."
         ),
         "trained": list(config.trained),
-        "trained_sweeps": None if config.trained_sweeps is None else list(config.trained_sweeps),
+        "train_at": None
+        if config.train_at is None
+        else {k: list(v) for k, v in config.train_at.items()},
         "followers": list(config.followers),
         "points": points,
     }
@@ -525,9 +543,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seeds", help="comma list (default 0)")
     p.add_argument(
-        "--train-sweeps",
-        help="comma list of the sweeps whose values train the learners, or 'all' (default "
-        f"{','.join(d.trained_sweeps or ())}); elsewhere only the untrained Followers play",
+        "--train-at",
+        action="append",
+        help="KEY=V1,V2,... the values of a sweep at which the learners are trained, repeat "
+        "per sweep, or 'all' (default: "
+        + "; ".join(f"{k}={','.join(value_label(v) for v in vs)}" for k, vs in d.train_at.items())
+        + "; with --sweep: all); elsewhere only the Followers that need no training play",
     )
     p.add_argument(
         "--trials-per-phase",
@@ -563,14 +584,16 @@ def run_from_args(args: argparse.Namespace) -> int:
         seeds = tuple(int(s) for s in args.seeds.split(",")) if args.seeds else (0,)
     except ValueError:
         raise ConfigError(f"--seeds takes a comma list of integers, got {args.seeds!r}") from None
-    trained_sweeps = ComplianceConfig.trained_sweeps
-    if args.train_sweeps:
-        text = args.train_sweeps.strip()
-        trained_sweeps = None if text == "all" else tuple(t.strip() for t in text.split(","))
+    # The default's values are the default sweeps'; with sweeps of one's own, train at all.
+    train_at: dict | None = None if args.sweep else ComplianceConfig().train_at
+    if args.train_at == ["all"]:
+        train_at = None
+    elif args.train_at:
+        train_at = dict(_parse_sweep(t) for t in args.train_at)
     config = ComplianceConfig(
         sweeps=sweeps,
         seeds=seeds,
-        trained_sweeps=trained_sweeps,
+        train_at=train_at,
         trials_per_phase=args.trials_per_phase,
         trials_per_k=args.trials_per_k,
         out=args.out,
