@@ -228,3 +228,18 @@ def test_ideal_copy_steers_as_the_leader_toward_its_belief():
     assert f.act(obs) == leader.act(obs.position, obs.heading, "right")
     assert f.info()["goal"] == "right"
     assert all(np.array_equal(a, q.state_dict()["values"]) for a, q in zip(q0, f.q, strict=True))
+
+
+def test_pd_driven_pair_and_goal_match_in_the_table():
+    s = _summary()
+    told, copy = compliance.TOLD_COPY, compliance.IDEAL_COPY
+    s["followers"] = [*FOLLOWERS, told, copy]
+    for p, c in zip(s["points"], (0.35, 0.95, 1.0), strict=True):
+        p["success"][told] = _entry(1.0, 1.0)
+        p["success"][copy] = {**_entry(c, c), "goal_match_per_seed": {"0": c, "1": c - 0.1}}
+    text = summary_table(s)
+    assert "`told-copy` | `ideal-copy` | best reactive | gap learned | gap PD-driven |" in text
+    row = next(line for line in text.splitlines() if line.startswith("| 2 |"))
+    assert row.endswith("| `reactive-hold` | +0.35 | +0.40 | 0.90 |")
+    assert "release_after, PD-driven: told-copy and ideal-copy >= 0.80 with" in text
+    assert "below both at: 2." in text.split("PD-driven:")[1]

@@ -458,8 +458,12 @@ def build_summary(config: ComplianceConfig, command: str = "") -> dict:
                     name, {"per_seed": {}, "goal_match_per_seed": {}, "trials": len(s)}
                 )
                 entry["per_seed"][str(seed)] = sum(s) / len(s)
+                # A Follower without a belief (reactive, told copy) names no goal: None.
+                believes = any(block["follower_goal"])
                 match = zip(block["follower_goal"], block["leader_goal"], strict=True)
-                entry["goal_match_per_seed"][str(seed)] = sum(f == g for f, g in match) / len(s)
+                entry["goal_match_per_seed"][str(seed)] = (
+                    sum(f == g for f, g in match) / len(s) if believes else None
+                )
             for name, phases in (_learned(d) if trained else {}).items():
                 learned[name][str(seed)] = phases
         for entry in per_follower.values():

@@ -32,6 +32,15 @@ REFERENCES = {
 }
 
 
+IDEAL_COPY = REFERENCES["PD-driven"][1]
+
+
+def _goal_match(entry: Mapping | None) -> str:
+    """The mean over seeds of the share of trials ending on the Leader's goal."""
+    values = [v for v in ((entry or {}).get("goal_match_per_seed") or {}).values() if v is not None]
+    return f"{sum(values) / len(values):.2f}" if values else "-"
+
+
 def display(name: str) -> str:
     """A Follower's name in tables: a study factory 'module:told_copy' as 'told-copy'."""
     return name.rsplit(":", 1)[-1].replace("_", "-")
@@ -104,7 +113,8 @@ def _cell(entry: Mapping | None) -> str:
 
 def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) -> str:
     """Markdown: per condition, success in the k = 1 block per Follower and value; "gap": the
-    lower of a reference pair (`REFERENCES`) minus the best reactive Follower."""
+    lower of a reference pair (`REFERENCES`) minus the best reactive Follower; "goal match":
+    the share of trials at whose end the ideal copy believes the Leader's goal."""
     groups = conditions(summary)
     names = list(summary["followers"])
     scale = summary["scale"]
@@ -119,6 +129,8 @@ def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) 
     for key, points in groups.items():
         head = [key, *(f"`{display(n)}`" for n in names), "best reactive"]
         head += [f"gap {what}" for what in refs]
+        if IDEAL_COPY in names:
+            head.append(f"`{display(IDEAL_COPY)}` goal match")
         lines += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for p in points:
             best_name, best = reactive_best(p)
@@ -128,6 +140,8 @@ def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) 
                 told = [_mean(p["success"].get(n)) for n in pair]
                 ok = best is not None and None not in told
                 cells.append(f"{min(told) - best:+.2f}" if ok else "-")
+            if IDEAL_COPY in names:
+                cells.append(_goal_match(p["success"].get(IDEAL_COPY)))
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         for what, pair in refs.items():
