@@ -94,11 +94,7 @@ class ComplianceConfig:
     is the goal's worth, not a learner's driving: `told_copy` (told the goal: is it reachable?)
     and `ideal_copy` (the ideal observer's MAP goal: is it identifiable in time?)."""
     train_at: dict[str, tuple] | None = field(
-        default_factory=lambda: {
-            "release_after": DEFAULT_SWEEPS["release_after"],
-            "leader_duty": (0.3,),
-            "authority": (0.1,),
-        }
+        default_factory=lambda: {"release_after": DEFAULT_SWEEPS["release_after"]}
     )
     """Sweep -> the values at which the learners are trained (None: every value). At the
     other values only the Followers that need no training play (the reactive ones and the
