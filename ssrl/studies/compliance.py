@@ -94,12 +94,13 @@ class ComplianceConfig:
     is the goal's worth, not a learner's driving: `told_copy` (told the goal: is it reachable?)
     and `ideal_copy` (the ideal observer's MAP goal: is it identifiable in time?)."""
     train_at: dict[str, tuple] | None = field(
-        default_factory=lambda: {"release_after": DEFAULT_SWEEPS["release_after"]}
+        default_factory=lambda: {"release_after": (0.0, 1.0, 4.0)}
     )
     """Sweep -> the values at which the learners are trained (None: every value). At the
     other values only the Followers that need no training play (the reactive ones and the
     two PD-driven ones); a value shared with a trained one (the paper's task) is trained.
-    Training costs ~100x the block, so the learners go where they tell most."""
+    Training costs ~100x the block, so the learners go where they tell most (the default: the
+    committed summary's, what a loaded 2-core machine finished)."""
     out: str = "runs/compliance"
     """The folder of the runs, one sub-folder per condition value and seed."""
     workers: int | None = None

@@ -21,6 +21,7 @@ REACTIVE_PREFIX = "reactive"
 # is "well below" them at GAP or more under the lower of the two.
 SUCCEED = 0.8
 GAP = 0.2
+MARKERS = "osD^v<>ph*"
 
 
 # The pairs whose success must hold for the goal's knowledge to pay: the learners told and
@@ -177,28 +178,45 @@ def draw_figures(summary: Mapping, folder: str | os.PathLike) -> list[Path]:
     for key, points in groups.items():
         points = sorted(points, key=lambda p: math.inf if p["value"] is None else p["value"])
         xs, labels = _positions([p["value"] for p in points])
-        fig = Figure(figsize=(6.4, 4.0))
+        fig = Figure(figsize=(8.0, 4.0))
         FigureCanvasAgg(fig)
         ax = fig.subplots()
-        for name in summary["followers"]:
-            ys, lo, hi = [], [], []
-            for p in points:
+        n = len(summary["followers"])
+        span = (max(xs) - min(xs)) if len(xs) > 1 else 1.0
+        width = 0.012 * span
+        for i, name in enumerate(summary["followers"]):
+            # Only the values the Follower played (the learners train at some), joined up;
+            # each Follower a little off the value so that equal curves stay visible.
+            shift = (i - (n - 1) / 2) * width
+            px, ys, lo, hi = [], [], [], []
+            for x, p in zip(xs, points, strict=True):
                 e = p["success"].get(name) or {}
                 m = e.get("mean")
-                ys.append(math.nan if m is None else m)
-                has_ci = e.get("ci_low") is not None and m is not None
+                if m is None:
+                    continue
+                has_ci = e.get("ci_low") is not None
+                px.append(x + shift)
+                ys.append(m)
                 lo.append(m - e["ci_low"] if has_ci else 0.0)
                 hi.append(e["ci_high"] - m if has_ci else 0.0)
             style = "--" if name.startswith(REACTIVE_PREFIX) else "-"
+            marker = MARKERS[i % len(MARKERS)]
             ax.errorbar(
-                xs, ys, yerr=[lo, hi], fmt=style, marker="o", ms=4, capsize=3, label=display(name)
+                px,
+                ys,
+                yerr=[lo, hi],
+                fmt=style,
+                marker=marker,
+                ms=4,
+                capsize=3,
+                label=display(name),
             )
         ax.set_xticks(xs, labels)
         ax.set_xlabel(key)
         ax.set_ylabel("success, k = 1 block")
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
         scale = summary["scale"]
         ax.set_title(
             f"{key}: {scale['trials_per_phase']}/phase, {scale['trials_per_k']} k=1 trials, "
