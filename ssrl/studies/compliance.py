@@ -603,6 +603,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     run_study(config)
     summary = build_summary(config, command_line(config, args.results, args.figures))
     path = Path(args.results) / "summary.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(path, summary)
     print(summary_table(summary))
     print(f"summary: {path}")
