@@ -243,3 +243,15 @@ def test_pd_driven_pair_and_goal_match_in_the_table():
     assert row.endswith("| `reactive-hold` | +0.35 | +0.40 | 0.90 |")
     assert "release_after, PD-driven: told-copy and ideal-copy >= 0.80 with" in text
     assert "below both at: 2." in text.split("PD-driven:")[1]
+
+
+def test_committed_summary_reprints():
+    """The committed study's summary loads and tabulates; its provenance is relative."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs/results/compliance/summary.json"
+    summary = json.loads(path.read_text())
+    text = summary_table(summary)
+    assert text.count("| never |") == 1 and "release_after, PD-driven" in text
+    assert summary["provenance"]["commit"] and not summary["provenance"]["dirty"]
+    assert "/work" not in json.dumps(summary) and "/tmp" not in json.dumps(summary)
