@@ -221,3 +221,12 @@ def test_the_science_pages_prose_quotes_only_numbers_a_held_command_prints():
         prose = "\n".join(line for line in text.splitlines() if not line.startswith("|"))
         missing = set(_quoted_numbers_are_printed(prose, printed)) - SET_UP
         assert not missing, f"docs/{page}.md quotes numbers no held command prints: {missing}"
+
+
+def test_the_compliance_tables_are_what_ssrl_compliance_summary_prints():
+    """docs/compliance.md: `ssrl compliance --summary docs/results/compliance/summary.json`."""
+    from ssrl.storage import read_json
+    from ssrl.studies.compliance_report import summary_table
+
+    printed = summary_table(read_json(RESULTS / "compliance" / "summary.json"))
+    assert printed in docs_text(), printed
