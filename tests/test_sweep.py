@@ -507,7 +507,7 @@ def test_an_exp2_sweep_trains_each_seed_s_own_exp1_then_runs_exp2(exp2_sweeps):
         assert exp1_cfg["mid_trial_trials"] == 1
         exp2_cfg = json.loads((out / f"seed{s}/config.json").read_text())["config"]
         assert exp2_cfg["seed"] == s and exp2_cfg["episodes"] == 2
-        assert exp2_cfg["from_dir"] == str((out / f"seed{s}/exp1").resolve())
+        assert exp2_cfg["from_dir"] == "exp1"  # stored relative to the seed folder
         # The same Exp1 an exp1 sweep of those options runs for that seed, to the byte.
         assert (out / f"seed{s}/exp1/trials.csv").read_text() == (
             root / f"e1/seed{s}/trials.csv"
@@ -538,11 +538,11 @@ def test_an_exp2_sweep_trains_each_seed_s_own_exp1_then_runs_exp2(exp2_sweeps):
 def test_an_exp2_sweep_on_an_exp1_sweep_reuses_its_seeds_without_training(exp2_sweeps):
     root, e1, on_e1, own, (before, after) = exp2_sweeps
     assert after == before  # not one file of the exp1 sweep written again, none added
-    assert on_e1["config"]["exp1_sweep"] == str(root / "e1")
+    assert on_e1["config"]["exp1_sweep"] == "../e1"  # relative to the sweep's folder
     assert on_e1["config"]["exp1"] == {k: v for k, v in e1["config"].items()}
     for s in (0, 1):
         cfg = json.loads((root / f"on-e1/seed{s}/config.json").read_text())["config"]
-        assert cfg["from_dir"] == str((root / f"e1/seed{s}").resolve())
+        assert cfg["from_dir"] == f"../../e1/seed{s}"  # relative to the seed folder
         assert not (root / f"on-e1/seed{s}/exp1").exists()
         assert (root / f"on-e1/seed{s}/trials.csv").read_text() == (
             root / f"own/seed{s}/trials.csv"
@@ -565,20 +565,24 @@ def test_the_same_exp2_sweep_again_re_summarizes_its_finished_seeds(exp2_sweeps,
 
     root, _, on_e1, _, _ = exp2_sweeps
     out = tmp_path / "on-e1"
-    shutil.copytree(root / "on-e1", out)  # its seeds' from_dir (root/e1/seed<N>) still hold
+    # Its seeds' from_dir is stored relative (../../e1/seed<N>): the Exp1 sweep moves with it.
+    shutil.copytree(root / "on-e1", out)
+    shutil.copytree(root / "e1", tmp_path / "e1")
     stale = json.loads((out / "seed0/summary.json").read_text())
     for f in stale["followers"].values():  # a summary from before the metric
         f.pop("situation_purity")
         f.pop("situations_used_per_move", None)
     (out / "seed0/summary.json").write_text(json.dumps(stale))
     keep = {k: v for k, v in _files(out).items() if not k.endswith(("summary.json", "config.json"))}
-    e1_before = _files(root / "e1")
+    e1_before = _files(tmp_path / "e1")
     sweep = run_sweep(
-        "exp2", "0-1", out, exp1_sweep=root / "e1", followers=("ssrl", "single"), episodes=2,
+        "exp2", "0-1", out, exp1_sweep=tmp_path / "e1", followers=("ssrl", "single"), episodes=2,
         workers=2, quiet=True, figures=False,
     )  # fmt: skip
     summary = json.loads((out / "seed0/summary.json").read_text())
-    assert summary == json.loads((root / "on-e1/seed0/summary.json").read_text())
+    first = json.loads((root / "on-e1/seed0/summary.json").read_text())
+    assert summary.pop("provenance")["commit"] == first.pop("provenance")["commit"]
+    assert summary == first
     assert "situation_purity" in summary["followers"]["ssrl"]
     assert sweep["followers"] == on_e1["followers"]
     # No episode run again: every record, checkpoint and end state untouched (trials.csv is
@@ -592,7 +596,7 @@ def test_the_same_exp2_sweep_again_re_summarizes_its_finished_seeds(exp2_sweeps,
         assert (out / f"seed{s}/trials.csv").read_bytes() == (
             root / f"on-e1/seed{s}/trials.csv"
         ).read_bytes()
-    assert _files(root / "e1") == e1_before
+    assert _files(tmp_path / "e1") == e1_before
 
 
 def test_an_exp2_sweep_with_from_shares_one_trained_exp1(exp2_sweeps, tmp_path):
@@ -603,10 +607,13 @@ def test_an_exp2_sweep_with_from_shares_one_trained_exp1(exp2_sweeps, tmp_path):
         "exp2", "0-1", tmp_path, workers=2, quiet=True, figures=False, from_dir=shared, **EXP2_TINY
     )
     assert _files(shared) == before
-    assert sweep["config"]["exp1"] is None and sweep["config"]["from"] == str(shared)
+    assert sweep["config"]["exp1"] is None and sweep["config"]["from"] == os.path.relpath(
+        shared.resolve(), tmp_path.resolve()
+    )
     for s in (0, 1):
         cfg = json.loads((tmp_path / f"seed{s}/config.json").read_text())["config"]
-        assert cfg["from_dir"] == str(shared.resolve()) and cfg["seed"] == s
+        stored = os.path.relpath(shared.resolve(), (tmp_path / f"seed{s}").resolve())
+        assert cfg["from_dir"] == stored and cfg["seed"] == s
         assert not (tmp_path / f"seed{s}/exp1").exists()
     # Seed 0 has seed 0's Exp1 either way; seed 1 here runs on seed 0's Followers.
     assert (tmp_path / "seed0/trials.csv").read_text() == (
@@ -647,7 +654,9 @@ def test_an_interrupted_exp2_sweep_resumes_to_the_uninterrupted_one(exp2_sweeps,
         a, b = (
             json.loads((d / f"seed{s}/summary.json").read_text()) for d in (tmp_path, root / "own")
         )
-        assert a.pop("from_dir") != b.pop("from_dir") and a == b  # the Exp1 folders differ
+        # Each seed's own Exp1, stored relative to its folder: the same string in both.
+        assert a.pop("from_dir") == b.pop("from_dir") == "exp1"
+        assert a.pop("provenance")["commit"] == b.pop("provenance")["commit"] and a == b
 
 
 def broken(goals, config, seed):

@@ -33,6 +33,7 @@ import numpy as np
 from ssrl import __version__
 from ssrl.engine import records
 from ssrl.engine.runlock import follower_lock
+from ssrl.provenance import add_commit
 from ssrl.storage import (
     WriteError,
     atomic_savez,
@@ -141,6 +142,7 @@ def prepare_run_dir(
     ensure_writable(run_dir)
     existing = run_dir / "config.json"
     config_json = json_ready(config_json)
+    commits: list[str] = []  # the code that stepped this run's trials, resumes included
     if fresh:
         fresh_delete(run_dir, kind)
     elif existing.exists():
@@ -160,12 +162,14 @@ def prepare_run_dir(
                 f"{run_dir} holds a run with a different config; use --fresh to start over "
                 "or another --out"
             )
+        commits = old.get("commits") or []
     atomic_write_json(
         existing,
         {
             "experiment": experiment,
             "format_version": RUN_FORMAT_VERSION,
             "ssrl_version": __version__,
+            "commits": add_commit(commits),
             "config": config_json,
         },
     )

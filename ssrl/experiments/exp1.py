@@ -59,6 +59,7 @@ from ssrl.engine.runs import (
 from ssrl.engine.stepper import StepBuffer, Stepper
 from ssrl.followers.registry import build_follower, check_follower_spec, file_label
 from ssrl.leader import GoalSchedule, PDLeader
+from ssrl.provenance import stamp
 from ssrl.storage import atomic_savez, atomic_write_json, remove_stale_temporaries
 
 __all__ = [
@@ -542,7 +543,7 @@ def finish_exp1(run_dir: Path, config: Exp1Config, figures: bool = True) -> dict
         for name, f in summary["followers"].items():
             # Trials a physics fault ended (stepper.UNSTABLE): counted, never hidden.
             f["unstable_trials"] = sum(r["status"] == UNSTABLE for r in rows[name])
-        atomic_write_json(run_dir / "summary.json", summary)
+        atomic_write_json(run_dir / "summary.json", stamp(summary, run_dir, run_folder=True))
         if figures:
             from ssrl.experiments.figures import exp1_figures
 

@@ -40,7 +40,7 @@ import math
 import os
 import zlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -80,6 +80,7 @@ from ssrl.followers.modular import FORMAT_VERSION, OracleFollower, _ModularFollo
 from ssrl.followers.registry import FOLLOWERS, build_follower, check_follower_spec, file_label
 from ssrl.leader import PDLeader
 from ssrl.planner import PlannerConfig, QPlanner
+from ssrl.provenance import portable_path, resolve_path, stamp
 from ssrl.storage import (
     atomic_savez,
     atomic_write_json,
@@ -798,28 +799,42 @@ def _check_config(data: dict, path: Path) -> None:
 
 
 def load_config(run_dir: str | os.PathLike) -> Exp2Config:
-    """The Exp2Config of a run folder, checked field by field (errors name the file)."""
+    """The Exp2Config of a run folder, checked field by field (errors name the file); its
+    `from_dir`, stored relative to the run folder (older folders: absolute), resolved."""
     path = Path(run_dir) / "config.json"
     data = runs.read_run_json(path, "exp2")
     try:
-        return from_dict(Exp2Config, data["config"])
+        config = from_dict(Exp2Config, data["config"])
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
+    if config.from_dir is None:
+        return config
+    return replace(config, from_dir=str(resolve_path(config.from_dir, run_dir)))
+
+
+def stored_config(config_json: dict, run_dir: Path) -> dict:
+    """An Exp2 config as its run folder stores it: `from_dir` relative to the folder, so that
+    the folder names no absolute path and a stored absolute one compares equal."""
+    from_dir = config_json.get("from_dir")
+    if from_dir is None:
+        return config_json
+    return {**config_json, "from_dir": portable_path(resolve_path(from_dir, run_dir), run_dir)}
 
 
 def prepare_run_dir(run_dir: Path, config: Exp2Config, fresh: bool) -> bool:
     """Creates or reopens a run folder; True if it already holds this config's finished run."""
     run_dir = Path(run_dir)
+    config = replace(config, from_dir=config.from_dir and str(Path(config.from_dir).resolve()))
     return runs.prepare_run_dir(
         run_dir,
         "exp2",
-        to_dict(config),
+        stored_config(to_dict(config), run_dir),
         fresh,
         lambda data: _check_config(data, run_dir / "config.json"),
         run_kind(),
         lambda d: _finished(d, config),
         # A folder written before the CUSUM's noise fields existed holds them at their defaults.
-        lambda data: to_dict(from_dict(Exp2Config, data)),
+        lambda data: stored_config(to_dict(from_dict(Exp2Config, data)), run_dir),
     )
 
 
@@ -943,6 +958,7 @@ def finish_exp2(run_dir: Path, config: Exp2Config, figures: bool = True) -> dict
         rows = read_trials(run_dir / "trials.csv")
         steps = {n: records.read_steps(run_dir, lb) for n, lb in labels.items()}
         summary = summarize_exp2(config, rows, steps)
+        stamp(summary, run_dir, paths=("from_dir",), run_folder=True)
         atomic_write_json(run_dir / "summary.json", summary)
         if figures:
             exp2_figures(run_dir, config, rows, steps, summary)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.provenance import commits_behind
 from ssrl.storage import read_json
 
 IDENT_KEYS = (
@@ -62,7 +63,8 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         if len(seeds) == 1
         else f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds)."
     )
-    lines = [head, ""]
+    code = code_line(summaries)
+    lines = [head + (f" {code}" if code else ""), ""]
     lines.append(
         "| follower | phase | Leader goal | success_last100 | recovery_trials | goal_match | "
         "situation_purity | situations | situations used |"
@@ -161,7 +163,8 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     episodes = sorted({s["episodes"] for s in summaries})
     lines = [
         f"Seeds {', '.join(map(str, seeds))}, {'/'.join(map(str, episodes))} Leader episodes "
-        "each: mean ± sample standard deviation [95 % t-interval] (per-seed values).",
+        "each: mean ± sample standard deviation [95 % t-interval] (per-seed values). "
+        + code_line(summaries),
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
         "| delay p90 | false switches / 100 steps | situation purity with the move "
@@ -261,6 +264,29 @@ def _ident_cells(e: Mapping, n: int, excess: bool = True) -> str:
     return "".join(f" {c} |" for c in cells)
 
 
+def code_line(results: Sequence[Mapping]) -> str:
+    """The commit(s) behind a table of these result files (summaries or a sweep.json), marked
+    MIXED where they name more than one; a file made before commits were recorded says so,
+    with the legacy note the file carries (`provenance.legacy`) if any."""
+    commits: list[str] = []
+    legacy: list[str] = []
+    for r in results:
+        for c in commits_behind(r):
+            if c not in commits:
+                commits.append(c)
+        note = (r.get("provenance") or {}).get("legacy") if isinstance(r, Mapping) else None
+        if note and note not in legacy:
+            legacy.append(note)
+    short = [c[:7] + ("+dirty" if c.endswith("+dirty") else "") for c in commits]
+    if not commits:
+        text = "Code: commit not recorded"
+    elif len(commits) == 1:
+        text = f"Code: commit {short[0]}"
+    else:
+        text = f"Code: MIXED commits {', '.join(short)}"
+    return text + (f" ({'; '.join(legacy)})." if legacy else ".")
+
+
 def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
     from ssrl.engine.progress import compact_seeds
 
@@ -268,7 +294,7 @@ def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
     text = f"{what}, {len(done)} seeds ({compact_seeds(done)}): {how}"
     if sweep.get("failed_seeds"):
         text += f"; failed seeds left out: {', '.join(sweep['failed_seeds'])}"
-    return text + "."
+    return text + ". " + code_line([sweep])
 
 
 def exp1_sweep_tables(sweep: Mapping) -> str:

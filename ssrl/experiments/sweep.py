@@ -54,6 +54,7 @@ from ssrl.engine import runs
 from ssrl.engine.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
 from ssrl.engine.progress import SeedProgress, compact_seeds
 from ssrl.experiments.metrics import CONFIDENCE, merged_order, t_interval
+from ssrl.provenance import portable_path, resolve_path, seed_commits, stamp
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
 
 SEED_MAX = 2**32 - 1  # Exp1Config.seed's range
@@ -803,6 +804,9 @@ def _check_seed_folder(run_dir: Path, config_json: dict) -> None:
         old = read_json(existing).get("config")
     except (ValueError, AttributeError):
         old = None
+    if isinstance(old, dict) and isinstance(old.get("from_dir"), str):
+        # An Exp2 folder stores its Exp1 folder relative to itself; compared resolved.
+        old = {**old, "from_dir": str(resolve_path(old["from_dir"], run_dir).resolve())}
     if old != json.loads(json.dumps(config_json)):
         raise SweepError(
             f"{run_dir} holds a run with a different config (another scale or follower list?); "
@@ -965,7 +969,7 @@ def run_sweep(
         runs.ensure_writable(out_dir)
     base_json = exp.shared_config(config_json[seed_list[0]])
     if "exp1_sweep" in options:  # where the Exp1 runs are, as the user named it
-        base_json["exp1_sweep"] = options["exp1_sweep"]
+        base_json["exp1_sweep"] = portable_path(options["exp1_sweep"], out_dir)
         if not (exp1_sweep_dir / "config.json").exists():  # so `ssrl sweep exp1` knows it
             runs.ensure_writable(exp1_sweep_dir)
             atomic_write_json(
@@ -977,7 +981,7 @@ def run_sweep(
                 },
             )
     if "from_dir" in options:
-        base_json["from"] = options["from_dir"]
+        base_json["from"] = portable_path(options["from_dir"], out_dir)
     atomic_write_json(
         out_dir / "config.json",
         {
@@ -1024,6 +1028,8 @@ def run_sweep(
         "followers": aggregate(exp, {s: results[s]["summary"] for s in done}, names),
     }
     sweep = json.loads(json.dumps(sweep))  # what the file holds: tuples as lists
+    stamp(sweep, out_dir)  # its config's paths are relative to out_dir already
+    sweep["provenance"]["seeds"] = seed_commits({s: results[s]["summary"] for s in done})
     atomic_write_json(out_dir / "sweep.json", sweep)
     atomic_write_text(out_dir / "sweep.csv", _csv(exp, sweep["followers"]))
     if figures and done:

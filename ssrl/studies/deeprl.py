@@ -70,6 +70,7 @@ from typing import Any
 
 import numpy as np
 
+from ssrl.provenance import stamp
 from ssrl.storage import atomic_savez, atomic_write_json, atomic_write_text, load_npz, read_json
 
 CURVE_COLUMNS = (
@@ -586,7 +587,7 @@ def evaluate(
         },
         "wall_s": round(time.monotonic() - t0, 1),
     }
-    atomic_write_json(out / "summary.json", summary)
+    atomic_write_json(out / "summary.json", stamp(summary, out, paths=("policy",)))
     return summary
 
 
@@ -894,7 +895,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             _ints(_pairs(args.curve, "--curve"), "--curve"),
         )
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(args.out, summary)
+        atomic_write_json(args.out, stamp(summary, Path(args.out).parent))
         print(table(summary))
     elif args.command == "table":
         print(table(read_json(args.summary)))

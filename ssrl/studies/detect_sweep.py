@@ -44,6 +44,7 @@ from ssrl.engine.replay import RunData, replay_trial
 from ssrl.experiments.metrics import delay_stats, delays_until_correct, false_switches
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector
 from ssrl.followers.modular import predictor_features
+from ssrl.provenance import stamp
 from ssrl.storage import atomic_write_json
 
 # The default grid: each knob swept with the detector's others at their defaults.
@@ -529,7 +530,9 @@ def detect_sweep(
     }
     result["seconds_total"] = round(time.perf_counter() - t0, 1)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "detect_sweep.json", result)
+    atomic_write_json(
+        out / "detect_sweep.json", stamp(result, out, paths=("from", "predictors_from"))
+    )
     plot(result, out / "detect_sweep.png")
     for detector, rows in detectors.items():
         for r in rows:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import zlib
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -313,9 +314,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         ks = [int(x) for x in args.k.split(",") if x.strip()]
         r = compare_blocks(args.compare, ks, args.trials, args.seed)
         if args.json:
+            from ssrl.provenance import stamp
             from ssrl.storage import atomic_write_json
 
-            atomic_write_json(args.json, r)
+            atomic_write_json(args.json, stamp(r, Path(args.json).parent, paths=("exp1_dir",)))
         print(format_compare(r))
         return 0
     if args.tolerance_summary:
