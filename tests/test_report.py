@@ -301,7 +301,7 @@ def test_exp1_per_seed_tables_give_one_column_a_seed_and_dash_where_none():
     single = {"phases": [{"phase": 0, "leader_goal": "up"}], "switching": [{"k": "mid"}]}
     text = per_seed_sweep_report(_sweep("exp1", {"ssrl": ssrl, "single": single}))
     assert text == (
-        "Experiment 1, 3 seeds (0-2): per-seed values. Code: commit not recorded.\n"
+        "Experiment 1, 3 seeds (0-2): per-seed values.\n"
         "\n"
         "| follower | phase | Leader goal | success_last100, seed 0 | seed 1 | seed 2 |\n"
         "|---|---|---|---|---|---|\n"
@@ -331,7 +331,7 @@ def test_exp2_per_seed_table_gives_success_last100_per_seed():
     sweep["failed_seeds"] = {"3": "worker died"}
     assert per_seed_sweep_report(sweep) == (
         "Experiment 2, 4 Leader episodes per seed, 4 seeds (0-2,5): per-seed values; "
-        "failed seeds left out: 3. Code: commit not recorded.\n"
+        "failed seeds left out: 3.\n"
         "\n"
         "| follower | success_last100, seed 0 | seed 1 | seed 2 | seed 5 |\n"
         "|---|---|---|---|---|\n"

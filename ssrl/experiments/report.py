@@ -162,9 +162,11 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     followers = list(summaries[0]["followers"])
     episodes = sorted({s["episodes"] for s in summaries})
     lines = [
-        f"Seeds {', '.join(map(str, seeds))}, {'/'.join(map(str, episodes))} Leader episodes "
-        "each: mean ± sample standard deviation [95 % t-interval] (per-seed values). "
-        + code_line(summaries),
+        (
+            f"Seeds {', '.join(map(str, seeds))}, {'/'.join(map(str, episodes))} Leader episodes "
+            "each: mean ± sample standard deviation [95 % t-interval] (per-seed values). "
+            + code_line(summaries)
+        ).rstrip(),
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
         "| delay p90 | false switches / 100 steps | situation purity with the move "
@@ -278,6 +280,8 @@ def code_line(results: Sequence[Mapping]) -> str:
         if note and note not in legacy:
             legacy.append(note)
     short = [c[:7] + ("+dirty" if c.endswith("+dirty") else "") for c in commits]
+    if not commits and not legacy:
+        return ""  # made before commits were recorded: the table reads as it always did
     if not commits:
         text = "Code: commit not recorded"
     elif len(commits) == 1:
@@ -294,7 +298,8 @@ def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
     text = f"{what}, {len(done)} seeds ({compact_seeds(done)}): {how}"
     if sweep.get("failed_seeds"):
         text += f"; failed seeds left out: {', '.join(sweep['failed_seeds'])}"
-    return text + ". " + code_line([sweep])
+    code = code_line([sweep])
+    return text + "." + (f" {code}" if code else "")
 
 
 def exp1_sweep_tables(sweep: Mapping) -> str:
