@@ -10,7 +10,7 @@ from docs_text import docs_text
 
 from ssrl.cli import main
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
-from ssrl.experiments.metrics import delays_until_correct, false_switches
+from ssrl.provenance import resolve_path
 from ssrl.studies import detect_sweep as ds
 
 SMALL_GRID = {
@@ -45,15 +45,19 @@ def bocpd_run(tmp_path_factory):
     return _small_run(tmp_path_factory.mktemp("exp1-bocpd"), followers=("ssrl-bocpd",))
 
 
-def test_false_switches_leave_out_detections():
-    sel = np.array([0, 0, 1, 1, 2, 1, 1, 1])
-    correct = np.array([1, 1, 0, 1, 0, 1, 1, 1], bool)  # switch at 2, detected at 3
-    delays = delays_until_correct(correct, np.zeros(8, int), [2])
-    assert delays == [1.0]
-    # changes at 2 (a wrong situation), 4 (blip), 5 (back): 3 is no change; none is the
-    # detection step 3, so all three count.
-    assert false_switches(sel, [2], delays) == 3
-    assert false_switches(np.array([0, 0, 0, 1, 1, 1, 1, 1]), [2], delays) == 0
+def test_score_uses_the_one_rule_on_the_greedy_goal_of_the_selection():
+    # Situations 0, 1, 2 stand for goals 0, 1, 1 (situations 1 and 2: one belief).
+    stream = {
+        "leader_goal": np.array([0] * 4 + [1] * 16),
+        "situation_goal": np.array([0, 1, 1]),
+        "trial_offsets": np.array([0, 20]),
+    }
+    selected = np.array([0] * 4 + [0, 1, 0] + [1] * 5 + [2] * 8)
+    r = ds.score(stream, selected)
+    # The blip to goal 1 at step 5 is no detection (it falls back at 6: one false switch);
+    # from 7 the belief is goal 1 to the end, the change 1 -> 2 of situation keeping it.
+    assert r["delay_median"] == 3 and r["undetected"] == 0
+    assert r["false_switch_rate"] == pytest.approx(100 / 20)
 
 
 def test_detect_sweep_writes_json_and_figure_without_touching_the_run(run, tmp_path):
@@ -153,12 +157,14 @@ def test_the_json_records_the_path_and_the_predictors(run, bocpd_run, tmp_path, 
     args += ["--predictors-from", str(bocpd_run), "--predictors", "ssrl-bocpd"]
     assert main(args) == 0
     data = json.loads((out / "detect_sweep.json").read_text())
-    assert (data["from"], data["follower"]) == (str(run), "ssrl")
-    assert (data["predictors_from"], data["predictors"]) == (str(bocpd_run), "ssrl-bocpd")
+    # Paths relative to the result's folder, resolving to the runs.
+    assert (resolve_path(data["from"], out).resolve(), data["follower"]) == (run.resolve(), "ssrl")
+    got = (resolve_path(data["predictors_from"], out).resolve(), data["predictors"])
+    assert got == (bocpd_run.resolve(), "ssrl-bocpd")
     assert data["seed"] == 0
     # Uncrossed, the predictors are the path's own.
     plain = ds.detect_sweep(run, tmp_path / "plain", grid=SMALL_GRID, trials=2, log=lambda s: None)
-    assert (plain["predictors_from"], plain["predictors"]) == (str(run), "ssrl")
+    assert plain["predictors_from"] == plain["from"] and plain["predictors"] == "ssrl"
     with pytest.raises(ValueError, match="must not be the run folder"):
         ds.detect_sweep(run, bocpd_run, grid=SMALL_GRID, predictors_from=bocpd_run)
 

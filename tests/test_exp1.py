@@ -8,10 +8,10 @@ import pytest
 from ssrl.cli import main
 from ssrl.config import ConfigError, from_dict
 from ssrl.engine.replay import replay_trial
+from ssrl.experiments.detection import detect
 from ssrl.experiments.exp1 import Exp1Config, parse_schedule, run_exp1, run_follower
 from ssrl.experiments.metrics import (
     delay_stats,
-    detection_delays,
     moving_average,
     recovery_trials,
     situation_map,
@@ -120,15 +120,13 @@ def test_cli_reports_bad_input(capsys, tmp_path):
 
 
 def test_detection_delay_on_a_known_sequence():
-    # Leader goal 0 for 6 steps then 1 for 6; the Follower's situation follows 3 steps late.
+    # Leader goal 0 for 6 steps then 1 for 6; the Follower's belief follows 3 steps late and
+    # holds to the end (shorter than the hold: the window's end counts).
     goal = np.array([0] * 6 + [1] * 6)
-    situation = np.array([5] * 6 + [5, 5, 5, 7, 7, 7])
-    trial = np.zeros(12, int)
-    delays = detection_delays(situation, goal, trial, [0, 6], {0: 5, 1: 7})
-    assert delays == [0.0, 3.0]
+    belief = np.array([0] * 6 + [0, 0, 0, 1, 1, 1])
+    assert detect(belief, goal, [0, 6]).delays == [0.0, 3.0]
     # Never matching before the next switch: undetected.
-    delays = detection_delays(np.full(12, 5), goal, trial, [0, 6], {0: 5, 1: 7})
-    assert delays == [0.0, float("inf")]
+    assert detect(np.zeros(12, int), goal, [0, 6]).delays == [0.0, float("inf")]
     s = delay_stats([0, 1, 2, 3, float("inf")])
     assert s["median"] == 2.0 and s["p90"] is None and s["undetected"] == 1
 

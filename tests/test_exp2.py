@@ -165,10 +165,12 @@ def test_switch_metrics_counts_delays_and_false_switches():
         "situation_goal": goal,
     }
     m = exp2.switch_metrics(steps, recognizes=False)
-    assert m["detection_delay_median"] == 3
+    # R from step 13 holds only 2 steps; from 16 it holds to the segment's end: delay 6.
+    assert m["detection_delay_median"] == 6
     assert m["n_switches"] == 1
-    # Changes: 0->2 (the detection), 2->1 and 1->2 (false): 2 false per 20 steps.
-    assert m["false_switch_rate"] == pytest.approx(10.0)
+    # Changes: 0->2 at 13 and 1->2 at 16 go to the Leader's move (never false); 2->1 at 15
+    # leaves it: 1 false switch per 20 steps.
+    assert m["false_switch_rate"] == pytest.approx(5.0)
 
 
 def _one_episode(move: np.ndarray, seg: np.ndarray, goal: np.ndarray) -> dict:

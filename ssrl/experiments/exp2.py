@@ -61,11 +61,12 @@ from ssrl.engine.progress import Progress
 from ssrl.engine.runlock import follower_lock, run_lock
 from ssrl.engine.runs import RunInterrupted, json_ready
 from ssrl.engine.stepper import UNSTABLE, StepBuffer, Stepper
+from ssrl.experiments.detection import DEFINITION as DETECTION_DEFINITION
+from ssrl.experiments.detection import detect
 from ssrl.experiments.exp1 import trial_seed
 from ssrl.experiments.metrics import (
     SITUATION_USE_SHARE,
     delay_stats,
-    detection_delays,
     normalized_mutual_information,
     situation_map,
     situations_used,
@@ -556,10 +557,10 @@ def read_trials(path: Path) -> dict[str, list[dict]]:
 # a goal (the switching network's), so it is scored against the move directly.
 SITUATION_DEFINITION = (
     "Followers with a recognizer only (null or absent for the others), over every decision "
-    "step: situation_purity, the share of steps whose belief (the switching network's greedy "
-    "goal of the selected situation) is the Leader's move, a step with no situation counting "
-    "as wrong; situation_nmi, the normalized mutual information 2 I(situation; move) / (H + H) "
-    "of the selected situation with the Leader's move; situations_used_per_move, per move the "
+    "step: situation_purity, the share of steps whose belief (the goal the Follower pursues, "
+    "ssrl.experiments.detection) is the Leader's move; situation_nmi, the normalized mutual "
+    "information 2 I(situation; move) / (H + H) of the selected situation with the Leader's "
+    "move; situations_used_per_move, per move the "
     f"distinct situations selected on >= {SITUATION_USE_SHARE:.0%} of the steps under it "
     "(steps with no situation left out)"
 )
@@ -569,59 +570,46 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
     """Detection delay and false switches of one Follower, and for one with a recognizer the
     ground truth of its situations (`SITUATION_DEFINITION`; None, or absent, for the others).
 
-    A switch is a segment start where the Leader's move differs from the previous segment's.
-    The Follower's belief is the goal its selected situation stands for: the switching
-    network's greedy goal of that situation at that step (for a Follower without a
-    recognizer, its selected goal). The delay is the control steps from the switch to the
-    first step whose belief is the new move, inf if the segment ends first; median and p90 by
-    `metrics.delay_stats` (None where that order statistic is an undetected switch). The
-    `majority_` variants map each situation to the move under which it was selected most
-    often instead (`metrics.situation_map`, as in Exp1); the `goal_` variants use the
-    Follower's selected internal goal, which is what it acts on. A false switch is a change of the
-    selected situation (selected goal) inside an episode at any step other than a detection
-    step (the first step with the right belief after a switch, a delay of 0 included); the
-    rate is per 100 control steps. So a Follower that changes exactly when the Leader does has
-    none, and one that never changes has none and every switch undetected. Where the records
-    hold the `identified` flag, the identifiability and excess delays are given per switch as
-    in Exp1 (`metrics.IDENTIFIABILITY_DEFINITION`; window: the segment).
+    A switch is a segment start where the Leader's move differs from the previous segment's;
+    its window is its segment. Detections and false switches follow the one rule of every
+    table (`ssrl.experiments.detection`, its `DEFINITION`): the belief is the goal the Follower
+    pursues at the step (its selected goal), a detection the first step from which it stays
+    on the new move for `detection.HOLD_STEPS` steps or to the segment's end, a false switch a
+    change of it inside an episode to a move the Leader is not making. Median and p90 by
+    `metrics.delay_stats` (None where that order statistic is an undetected switch). Where the
+    records hold the `identified` flag, the identifiability and excess delays are given per
+    switch as in Exp1 (`metrics.IDENTIFIABILITY_DEFINITION`; window: the segment).
     """
     so = steps["step_offsets"]
     move = steps["leader_move"].astype(np.int64)
     seg = steps["segment"].astype(np.int64)
     chosen = (steps["situation"] if recognizes else steps["goal"]).astype(np.int64)
-    belief = (steps["situation_goal"] if recognizes else steps["goal"]).astype(np.int64)
+    belief = steps["goal"].astype(np.int64)
     n = len(move)
     episode = np.repeat(np.arange(len(so) - 1), np.diff(so))
-    identity = {g: g for g in range(3)}
-    majority = situation_map(chosen, move, chosen >= 0) if recognizes else identity
+    majority = situation_map(chosen, move, chosen >= 0) if recognizes else {g: g for g in range(3)}
     seg_start = np.ones(n, bool)
     seg_start[1:] = (seg[1:] != seg[:-1]) | (episode[1:] != episode[:-1])
     starts = np.flatnonzero(seg_start)
     ends = np.append(starts[1:], n)
-    selected = steps["goal"].astype(np.int64)
+    switches = [
+        (int(a), int(b))
+        for a, b in zip(starts, ends, strict=True)
+        if seg[a] != 0 and move[a] != move[a - 1]
+    ]
+    continues = np.zeros(n, bool)
+    continues[1:] = episode[1:] == episode[:-1]
+    found = detect(
+        belief, move, [a for a, _ in switches], [b for _, b in switches], continues=continues
+    )
+    delays = found.delays
     flags = steps.get("identified")
-    delays, majority_delays, goal_delays, ident = [], [], [], []
-    detection_step = np.zeros(n, bool)
-    for a, b in zip(starts, ends, strict=True):
-        if seg[a] == 0 or move[a] == move[a - 1]:
-            continue
-        d = detection_delays(belief[a:b], move[a:b], episode[a:b], [0], identity)[0]
-        delays.append(d)
-        majority_delays.append(
-            detection_delays(chosen[a:b], move[a:b], episode[a:b], [0], majority)[0]
-        )
-        goal_delays.append(
-            detection_delays(selected[a:b], move[a:b], episode[a:b], [0], identity)[0]
-        )
-        if math.isfinite(d):
-            detection_step[a + int(d)] = True
-        if flags is not None:
+    ident = []
+    if flags is not None:
+        for a, b in switches:
             hit = np.flatnonzero(flags[a:b])
             ident.append(float(hit[0]) + 1.0 if hit.size else math.inf)
-    changed = np.zeros(n, bool)
-    changed[1:] = (chosen[1:] != chosen[:-1]) & (episode[1:] == episode[:-1])
-    false_changes = int(np.sum(changed & ~detection_step))
-    stats, mstats, gstats = (delay_stats(x) for x in (delays, majority_delays, goal_delays))
+    stats = delay_stats(delays)
     # Keys only some Followers or records have: absent, not null, where they do not apply.
     extra: dict = {}
     if recognizes:
@@ -645,11 +633,7 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
         "detection_delay_p90": stats["p90"],
         "n_switches": stats["n_switches"],
         "undetected_switches": stats["undetected"],
-        "majority_delay_median": mstats["median"],
-        "majority_delay_p90": mstats["p90"],
-        "goal_delay_median": gstats["median"],
-        "goal_delay_p90": gstats["p90"],
-        "false_switch_rate": 100.0 * false_changes / max(n, 1),
+        "false_switch_rate": found.false_switch_rate,
         # Ground truth beside the fitted map: the belief scored against the move, and the NMI
         # of the chosen situation (goal) with it, which no map fitted to these steps flatters.
         "situation_purity": float(np.mean(belief == move)) if recognizes and n else None,
@@ -666,7 +650,7 @@ def summarize_exp2(
         "seed": config.seed,
         "episodes": config.episodes,
         "from_dir": config.from_dir,
-        "detection_delay_definition": switch_metrics.__doc__.split("\n\n", 1)[1].strip(),
+        "detection_delay_definition": DETECTION_DEFINITION,
         "situation_definition": SITUATION_DEFINITION,
         "followers": {},
     }

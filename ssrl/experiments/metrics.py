@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from ssrl.experiments.detection import DEFINITION as DETECTION_DEFINITION
+from ssrl.experiments.detection import detect
 from ssrl.followers.registry import resolve_follower
 
 RECOVERY_WINDOW = 50
@@ -195,12 +197,8 @@ def summarize_exp1(
     if switching:
         out["switching"] = switching
         out["detection_delay_definition"] = (
-            "control steps from the Leader's goal switch to the first step whose selected "
-            "situation stands for the new goal (the goal the Follower selects most often in "
-            "that situation over the run); undetected if the goal changes again (mid-trial: "
-            "the trial ends) first. Purity in these blocks: share of steps whose situation "
-            "stands for the Leader's goal. false_switch_rate: changes of the selected situation "
-            "between consecutive steps of the block that are not a detection, per 100 steps."
+            f"{DETECTION_DEFINITION}. Purity in these blocks: share of steps whose belief is "
+            "the Leader's goal."
         )
         out["identifiability_delay_definition"] = IDENTIFIABILITY_DEFINITION
     return out
@@ -223,45 +221,6 @@ def delays_until_correct(
             end = min(end, int(np.searchsorted(step_trial, step_trial[start], side="right")))
         hit = np.flatnonzero(correct[start:end])
         out.append(float(hit[0]) if hit.size else float("inf"))
-    return out
-
-
-def detection_delays(
-    situation: np.ndarray,
-    leader_goal: np.ndarray,
-    step_trial: np.ndarray,
-    switch_steps: Sequence[int],
-    mapping: Mapping[int, int],
-    same_trial_only: bool = False,
-) -> list[float]:
-    """Control steps from each Leader switch to the first step whose selected situation is
-    `mapping[new goal]` (goal -> situation); see `delays_until_correct`."""
-    target = np.array([mapping.get(int(g), -2) for g in leader_goal])
-    return delays_until_correct(situation == target, step_trial, switch_steps, same_trial_only)
-
-
-def false_switches(
-    selected: np.ndarray, switch_steps: Sequence[int], delays: Sequence[float]
-) -> int:
-    """Changes of `selected` between consecutive steps that are not a detection: the step
-    `switch + delay` of a detected switch (`delays_until_correct`, same order as
-    `switch_steps`). A Follower that changes exactly when the Leader does has none."""
-    sel = np.asarray(selected)
-    changed = np.zeros(sel.size, bool)
-    changed[1:] = sel[1:] != sel[:-1]
-    for start, d in zip(sorted(switch_steps), delays, strict=True):
-        if math.isfinite(d):
-            changed[start + int(d)] = False
-    return int(changed.sum())
-
-
-def goal_of_situation(situation: np.ndarray, goal: np.ndarray) -> dict[int, int]:
-    """Situation -> the internal goal the Follower selected most often in it: what the situation
-    stands for in the Follower's own mind (a duplicate situation maps to its goal too)."""
-    out = {}
-    for s in np.unique(situation):
-        if s >= 0:
-            out[int(s)] = Counter(goal[situation == s].tolist()).most_common(1)[0][0]
     return out
 
 
@@ -373,32 +332,27 @@ def summarize_switching(
             switch_steps = np.flatnonzero(changed).tolist()
             lg = st["leader_goal"][a:b].astype(np.int64)
             delays = None
+            belief = st["goal"][a:b].astype(np.int64)  # the goal pursued: `detection`
             if recognizes.get(name):
                 sit = st["situation"][a:b]
-                means = goal_of_situation(st["situation"], st["goal"])
-                stands_for = np.array([means.get(int(x), -2) for x in sit])
-                correct = stands_for == lg
-                entry["situation_purity"] = float(np.mean(correct))
+                entry["situation_purity"] = float(np.mean(belief == lg))
                 entry["situation_nmi"] = normalized_mutual_information(sit, lg)
                 entry["situations_used_per_goal"] = {
                     goal_names[int(g)]: situations_used(sit[lg == g]) for g in np.unique(lg)
                 }
-            elif believes_goal.get(name):
-                correct = st["goal"][a:b].astype(np.int64) == lg  # its belief is its goal
-            else:
-                correct = None
-            if correct is not None:
-                delays = delays_until_correct(
-                    correct, step_trial[a:b], switch_steps, same_trial_only=block == "mid"
-                )
+            if recognizes.get(name) or believes_goal.get(name):
+                ends = None
+                if block == "mid":  # a switch's window ends with its trial
+                    trial_end = np.searchsorted(step_trial[a:b], step_trial[a:b], side="right")
+                    ends = [int(trial_end[s]) for s in switch_steps]
+                found = detect(belief, lg, switch_steps, window_ends=ends)
+                delays = found.delays
                 stats = delay_stats(delays)
                 entry["detection_delay_median"] = stats["median"]
                 entry["detection_delay_p90"] = stats["p90"]
                 entry["n_switches"] = stats["n_switches"]
                 entry["undetected_switches"] = stats["undetected"]
-                belief = sit if recognizes.get(name) else st["goal"][a:b]
-                n_false = false_switches(belief, switch_steps, delays)
-                entry["false_switch_rate"] = 100.0 * n_false / max(b - a, 1)
+                entry["false_switch_rate"] = found.false_switch_rate
             if "identified" in st:
                 entry.update(
                     identifiability_entry(

@@ -9,12 +9,12 @@ allocated) is computed on each transition, and each detector setting runs over t
 stream. So it is an open-loop replay: the cart's path is the recorded Follower's, whatever a
 detector would have selected, and the delays are the detectors' alone, not the team's.
 
-Per step the selected situation stands for the trained switching network's greedy goal of
-that situation. The delay of a Leader switch is the control steps to the first step whose
-selected situation stands for the new goal (inf if the next switch comes first; the median by
-`metrics.delay_stats`); a false switch is a change of the selected situation between two
-consecutive steps of the block that is not a detection (`metrics.false_switches`), per 100
-control steps. The detectors and their knobs:
+Delays and false switches follow the one rule of every table (`ssrl.experiments.detection`):
+here nothing selects a goal, so the belief per step is the trained switching network's greedy
+goal of the detector's situation, the goal it would most probably select; a detection is the
+first step from which that belief stays on the new goal for `detection.HOLD_STEPS` steps or to
+the next switch (inf if none; the median by `metrics.delay_stats`), a false switch a change of
+it to a goal the Leader does not hold, per 100 control steps. The detectors and their knobs:
 
 * `ssrl`: argmin of the exponentially averaged error, rate `decay` (eq. 5's sigma does not
   move the argmax, so it is no knob of the selection);
@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from ssrl.engine.replay import RunData, replay_trial
-from ssrl.experiments.metrics import delay_stats, delays_until_correct, false_switches
+from ssrl.experiments.detection import detect
+from ssrl.experiments.metrics import delay_stats
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector
 from ssrl.followers.modular import predictor_features
 from ssrl.provenance import stamp
@@ -289,20 +290,19 @@ def select(stream: Mapping, detector: str, knobs: Mapping[str, float]) -> np.nda
 def score(stream: Mapping, selected: np.ndarray) -> dict:
     """Median and p90 delay, undetected switches and false switches per 100 steps."""
     lg = stream["leader_goal"]
-    offsets = stream["trial_offsets"]
-    step_trial = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
-    correct = stream["situation_goal"][selected] == lg
+    belief = np.asarray(stream["situation_goal"])[selected]
     switch_steps = (np.flatnonzero(lg[1:] != lg[:-1]) + 1).tolist()
-    delays = delays_until_correct(correct, step_trial, switch_steps)
+    found = detect(belief, lg, switch_steps)
+    delays = found.delays
     stats = delay_stats(delays)
-    n_false = false_switches(selected, switch_steps, delays)
+    n_false = found.false_switches
     return {
         "delay_median": stats["median"],
         "delay_p90": stats["p90"],
         "n_switches": stats["n_switches"],
         "undetected": stats["undetected"],
         "false_switch_rate": 100.0 * n_false / max(len(selected), 1),
-        "purity": float(np.mean(correct)),
+        "purity": float(np.mean(belief == lg)),
     }
 
 

@@ -100,15 +100,10 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
 
     from ssrl.engine.rollout import play_trial, record_columns
     from ssrl.engine.stepper import StepBuffer, Stepper
+    from ssrl.experiments.detection import detect
     from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env, trial_seed
     from ssrl.experiments.exp2 import load_exp2_follower, told_oracle_from
-    from ssrl.experiments.metrics import (
-        delay_stats,
-        delays_until_correct,
-        false_switches,
-        goal_of_situation,
-        identifiability_entry,
-    )
+    from ssrl.experiments.metrics import delay_stats, identifiability_entry
     from ssrl.followers.ideal import IdealObserverFollower
     from ssrl.leader import GoalSchedule
 
@@ -158,14 +153,9 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
         lg = st["leader_goal"].astype(np.int64)
         before = np.concatenate([[goal_index[schedule[0]]], lg[:-1]])
         switch_steps = np.flatnonzero(lg != before).tolist()
-        if name == "ssrl":  # its belief: the goal its selected situation stands for
-            belief = st["situation"]
-            means = goal_of_situation(st["situation"], st["goal"])
-            correct = np.array([means.get(int(x), -2) for x in belief]) == lg
-        else:
-            belief = st["goal"]
-            correct = st["goal"].astype(np.int64) == lg
-        delays = delays_until_correct(correct, step_trial, switch_steps)
+        # The one rule of every table (`detection`): the belief is the goal pursued.
+        found = detect(st["goal"].astype(np.int64), lg, switch_steps)
+        delays = found.delays
         d = delay_stats(delays)
         ident = identifiability_entry(st["identified"], step_trial, switch_steps, False, delays)
         out[name] = {
@@ -176,7 +166,7 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
             "identifiability_delay_p90": ident["identifiability_delay_p90"],
             "excess_delay_median": ident["excess_delay_median"],
             "excess_delay_p90": ident["excess_delay_p90"],
-            "false_switch_rate": 100.0 * false_switches(belief, switch_steps, delays) / len(lg),
+            "false_switch_rate": found.false_switch_rate,
             "n_switches": d["n_switches"],
             "undetected_switches": d["undetected"],
             "unidentifiable_switches": ident["unidentifiable_switches"],
