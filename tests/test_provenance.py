@@ -125,7 +125,7 @@ def test_the_report_names_one_commit_or_marks_a_mix():
     assert code_line([mixed]) == "Code: MIXED commits aaaaaaa, bbbbbbb."
     assert code_line([{}]) == ""  # a file from before provenance: its table as it was
     legacy = {"provenance": {"commit": None, "legacy": "old rule"}}
-    assert code_line([legacy]) == "Code: commit not recorded (old rule)."
+    assert code_line([legacy]) == ""
 
 
 @pytest.mark.skipif(os.name != "posix", reason="POSIX paths")

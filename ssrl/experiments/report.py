@@ -268,27 +268,19 @@ def _ident_cells(e: Mapping, n: int, excess: bool = True) -> str:
 
 def code_line(results: Sequence[Mapping]) -> str:
     """The commit(s) behind a table of these result files (summaries or a sweep.json), marked
-    MIXED where they name more than one; a file made before commits were recorded says so,
-    with the legacy note the file carries (`provenance.legacy`) if any."""
+    MIXED where they name more than one; empty for files made before commits were recorded
+    (their own `provenance.legacy` says what made them), so their tables read as before."""
     commits: list[str] = []
-    legacy: list[str] = []
     for r in results:
         for c in commits_behind(r):
             if c not in commits:
                 commits.append(c)
-        note = (r.get("provenance") or {}).get("legacy") if isinstance(r, Mapping) else None
-        if note and note not in legacy:
-            legacy.append(note)
     short = [c[:7] + ("+dirty" if c.endswith("+dirty") else "") for c in commits]
-    if not commits and not legacy:
-        return ""  # made before commits were recorded: the table reads as it always did
     if not commits:
-        text = "Code: commit not recorded"
-    elif len(commits) == 1:
-        text = f"Code: commit {short[0]}"
-    else:
-        text = f"Code: MIXED commits {', '.join(short)}"
-    return text + (f" ({'; '.join(legacy)})." if legacy else ".")
+        return ""
+    if len(commits) == 1:
+        return f"Code: commit {short[0]}."
+    return f"Code: MIXED commits {', '.join(short)}."
 
 
 def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
