@@ -183,6 +183,10 @@ PASSTHROUGH = {
         "ssrl.studies.detect_sweep",
         "median detection delay against false switches per knob of each detector (a replay)",
     ),
+    "noise-floor": (
+        "ssrl.studies.noise_floor",
+        "the earliest detection open to the Follower's noisy yaw-rate sensor with true models",
+    ),
     "identifiability": (
         "ssrl.studies.identifiability",
         "identifiability delays of the Leader's switches at tol/10, tol, 10 tol, and their cost",
