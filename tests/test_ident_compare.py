@@ -30,6 +30,8 @@ def compared(tmp_path_factory):
 def test_the_json_holds_every_k_and_follower(compared):
     r = json.loads(compared[0].read_text())
     assert r["seed"] == 0 and r["trials"] == 3 and list(r["blocks"]) == ["1", "2"]
+    assert r["paired"] is True  # common random numbers by default
+    assert not r["exp1_dir"].startswith("/") and r["provenance"]["version"]
     for block in r["blocks"].values():
         assert list(block) == list(COMPARED)
         for v in block.values():

@@ -86,16 +86,22 @@ def _block_seed(seed: int, k: int) -> list[int]:
     return [seed, zlib.crc32(b"ident-k1")] if k == 1 else [seed, zlib.crc32(b"ident-k"), k]
 
 
-def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dict:
+def compare_block(
+    exp1_dir, k: int = 1, trials: int = 100, seed: int = 0, paired: bool = True
+) -> dict:
     """A block of `trials` trials in which the Leader picks a new random goal every k trials
     (learning on), played by `oracle` and `ideal-observer`, both acting with copies of the
     trained SSRL's Q-tables of `exp1_dir` (as in Exp2), and by a copy of that SSRL itself.
 
-    Per Follower: success, goal delay (median, p90: from each switch to the first step whose
-    belief is the Leader's new goal, until the next switch: ssrl's belief is the goal its
-    selected situation stands for, the others' their selected goal), identifiability and
-    excess delays, false switches per 100 steps: as the runs' switching summaries count them
-    (`metrics`). Trial 0 only sets the goal before the block; the Followers play 1..trials."""
+    `paired`: the three draw their actions from one random stream (common random numbers,
+    seeded by (seed, k)), so that where two hold the same goal and Q-values they act alike and
+    a difference in success is the goal's, not the dice's; unpaired, each has its own stream
+    (seeded by its name), as before.
+
+    Per Follower: success, goal delay (median, p90) and false switches per 100 steps by the one
+    rule of every table (`experiments.detection`: the belief is the goal pursued),
+    identifiability and excess delays. Trial 0 only sets the goal before the block; the
+    Followers play 1..trials."""
     from pathlib import Path
 
     from ssrl.engine.rollout import play_trial, record_columns
@@ -123,7 +129,8 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
             attach_physics(follower, env)
         else:
             follower = load_exp2_follower(Path(exp1_dir) / "follower_ssrl.npz")
-        follower.rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+        stream = zlib.crc32(b"ident-actions") if paired else zlib.crc32(name.encode())
+        follower.rng = np.random.default_rng([seed, stream] + ([k] if paired else []))
         capacity = round(config.time_limit / env.control_timestep()) + 1
         buffer = StepBuffer(**record_columns(config.follower.max_predictors + 1), capacity=capacity)
         stepper = Stepper(
@@ -175,14 +182,17 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
     return out
 
 
-def compare_blocks(exp1_dir, ks: Sequence[int] = (1,), trials: int = 100, seed: int = 0) -> dict:
+def compare_blocks(
+    exp1_dir, ks: Sequence[int] = (1,), trials: int = 100, seed: int = 0, paired: bool = True
+) -> dict:
     """`compare_block` for each k: the JSON that `--json` writes."""
     return {
         "exp1_dir": str(exp1_dir),
         "seed": seed,
         "trials": trials,
+        "paired": paired,
         "followers": list(COMPARED),
-        "blocks": {str(k): compare_block(exp1_dir, k, trials, seed) for k in ks},
+        "blocks": {str(k): compare_block(exp1_dir, k, trials, seed, paired) for k in ks},
     }
 
 
@@ -285,6 +295,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--trials", type=int, default=100, help="trials of --compare's block")
     parser.add_argument("--seed", type=int, default=0, help="--compare's seed (default 0)")
+    parser.add_argument(
+        "--unpaired",
+        action="store_true",
+        help="--compare: each Follower its own random stream (default: common random numbers)",
+    )
     args = parser.parse_args(argv)
     if args.replay:
         import time
@@ -302,7 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.compare:
         ks = [int(x) for x in args.k.split(",") if x.strip()]
-        r = compare_blocks(args.compare, ks, args.trials, args.seed)
+        r = compare_blocks(args.compare, ks, args.trials, args.seed, not args.unpaired)
         if args.json:
             from ssrl.provenance import stamp
             from ssrl.storage import atomic_write_json
