@@ -10,6 +10,7 @@ must equal an uninterrupted run's.
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -82,8 +83,11 @@ def kill_at_progress(argv: list[str], out: Path, labels, total: int) -> list[int
 
 
 def assert_same_run(run: Path, ref: Path, labels) -> None:
-    for name in ("trials.csv", "summary.json"):
-        assert (run / name).read_bytes() == (ref / name).read_bytes(), name
+    assert (run / "trials.csv").read_bytes() == (ref / "trials.csv").read_bytes()
+    # The summaries agree but for their provenance's command line (a CLI run, a call).
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (run, ref))
+    assert a.pop("provenance")["commit"] == b.pop("provenance")["commit"]
+    assert a == b, "summary.json"
     for label in labels:
         a, b = records.read_steps(run, label), records.read_steps(ref, label)
         assert a.keys() == b.keys()
