@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ssrl.cli import main
-from ssrl.config import FollowerConfig, from_dict, to_dict
+from ssrl.config import FollowerConfig, to_dict
 from ssrl.engine import records, runs
 from ssrl.engine.replay import RunData
 from ssrl.engine.runlock import RunLockedError, run_lock
@@ -299,7 +299,7 @@ def test_exp2_ctrl_c_stops_at_an_episode_boundary_with_exit_130_and_resumes(
     assert proc.returncode == 130, err
     assert "stopped by SIGINT (Ctrl-C)" in err and "episodes saved" in err
     assert "to resume: ssrl exp2" in err and "Traceback" not in err
-    config = from_dict(Exp2Config, read_json(out / "config.json")["config"])
+    config = exp2.load_config(out)  # from_dir stored relative to the run, resolved
     run_exp2(config, out, workers=1, quiet=True, figures=False)
     run_exp2(config, tmp_path / "ref", workers=1, quiet=True, figures=False)
     same_results(out, tmp_path / "ref")
