@@ -93,3 +93,8 @@ def test_the_command_on_a_run_uses_the_exact_models(tmp_path):
     assert r["provenance"]["version"] and "commit" in r["provenance"]
     assert r["switches"] >= 1 and r["full_state_noise_free_median"] is not None
     assert {"threshold", "delay_median", "false_switch_rate"} <= set(r["thresholds"][0])
+    # The replayed Follower's own delays against both bounds, switch by switch.
+    if r["floor"] is not None:
+        assert len(r["floor_per_switch"]) == r["switches"]
+        e = r["excess"]
+        assert {"detection", "excess_over_noise_aware", "excess_over_full_state"} <= set(e)

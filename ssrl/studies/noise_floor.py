@@ -117,6 +117,11 @@ def floor(
             }
         )
     ok = [r for r in rows if r["false_switch_rate"] <= max_false]
+    per_switch = None
+    if ok:  # per switch, the median over the noise draws of the floor's delay
+        beliefs = cusum_beliefs(predicted, observed, int(truth[0]), sigma, ok[0]["threshold"])
+        d = np.array([detect(b, truth, switch_steps).delays for b in beliefs])
+        per_switch = [float(x) for x in np.sort(d, axis=0)[(reps - 1) // 2]] if d.size else []
     return {
         "sigma": sigma,
         "reps": reps,
@@ -126,6 +131,7 @@ def floor(
         "steps": int(truth.size),
         "thresholds": rows,
         "floor": ok[0] if ok else None,
+        "floor_per_switch": per_switch,
     }
 
 
@@ -194,11 +200,14 @@ def block_predictions(
         a = int(st["step_offsets"][t])
         goals.append(st["leader_goal"][a : a + len(probe.real) - n_before])
         del rep
+    a = int(st["step_offsets"][chosen[0]])
+    b = int(st["step_offsets"][chosen[-1] + 1])
     return {
         "predicted": np.array(probe.predicted),
         "real": np.array(probe.real),
         "leader_goal": np.concatenate(goals).astype(np.int64),
         "trials": np.array(chosen),
+        "records": np.array([a, b]),  # the replayed steps' range in the Follower's records
     }
 
 
@@ -234,10 +243,38 @@ def noise_floor(
             "full_state_noise_free_median": identifiability_floor(Path(run_dir), follower, block),
         }
     )
+    out["excess"] = _excess(run_dir, follower, data, switch_steps, out["floor_per_switch"])
     # The real reading is the prediction under the Leader's goal (the fork reproduces the step).
     out["model_check_max_abs"] = float(
         np.max(np.abs(predicted[np.arange(lg.size), lg] - data["real"][:, YAW_RATE]))
     )
+    return out
+
+
+def _excess(run_dir, follower: str, data: Mapping, switch_steps, floor_delays) -> dict | None:
+    """The replayed Follower's own detection delays on the same steps (the one rule, on its
+    recorded goal) against both bounds, per switch: detection minus the noise-aware floor's
+    delay, and minus the full-state, noise-free identifiability delay (its recorded flags)."""
+    from ssrl.engine.identifiability import excess_delays, identifiability_delays
+    from ssrl.engine.records import with_identified
+    from ssrl.engine.replay import RunData
+    from ssrl.experiments.detection import detect
+    from ssrl.experiments.metrics import delay_stats
+
+    a, b = (int(x) for x in data["records"])
+    lg = data["leader_goal"]
+    if b - a != lg.size or floor_delays is None:
+        return None  # a faulted trial shortened the replay, or no threshold met the rate
+    from ssrl.followers.registry import file_label
+
+    st = with_identified(Path(run_dir), file_label(follower), RunData(run_dir).steps(follower))
+    found = detect(st["goal"][a:b].astype(np.int64), lg, switch_steps)
+    out = {"detection": delay_stats(found.delays), "false_switch_rate": found.false_switch_rate}
+    out["excess_over_noise_aware"] = delay_stats(excess_delays(found.delays, floor_delays))
+    if "identified" in st:
+        ends = switch_steps[1:] + [lg.size]
+        ident = identifiability_delays(st["identified"][a:b], None, switch_steps, ends)
+        out["excess_over_full_state"] = delay_stats(excess_delays(found.delays, ident))
     return out
 
 
@@ -264,6 +301,15 @@ def format_floor(r: Mapping) -> str:
         )
         + f"; full-state, noise-free bound: median {r['full_state_noise_free_median']}"
     )
+    e = r.get("excess")
+    if e:
+        full = e.get("excess_over_full_state", {})
+        lines.append(
+            f"{r['follower']}: detection median {e['detection']['median']}, p90 "
+            f"{e['detection']['p90']} ({e['false_switch_rate']:.2f} false / 100); excess "
+            f"median over the noise-aware floor {e['excess_over_noise_aware']['median']}, over "
+            f"the full-state bound {full.get('median')}"
+        )
     return "\n".join(lines)
 
 
