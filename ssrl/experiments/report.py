@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.provenance import commits_behind
 from ssrl.storage import read_json
 
 IDENT_KEYS = (
@@ -62,7 +63,8 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         if len(seeds) == 1
         else f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds)."
     )
-    lines = [head, ""]
+    code = code_line(summaries)
+    lines = [head + (f" {code}" if code else ""), ""]
     lines.append(
         "| follower | phase | Leader goal | success_last100 | recovery_trials | goal_match | "
         "situation_purity | situations | situations used |"
@@ -160,8 +162,11 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     followers = list(summaries[0]["followers"])
     episodes = sorted({s["episodes"] for s in summaries})
     lines = [
-        f"Seeds {', '.join(map(str, seeds))}, {'/'.join(map(str, episodes))} Leader episodes "
-        "each: mean ± sample standard deviation [95 % t-interval] (per-seed values).",
+        (
+            f"Seeds {', '.join(map(str, seeds))}, {'/'.join(map(str, episodes))} Leader episodes "
+            "each: mean ± sample standard deviation [95 % t-interval] (per-seed values). "
+            + code_line(summaries)
+        ).rstrip(),
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
         "| delay p90 | false switches / 100 steps | situation purity with the move "
@@ -261,6 +266,23 @@ def _ident_cells(e: Mapping, n: int, excess: bool = True) -> str:
     return "".join(f" {c} |" for c in cells)
 
 
+def code_line(results: Sequence[Mapping]) -> str:
+    """The commit(s) behind a table of these result files (summaries or a sweep.json), marked
+    MIXED where they name more than one; empty for files made before commits were recorded
+    (their own `provenance.legacy` says what made them), so their tables read as before."""
+    commits: list[str] = []
+    for r in results:
+        for c in commits_behind(r):
+            if c not in commits:
+                commits.append(c)
+    short = [c[:7] + ("+dirty" if c.endswith("+dirty") else "") for c in commits]
+    if not commits:
+        return ""
+    if len(commits) == 1:
+        return f"Code: commit {short[0]}."
+    return f"Code: MIXED commits {', '.join(short)}."
+
+
 def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
     from ssrl.engine.progress import compact_seeds
 
@@ -268,7 +290,8 @@ def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
     text = f"{what}, {len(done)} seeds ({compact_seeds(done)}): {how}"
     if sweep.get("failed_seeds"):
         text += f"; failed seeds left out: {', '.join(sweep['failed_seeds'])}"
-    return text + "."
+    code = code_line([sweep])
+    return text + "." + (f" {code}" if code else "")
 
 
 def exp1_sweep_tables(sweep: Mapping) -> str:
