@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from ssrl.config import FollowerConfig, to_dict
+from ssrl.config import FollowerConfig
 from ssrl.engine import records
 from ssrl.engine.rollout import run_trial
 from ssrl.experiments import exp1, exp2
@@ -183,10 +183,10 @@ def test_exp1_with_switching_blocks(exp1_run):
 
 def test_exp1_resumes_to_the_same_files(exp1_run, tmp_path):
     out, _ = exp1_run
-    exp1.prepare_run_dir(tmp_path, to_dict(TINY), fresh=False)
+    exp1.EXP1.prepare_run_dir(tmp_path, TINY, fresh=False)
     for name in NAMES:
-        exp1.run_follower(TINY, name, tmp_path, stop_after=4)  # checkpoint at 4, then "crash"
-        assert exp1._checkpoint_trials(tmp_path, name) == 4
+        exp1.EXP1.run_follower(TINY, name, tmp_path, stop_after=4)  # checkpoint at 4, then "crash"
+        assert exp1.EXP1.checkpoint_trials(tmp_path, name) == 4
     run_exp1(TINY, tmp_path, workers=1, quiet=True, figures=False)
     same_results(tmp_path, out, NAMES)
 
@@ -221,8 +221,8 @@ def test_exp2_from_their_own_exp1_files(exp2_run):
 
 def test_exp2_resumes_to_the_same_files(exp1_run, exp2_run, tmp_path):
     config = tiny2(exp1_run[0])
-    exp2.prepare_run_dir(tmp_path, config, fresh=False)
+    exp2.EXP2.prepare_run_dir(tmp_path, config, fresh=False)
     for name in NAMES:
-        exp2.run_follower(config, name, exp1_run[0], tmp_path, stop_after=2)
+        exp2.EXP2.run_follower(config, name, tmp_path, stop_after=2)
     run_exp2(config, tmp_path, workers=1, quiet=True, figures=False)
     same_results(tmp_path, exp2_run, NAMES)

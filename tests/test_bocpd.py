@@ -92,7 +92,7 @@ def test_follower_is_registered_and_resumes_bit_identically(tmp_path):
     sits = drive(f, [0] * 300 + [1] * 300, seed=0)
     assert f.recognizer.n_situations == 2 and len(set(sits[-100:].tolist())) == 1
     atomic_savez(tmp_path / "f.npz", f.state_dict())
-    g = exp2.load_exp2_follower(tmp_path / "f.npz")
+    g = exp2.load_follower(tmp_path / "f.npz")
     assert type(g) is BocpdSSRLFollower
     a, b = f.state_dict(), g.state_dict()
     assert a.keys() == b.keys()

@@ -139,13 +139,15 @@ def test_an_exp2_folder_from_before_the_noise_fields_reopens(tmp_path):
     from ssrl.experiments import exp2
 
     config = exp2.Exp2Config()
-    exp2.prepare_run_dir(tmp_path, config, fresh=False)
+    exp2.EXP2.prepare_run_dir(tmp_path, config, fresh=False)
     path = tmp_path / "config.json"
     data = json.loads(path.read_text())
     for key in ("noise", "nu", "ar1"):
         del data["config"]["cusum"][key]
     path.write_text(json.dumps(data))
-    assert not exp2.prepare_run_dir(tmp_path, config, fresh=False)  # the same config
+    assert not exp2.EXP2.prepare_run_dir(tmp_path, config, fresh=False)  # the same config
     path.write_text(json.dumps(data))
     with pytest.raises(ValueError, match="different config"):
-        exp2.prepare_run_dir(tmp_path, exp2.Exp2Config(cusum=CusumConfig(ar1=0.5)), fresh=False)
+        exp2.EXP2.prepare_run_dir(
+            tmp_path, exp2.Exp2Config(cusum=CusumConfig(ar1=0.5)), fresh=False
+        )

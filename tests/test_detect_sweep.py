@@ -9,7 +9,7 @@ import pytest
 from docs_text import docs_text
 
 from ssrl.cli import main
-from ssrl.experiments.exp1 import Exp1Config, run_exp1
+from ssrl.experiments.exp1 import EXP1, Exp1Config, run_exp1
 from ssrl.experiments.metrics import delays_until_correct, false_switches
 from ssrl.studies import detect_sweep as ds
 
@@ -126,7 +126,7 @@ def test_crossing_with_itself_is_the_default_stream(run):
 
 def test_foreign_predictors_on_the_same_path(run, bocpd_run):
     from ssrl.engine.replay import RunData
-    from ssrl.experiments.exp2 import load_exp2_follower
+    from ssrl.followers.registry import load_follower
 
     own = ds.error_stream(run, "ssrl", "k=1")
     crossed = ds.error_stream(
@@ -136,12 +136,12 @@ def test_foreign_predictors_on_the_same_path(run, bocpd_run):
     assert crossed["trials"] == own["trials"]
     np.testing.assert_array_equal(crossed["trial_offsets"], own["trial_offsets"])
     np.testing.assert_array_equal(crossed["leader_goal"], own["leader_goal"])
-    trained = load_exp2_follower(bocpd_run / "follower_ssrl-bocpd.npz")
+    trained = load_follower(bocpd_run / "follower_ssrl-bocpd.npz")
     k = len(trained.recognizer.predictors)
     assert crossed["errors"].shape == (len(own["errors"]), k)
     goal_map = np.argmax(np.asarray(trained.switching.weights)[:k], axis=1)
     np.testing.assert_array_equal(crossed["situation_goal"], goal_map)
-    st = RunData(bocpd_run).steps("ssrl-bocpd")
+    st = RunData(bocpd_run, EXP1).steps("ssrl-bocpd")
     first = int(st["step_offsets"][own["trials"][0]])
     assert crossed["initial_situation"] == int(st["situation"][first])
 

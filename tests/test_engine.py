@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 
 from ssrl.cli import main
-from ssrl.config import FollowerConfig, from_dict, to_dict
+from ssrl.config import FollowerConfig, from_dict
 from ssrl.engine import records, runs
 from ssrl.engine.replay import RunData
 from ssrl.engine.runlock import RunLockedError, run_lock
 from ssrl.experiments import exp1, exp2, sweep
-from ssrl.experiments.exp1 import Exp1Config, run_exp1
+from ssrl.experiments.exp1 import EXP1, Exp1Config, run_exp1
 from ssrl.experiments.exp2 import Exp2Config, run_exp2
+from ssrl.followers.registry import build_follower
 from ssrl.storage import atomic_savez, load_npz, read_json
 from tasks import checkpoints as cp
 
@@ -52,7 +53,7 @@ def trained(tmp_path_factory) -> Path:
     """An Exp1 folder with untrained Followers saved: enough for Experiment 2's plumbing."""
     d = tmp_path_factory.mktemp("followers")
     for kind in ("ssrl", "single", "oracle"):
-        f = exp2.make_exp2_follower(kind, dict(cp.MOVES), FollowerConfig(), 0)
+        f = build_follower(kind, dict(cp.MOVES), FollowerConfig(), 0)
         atomic_savez(d / f"follower_{kind}.npz", f.state_dict())
     return d
 
@@ -92,7 +93,7 @@ def same_results(run: Path, ref: Path) -> None:
 
 KINDS = {
     "exp1": (exp1.RUN_KIND, ["trials.csv", "checkpoint_ssrl.npz", "success.png"]),
-    "exp2": (exp2.run_kind(), ["trials.csv", "planner_ssrl.npz", "trajectories.png"]),
+    "exp2": (exp2.EXP2.run_kind, ["trials.csv", "planner_ssrl.npz", "trajectories.png"]),
     "sweep-exp1": (sweep.sweep_kind(sweep.EXPERIMENTS["exp1"]), ["sweep.json", "sweep.csv"]),
 }
 
@@ -212,9 +213,9 @@ def test_sweep_fresh_refuses_an_exp1_run(exp1_run, capsys):
 def test_exp2_writes_a_versioned_config_and_knows_a_finished_run(exp2_reference, trained):
     data = read_json(exp2_reference / "config.json")
     assert data["experiment"] == "exp2" and data["format_version"] == runs.RUN_FORMAT_VERSION
-    assert exp2.prepare_run_dir(exp2_reference, tiny2(trained), fresh=False) is True
+    assert exp2.EXP2.prepare_run_dir(exp2_reference, tiny2(trained), fresh=False) is True
     with pytest.raises(ValueError, match="different config"):
-        exp2.prepare_run_dir(exp2_reference, tiny2(trained, seed=4), fresh=False)
+        exp2.EXP2.prepare_run_dir(exp2_reference, tiny2(trained, seed=4), fresh=False)
     # Checkpoints every 2 episodes: the step records are 3 chunks (2 + 2 + 1 episodes).
     chunks = records.list_chunks(records.steps_folder(exp2_reference, "ssrl"))
     assert [(a, b) for a, b, _ in chunks] == [(0, 2), (2, 4), (4, 5)]
@@ -226,7 +227,7 @@ def test_exp2_stop_request_checkpoints_then_resumes_to_the_same_files(
     exp2_reference, trained, tmp_path
 ):
     config = tiny2(trained)
-    exp2.prepare_run_dir(tmp_path, config, fresh=False)
+    exp2.EXP2.prepare_run_dir(tmp_path, config, fresh=False)
     calls = []
 
     def stop():
@@ -234,7 +235,7 @@ def test_exp2_stop_request_checkpoints_then_resumes_to_the_same_files(
         return signal.SIGTERM if len(calls) == 4 else None  # before episode 3
 
     with pytest.raises(runs.RunInterrupted, match="SIGTERM after episode 3/5") as e:
-        exp2.run_follower(config, "ssrl", trained, tmp_path, stop=stop)
+        exp2.EXP2.run_follower(config, "ssrl", tmp_path, stop=stop)
     assert e.value.saved == {"ssrl": (3, 5)}
     assert runs.checkpoint_trials(tmp_path, "ssrl") == 3
     run_exp2(config, tmp_path, workers=1, quiet=True, figures=False)
@@ -374,7 +375,7 @@ def test_the_single_file_layout_is_read_and_never_resumed(exp1_run, tmp_path):
     data = read_json(old / "config.json")
     data["format_version"] = 1
     (old / "config.json").write_text(json.dumps(data))
-    got = RunData(old).steps("ssrl")
+    got = RunData(old, EXP1).steps("ssrl")
     for k in steps:
         np.testing.assert_array_equal(got[k], steps[k])
     with pytest.raises(ValueError, match="format version 1 .* does not resume"):
@@ -382,8 +383,8 @@ def test_the_single_file_layout_is_read_and_never_resumed(exp1_run, tmp_path):
 
 
 def test_a_chunk_written_after_the_last_checkpoint_is_dropped_and_rerun(exp1_run, tmp_path):
-    exp1.prepare_run_dir(tmp_path, to_dict(TINY1), fresh=False)
-    exp1.run_follower(TINY1, "ssrl", tmp_path, stop_after=2)
+    exp1.EXP1.prepare_run_dir(tmp_path, TINY1, fresh=False)
+    exp1.EXP1.run_follower(TINY1, "ssrl", tmp_path, stop_after=2)
     # As if killed between writing the next chunk and the checkpoint that counts it:
     folder = records.steps_folder(tmp_path, "ssrl")
     (folder / "chunk-0000002-0000004.npz").write_bytes(

@@ -7,8 +7,8 @@ import pytest
 
 from ssrl.cli import main
 from ssrl.config import ConfigError, from_dict
-from ssrl.engine.replay import replay_trial
-from ssrl.experiments.exp1 import Exp1Config, parse_schedule, run_exp1, run_follower
+from ssrl.engine.replay import RunData, replay_trial
+from ssrl.experiments.exp1 import EXP1, Exp1Config, parse_schedule, run_exp1
 from ssrl.experiments.metrics import (
     delay_stats,
     detection_delays,
@@ -62,12 +62,9 @@ def test_same_seed_same_results(small_run, tmp_path):
 def test_resume_equals_uninterrupted(small_run, tmp_path):
     out, _ = small_run
     config = Exp1Config(**SMALL)
-    from ssrl.config import to_dict
-    from ssrl.experiments.exp1 import prepare_run_dir
-
-    prepare_run_dir(tmp_path, to_dict(config), fresh=False)
+    EXP1.prepare_run_dir(tmp_path, config, fresh=False)
     for name in config.followers:
-        run_follower(config, name, tmp_path, stop_after=4)  # checkpoint at 4, then "crash"
+        EXP1.run_follower(config, name, tmp_path, stop_after=4)  # checkpoint at 4, then "crash"
     run_exp1(config, tmp_path, workers=1, quiet=True, figures=False)
     assert (tmp_path / "trials.csv").read_text() == (out / "trials.csv").read_text()
 
@@ -75,7 +72,7 @@ def test_resume_equals_uninterrupted(small_run, tmp_path):
 def test_replay_matches_the_record(small_run):
     out, _ = small_run
     for follower in ("ssrl", "oracle"):
-        r = replay_trial(out, follower, 4)
+        r = replay_trial(RunData(out, EXP1), follower, 4)
         np.testing.assert_array_equal(r.final_position, r.recorded_final_position)
         np.testing.assert_array_equal(r.path.astype(np.float32), r.recorded_path)
 

@@ -16,6 +16,7 @@ from ssrl.followers.base import FollowerObservation, TrialOutcome
 from ssrl.followers.cusum import CusumSSRLFollower
 from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import SSRLFollower
+from ssrl.followers.registry import build_follower
 from ssrl.learners.predictors import LinearPredictor
 from ssrl.planner import PlannerConfig, QPlanner, simulate_perfect
 from ssrl.storage import atomic_savez, read_json
@@ -129,7 +130,7 @@ def test_every_follower_round_trips_exactly(kind, trained_ssrl, tmp_path):
     elif kind == "oracle":  # the fair oracle: the trained SSRL's tables, told the move
         f = exp2.told_oracle_from(trained_ssrl)
     else:
-        f = exp2.make_exp2_follower(exp2.EXP2_FOLLOWERS.get(kind, kind), GOALS, FollowerConfig(), 5)
+        f = build_follower(exp2.EXP2_FOLLOWERS.get(kind, kind), GOALS, FollowerConfig(), 5)
     if hasattr(f, "give_goal"):
         f.give_goal("right")  # not the default first goal: the saved goal must come back
     schedule = [0] * 30 + [1] * 30
@@ -137,7 +138,7 @@ def test_every_follower_round_trips_exactly(kind, trained_ssrl, tmp_path):
     if not oracle:  # the oracle needs the explicit channel to act
         drive(f, schedule, seed=4)
     atomic_savez(tmp_path / "f.npz", f.state_dict())
-    g = exp2.load_exp2_follower(tmp_path / "f.npz")
+    g = exp2.load_follower(tmp_path / "f.npz")
     assert type(g) is type(f)
     a, b = f.state_dict(), g.state_dict()
     assert a.keys() == b.keys()
@@ -254,7 +255,7 @@ def test_exp2_runs_end_to_end(tmp_path):
     exp1_dir = tmp_path / "exp1"
     exp1_dir.mkdir()
     for kind in dict.fromkeys(exp2.BASE_FILE.values()):
-        f = exp2.make_exp2_follower(kind, GOALS, FollowerConfig(), 0)
+        f = build_follower(kind, GOALS, FollowerConfig(), 0)
         atomic_savez(exp1_dir / f"follower_{kind}.npz", f.state_dict())
     out = tmp_path / "run"
     rc = exp2.exp2_main(str(exp1_dir), 0, str(out), 2, ",".join(exp2.ALL_FOLLOWERS), 1, False)
@@ -323,10 +324,10 @@ def test_lattice_follower_shifts_into_the_checkpoint_frame():
 
 
 def test_the_fair_oracle_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_path):
-    ssrl = exp2.make_exp2_follower("ssrl", GOALS, FollowerConfig(), 0)
+    ssrl = build_follower("ssrl", GOALS, FollowerConfig(), 0)
     for i, q in enumerate(ssrl.q):  # make the tables tell apart from fresh ones
         q._values[:] = np.arange(q._values.size).reshape(q._values.shape) * (i + 1)
-    own = exp2.make_exp2_follower("oracle", GOALS, FollowerConfig(), 0)
+    own = build_follower("oracle", GOALS, FollowerConfig(), 0)
     atomic_savez(tmp_path / "follower_ssrl.npz", ssrl.state_dict())
     atomic_savez(tmp_path / "follower_oracle.npz", own.state_dict())
     config = exp2.Exp2Config(followers=("oracle", "oracle-own"), from_dir=str(tmp_path))

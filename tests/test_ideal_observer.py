@@ -10,7 +10,7 @@ import pytest
 from ssrl.engine.identifiability import attach_physics
 from ssrl.engine.rollout import run_trial
 from ssrl.followers.ideal import GoalFilter, IdealObserverFollower
-from ssrl.followers.registry import FOLLOWERS
+from ssrl.followers.registry import FOLLOWERS, build_follower
 from ssrl.leader import PDLeader
 from tasks import truck
 
@@ -102,7 +102,7 @@ def test_exp2_ideal_observer_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_pat
     from ssrl.storage import atomic_savez, read_json
 
     goals = dict(truck.DEFAULT_GOALS)
-    ssrl = exp2.make_exp2_follower("ssrl", goals, FollowerConfig(), 0)
+    ssrl = build_follower("ssrl", goals, FollowerConfig(), 0)
     for i, q in enumerate(ssrl.q):
         q._values[:] = np.arange(q._values.size).reshape(q._values.shape) * (i + 1)
     atomic_savez(tmp_path / "follower_ssrl.npz", ssrl.state_dict())

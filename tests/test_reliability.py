@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from ssrl.cli import main
-from ssrl.config import ConfigError, FollowerConfig, from_dict, to_dict
+from ssrl.config import ConfigError, FollowerConfig, from_dict
 from ssrl.engine import runs
 from ssrl.engine.records import read_steps
 from ssrl.engine.rollout import run_trial
@@ -38,7 +38,6 @@ from ssrl.experiments.exp1 import (
     RunInterrupted,
     load_config,
     run_exp1,
-    run_follower,
 )
 from ssrl.followers.modular import FORMAT_VERSION, load_follower, make_follower, save_follower
 from ssrl.leader import PDLeader
@@ -192,7 +191,7 @@ def test_sigint_stops_after_a_checkpoint_with_exit_130(tmp_path):
     assert resume and "--fresh" not in resume[0] and str(out) in resume[0]
     # The checkpoint is at the trial boundary the stop happened on, not the last scheduled one
     # (resuming from it is checked with the parallel run below).
-    saved = exp1._checkpoint_trials(out, "ssrl")
+    saved = exp1.EXP1.checkpoint_trials(out, "ssrl")
     assert f"ssrl {saved}/8 trials saved" in err or "ssrl finished" in err
     assert not list(out.glob(".*.tmp"))
 
@@ -228,7 +227,7 @@ def test_sigkill_of_a_parallel_run_leaves_no_worker_behind(reference, tmp_path):
 
 
 def test_stop_request_checkpoints_at_the_trial_boundary(tiny_reference, tmp_path):
-    exp1.prepare_run_dir(tmp_path, to_dict(TINY), fresh=False)
+    exp1.EXP1.prepare_run_dir(tmp_path, TINY, fresh=False)
     calls = []
 
     def stop():
@@ -236,23 +235,23 @@ def test_stop_request_checkpoints_at_the_trial_boundary(tiny_reference, tmp_path
         return signal.SIGTERM if len(calls) == 4 else None  # before trial 3 (not a multiple of 2)
 
     with pytest.raises(RunInterrupted, match="SIGTERM after trial 3/6") as e:
-        run_follower(TINY, "ssrl", tmp_path, stop=stop)
+        exp1.EXP1.run_follower(TINY, "ssrl", tmp_path, stop=stop)
     assert e.value.signum == signal.SIGTERM and e.value.saved == {"ssrl": (3, 6)}
     assert isinstance(e.value, KeyboardInterrupt)
-    assert exp1._checkpoint_trials(tmp_path, "ssrl") == 3
+    assert exp1.EXP1.checkpoint_trials(tmp_path, "ssrl") == 3
     run_exp1(TINY, tmp_path, workers=1, quiet=True, figures=False)
     assert_same_results(tmp_path, tiny_reference)
 
 
 def test_summarize_refuses_an_unfinished_run(tmp_path):
-    exp1.prepare_run_dir(tmp_path, to_dict(TINY), fresh=False)
-    run_follower(TINY, "ssrl", tmp_path, stop_after=2)
+    exp1.EXP1.prepare_run_dir(tmp_path, TINY, fresh=False)
+    exp1.EXP1.run_follower(TINY, "ssrl", tmp_path, stop_after=2)
     with pytest.raises(ValueError, match=r"not finished \(trials saved: ssrl 2/6\)"):
         exp1.finish_exp1(tmp_path, TINY)
 
 
 def test_stale_temporary_files_are_removed_on_start(tmp_path):
-    exp1.prepare_run_dir(tmp_path, to_dict(TINY), fresh=False)
+    exp1.EXP1.prepare_run_dir(tmp_path, TINY, fresh=False)
     stale = tmp_path / ".checkpoint_ssrl.npz.x1y2.tmp"
     stale.write_bytes(b"half a checkpoint")
     run_exp1(TINY, tmp_path, workers=1, quiet=True, figures=False)
@@ -304,7 +303,7 @@ def test_a_follower_still_held_by_an_orphan_worker_is_waited_for_then_refused(
         with pytest.raises(RunLockedError, match=rf"follower 'ssrl' .* process {holder.pid}"):
             run_exp1(TINY, tmp_path, workers=1, quiet=True)
         with pytest.raises(RunLockedError, match="follower 'ssrl'"):
-            run_follower(TINY, "ssrl", tmp_path)
+            exp1.EXP1.run_follower(TINY, "ssrl", tmp_path)
     finally:
         holder.kill()
         holder.wait()
@@ -477,7 +476,7 @@ def test_cli_follower_config_file_errors_name_the_file(content, message, tmp_pat
     ],
 )
 def test_a_tampered_run_config_is_refused_on_resume_and_on_load(edit, message, tmp_path):
-    exp1.prepare_run_dir(tmp_path, to_dict(TINY), fresh=False)
+    exp1.EXP1.prepare_run_dir(tmp_path, TINY, fresh=False)
     path = tmp_path / "config.json"
     data = json.loads(path.read_text())
     edit(data)
@@ -490,7 +489,7 @@ def test_a_tampered_run_config_is_refused_on_resume_and_on_load(edit, message, t
 
 
 def test_run_config_json_has_a_format_version(tmp_path):
-    exp1.prepare_run_dir(tmp_path, to_dict(TINY), fresh=False)
+    exp1.EXP1.prepare_run_dir(tmp_path, TINY, fresh=False)
     data = json.loads((tmp_path / "config.json").read_text())
     assert data["format_version"] == exp1.RUN_FORMAT_VERSION and data["experiment"] == "exp1"
     assert load_config(tmp_path) == TINY
@@ -506,8 +505,8 @@ def test_run_config_json_has_a_format_version(tmp_path):
 def tiny_checkpoint(tmp_path_factory) -> Path:
     """A run folder with ssrl's checkpoint at trial 2 of TINY."""
     out = tmp_path_factory.mktemp("ckpt")
-    exp1.prepare_run_dir(out, to_dict(TINY), fresh=False)
-    run_follower(TINY, "ssrl", out, stop_after=2)
+    exp1.EXP1.prepare_run_dir(out, TINY, fresh=False)
+    exp1.EXP1.run_follower(TINY, "ssrl", out, stop_after=2)
     return out
 
 
@@ -628,7 +627,7 @@ def test_random_byte_damage_never_escapes_as_a_numpy_traceback(tiny_checkpoint, 
             data = data[: rng.randrange(len(data))]
         path.write_bytes(bytes(data))
         try:
-            exp1.load_checkpoint(tmp_path, "ssrl", TINY)
+            exp1.EXP1.load_checkpoint(tmp_path, "ssrl", TINY)
         except CheckpointError as e:
             assert str(e).startswith(str(path))
             n_refused += 1

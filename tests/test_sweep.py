@@ -619,7 +619,6 @@ def test_an_exp2_sweep_with_from_shares_one_trained_exp1(exp2_sweeps, tmp_path):
 def test_an_interrupted_exp2_sweep_resumes_to_the_uninterrupted_one(exp2_sweeps, tmp_path):
     """Stopped with seed 0's Exp1 done and its Exp2 one episode in, seed 1's Exp1 two trials
     in: run again, the sweep finishes both to the same files and numbers."""
-    from ssrl.config import to_dict
     from ssrl.experiments import exp1, exp2
 
     root, _, _, own, _ = exp2_sweeps
@@ -628,11 +627,11 @@ def test_an_interrupted_exp2_sweep_resumes_to_the_uninterrupted_one(exp2_sweeps,
     seed0 = exp.build_config(0, options, tmp_path / "seed0")
     seed1 = exp.build_config(1, options, tmp_path / "seed1")
     run_exp1(seed0.exp1, seed0.exp2.from_dir, workers=1, quiet=True, figures=False)
-    exp2.prepare_run_dir(tmp_path / "seed0", seed0.exp2, fresh=False)
-    exp2.run_follower(seed0.exp2, "ssrl", seed0.exp2.from_dir, tmp_path / "seed0", stop_after=1)
+    exp2.EXP2.prepare_run_dir(tmp_path / "seed0", seed0.exp2, fresh=False)
+    exp2.EXP2.run_follower(seed0.exp2, "ssrl", tmp_path / "seed0", stop_after=1)
     exp1_dir = Path(seed1.exp2.from_dir)
-    exp1.prepare_run_dir(exp1_dir, to_dict(seed1.exp1), fresh=False)
-    exp1.run_follower(seed1.exp1, "ssrl", exp1_dir, stop_after=2)
+    exp1.EXP1.prepare_run_dir(exp1_dir, seed1.exp1, fresh=False)
+    exp1.EXP1.run_follower(seed1.exp1, "ssrl", exp1_dir, stop_after=2)
     assert not (exp1_dir / "summary.json").exists()
     assert not (tmp_path / "seed0/summary.json").exists()
 

@@ -17,7 +17,7 @@ import pytest
 
 from ssrl import video
 from ssrl.engine.replay import RunData, StepView, replay_trial
-from ssrl.experiments.exp1 import Exp1Config, make_env, run_exp1
+from ssrl.experiments.exp1 import EXP1, Exp1Config, make_env, run_exp1
 
 W, H = 160, 120
 EVERY = 8  # control steps per frame in the rendered trial
@@ -33,7 +33,7 @@ def run_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def run(run_dir) -> RunData:
-    return RunData(run_dir)
+    return RunData(run_dir, EXP1)
 
 
 @pytest.fixture(scope="session")

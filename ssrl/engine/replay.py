@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.engine.experiment import Experiment, trial_seed
 from ssrl.engine.records import read_steps
 from ssrl.engine.stepper import StepBuffer, Stepper
-from ssrl.experiments.exp1 import load_config, make_env, read_trials, trial_seed
 from ssrl.followers.registry import file_label
 from ssrl.leader import PDLeader
 
@@ -47,14 +47,18 @@ class Replay:
 
 
 class RunData:
-    """A run folder opened for replay: its config, trials and per-step records."""
+    """A run folder of `experiment` opened for replay: its config, trials and per-step records.
 
-    def __init__(self, run_dir: str | os.PathLike) -> None:
+    The experiment is one whose trials start from `trial_seed` and whose step records hold the
+    Follower's action and the Leader's goal per step (Experiment 1's)."""
+
+    def __init__(self, run_dir: str | os.PathLike, experiment: Experiment) -> None:
         self.run_dir = Path(run_dir)
+        self.experiment = experiment
         if not (self.run_dir / "config.json").exists():
             raise FileNotFoundError(f"{self.run_dir}: not a run folder (no config.json)")
-        self.config = load_config(self.run_dir)
-        self.rows = read_trials(self.run_dir / "trials.csv")
+        self.config = experiment.load_config(self.run_dir)
+        self.rows = experiment.read_trials(self.run_dir / "trials.csv")
         self._steps: dict[str, dict[str, np.ndarray]] = {}
 
     def steps(self, follower: str) -> dict[str, np.ndarray]:
@@ -74,7 +78,7 @@ class RunData:
 
 
 def replay_trial(
-    run: RunData | str | os.PathLike,
+    run: RunData,
     follower: str,
     trial: int,
     on_step: Callable[[object, StepView], None] | None = None,
@@ -86,11 +90,10 @@ def replay_trial(
     and once after the last (for rendering). `probe`, `identify`: an
     `identifiability.SwitchProbe` on `env` and (step, old goal), as `rollout.play_trial` takes
     them: the replay then gives the per-step flag `identified` the run would have recorded."""
-    run = run if isinstance(run, RunData) else RunData(run)
     row = run.row(follower, trial)
     st = run.steps(follower)
     config = run.config
-    env = env or make_env(config)
+    env = env or run.experiment.make_env(config)
     goal_names = list(env.task.goals)
     a, b = int(st["step_offsets"][trial]), int(st["step_offsets"][trial + 1])
     pa, pb = int(st["path_offsets"][trial]), int(st["path_offsets"][trial + 1])

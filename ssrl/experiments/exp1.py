@@ -13,58 +13,54 @@ Follower per process, and writes a run folder:
   *.png                  figures after the paper's Figs. 10-14
 
 Each trial's start-pose noise is seeded by (seed, trial), the same for every Follower (common
-random numbers), and each Follower's own randomness by (seed, follower name), so a run is
-reproducible bit for bit and a resumed run equals an uninterrupted one.
+random numbers), and each Follower's own randomness by (seed, follower name)
+(`engine.experiment.trial_seed`, `follower_seed`), so a run is reproducible bit for bit and a
+resumed run equals an uninterrupted one.
 
 Runs survive (README, "Reliability"): every file is written atomically; running the same command
 on the same folder resumes from the last checkpoints; SIGINT/SIGTERM stop at the next trial
 boundary after a checkpoint (`RunInterrupted`); one process at a time writes a run folder
 (`runlock`); a physics fault ends one trial as "unstable", not the run. The machinery is the
-engine's (`runs`, `parallel`, `progress`, `stepper`, `records`); this module holds what is
-Experiment 1's own: its config, its plan of trials, one trial's row and the summary.
+engine's (`engine.experiment.Experiment` over `runs`, `parallel`, `stepper`, `records`); this
+module holds what is Experiment 1's own: its config, its plan of trials, one trial's row, and
+`Exp1`, which tells the engine how to summarise and draw a run.
 """
 
 from __future__ import annotations
 
-import os
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ssrl.config import (
-    ConfigError,
-    FollowerConfig,
-    check_range,
-    check_task_kwargs,
-    from_dict,
-    to_dict,
-)
+from ssrl.config import ConfigError, FollowerConfig, check_range, check_task_kwargs
 from ssrl.engine import records, runs
+from ssrl.engine.experiment import Experiment, follower_seed, trial_seed
 from ssrl.engine.identifiability import SwitchProbe, attach_physics
-from ssrl.engine.parallel import StopRequest, WorkerDied, run_members
-from ssrl.engine.progress import Progress
+from ssrl.engine.parallel import WorkerDied
 from ssrl.engine.rollout import UNSTABLE, play_trial, record_columns
-from ssrl.engine.runlock import follower_lock, run_lock
 from ssrl.engine.runs import (
     CHECKPOINT_FORMAT_VERSION,
     RUN_FORMAT_VERSION,
     CheckpointError,
     RunInterrupted,
-    json_ready,
 )
 from ssrl.engine.stepper import StepBuffer, Stepper
-from ssrl.followers.registry import build_follower, check_follower_spec, file_label
+from ssrl.experiments.figures import exp1_figures
+from ssrl.experiments.metrics import summarize_exp1
+from ssrl.followers.registry import build_follower, check_follower_list
 from ssrl.leader import GoalSchedule, PDLeader
-from ssrl.storage import atomic_savez, atomic_write_json, remove_stale_temporaries
+from ssrl.storage import atomic_savez
 
 __all__ = [
     "CHECKPOINT_FORMAT_VERSION",
     "RUN_FORMAT_VERSION",
     "CheckpointError",
+    "EXP1",
+    "Exp1",
     "Exp1Config",
     "RunInterrupted",
     "WorkerDied",
@@ -73,7 +69,6 @@ __all__ = [
     "plan_trials",
     "read_trials",
     "run_exp1",
-    "run_follower",
 ]
 
 GOAL_ORDER = ("up", "upper_right", "right")  # goal 1, 2, 3 of `--schedule`
@@ -149,20 +144,7 @@ class Exp1Config:
         check_range(o, "seed", self.seed, 0, 2**32 - 1, integer=True)
         check_range(o, "time_limit", self.time_limit, 0, None, low_open=True)
         check_range(o, "checkpoint_every", self.checkpoint_every, 1, None, integer=True)
-        if isinstance(self.followers, str) or not isinstance(self.followers, Sequence):
-            raise ConfigError(
-                f"{o}.followers must be a sequence of follower names, got {self.followers!r}"
-            )
-        object.__setattr__(self, "followers", tuple(self.followers))
-        if not self.followers:
-            raise ConfigError(f"{o}.followers is empty")
-        for name in self.followers:
-            try:
-                check_follower_spec(name)
-            except ConfigError as e:
-                raise ConfigError(f"{o}.followers: {e}") from None
-        if len(set(self.followers)) != len(self.followers):
-            raise ConfigError(f"{o}.followers lists a follower twice: {list(self.followers)}")
+        object.__setattr__(self, "followers", check_follower_list(o, self.followers))
         if not isinstance(self.follower, FollowerConfig):
             raise ConfigError(
                 f"{o}.follower must be a FollowerConfig (a mapping of its fields in a file), "
@@ -243,15 +225,6 @@ def switch_to_identify(plans: Sequence[TrialPlan], trial: int) -> tuple[int, str
     return (0, previous) if previous != plan.goal else None
 
 
-def trial_seed(seed: int, trial: int) -> int:
-    """The start-pose seed of a trial: shared by every Follower, independent across trials."""
-    return int(np.random.SeedSequence([seed, trial]).generate_state(1)[0])
-
-
-def follower_seed(seed: int, name: str) -> np.random.SeedSequence:
-    return np.random.SeedSequence([seed, zlib.crc32(name.encode())])
-
-
 def make_env(config: Exp1Config):
     from tasks import truck
 
@@ -279,6 +252,19 @@ RUN_KIND = runs.RunKind(
     ),
     folders=(r"steps_.+",),
 )
+
+
+ROW_TYPES = {
+    "trial": int,
+    "phase": int,
+    "situation": int,
+    "n_situations": int,
+    "success": int,
+    "steps": int,
+    "return": float,
+    "final_x": float,
+    "final_y": float,
+}
 
 
 class Exp1Member:
@@ -361,218 +347,47 @@ class Exp1Member:
             atomic_savez(run_dir / f"follower_{label}.npz", self.follower.state_dict())
 
 
-def checkpoint_meta(config: Exp1Config) -> dict:
-    """What a checkpoint must agree with to be resumed in this run."""
-    config_json = json_ready(to_dict(config))
-    return {"experiment": "exp1", "n_trials": config.n_trials, "config": config_json}
+class Exp1(Experiment):
+    """Experiment 1 as the engine runs it (`engine.experiment.Experiment`)."""
 
+    name = "exp1"
+    config_type = Exp1Config
+    run_kind = RUN_KIND
+    trial_columns = TRIAL_COLUMNS
+    row_types = ROW_TYPES
 
-def run_follower(
-    config: Exp1Config,
-    name: str,
-    run_dir: str | os.PathLike,
-    progress: Callable[[str, int, int, float], None] | None = None,
-    stop_after: int | None = None,
-    stop: Callable[[], int | bool | None] | None = None,
-) -> None:
-    """Trains one Follower over the schedule, checkpointing; resumes from a checkpoint.
+    def n_trials(self, config: Exp1Config) -> int:
+        return config.n_trials
 
-    `stop` is polled at every trial boundary; once it returns a true value (a signal number,
-    or True for SIGINT) the Follower's state is checkpointed there and `RunInterrupted` raised.
-    Holds the Follower's lock (`runlock`) while it runs: one writer per Follower's files.
-    """
-    runs.run_member(
-        Exp1Member(config, name),
-        name,
-        file_label(name),
-        Path(run_dir),
-        config.n_trials,
-        config.checkpoint_every,
-        checkpoint_meta(config),
-        TRIAL_COLUMNS,
-        progress,
-        stop_after,
-        stop,
-    )
+    def make_env(self, config: Exp1Config):
+        return make_env(config)
 
+    def member(self, config: Exp1Config, name: str, run_dir: Path) -> Exp1Member:
+        return Exp1Member(config, name)
 
-def load_checkpoint(run_dir: str | os.PathLike, name: str, config: Exp1Config):
-    """(next trial, Follower) of a Follower's checkpoint; CheckpointError naming the file."""
-    path = runs.checkpoint_path(Path(run_dir), file_label(name))
-    member = Exp1Member(config, name)
-    try:
-        meta = checkpoint_meta(config)
-        next_trial, state = runs.load_checkpoint(path, name, meta, config.n_trials)
-        member.load_state_dict(state)
-    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
-        raise runs.damaged(path, name, e) from None
-    return next_trial, member.follower
-
-
-def _checkpoint_trials(run_dir: Path, name: str) -> int:
-    return runs.checkpoint_trials(Path(run_dir), file_label(name))
-
-
-def _member_job(config_dict: dict, name: str, run_dir: str, report, stop) -> None:
-    """One Follower's run, as `parallel.run_members` starts it (here or in a worker)."""
-    run_follower(from_dict(Exp1Config, config_dict), name, run_dir, report, stop=stop)
-
-
-# -- the whole experiment ------------------------------------------------------------------
-
-
-def _finished(run_dir: Path, config_json: dict) -> bool:
-    names = config_json.get("followers", ())
-    return (run_dir / "summary.json").exists() and all(
-        (run_dir / f"trials_{file_label(n)}.csv").exists() for n in names
-    )
-
-
-def _check_config(data: dict, path: Path) -> None:
-    try:
-        from_dict(Exp1Config, data)  # unknown keys and bad values, named
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
-
-
-def prepare_run_dir(run_dir: Path, config_json: dict, fresh: bool) -> bool:
-    """Creates or reopens a run folder; True if it already holds this config's finished run.
-
-    A different config in an existing folder is refused, and so is --fresh on a folder that is
-    not an Experiment 1 run (`runs.fresh_delete`)."""
-    run_dir = Path(run_dir)
-    return runs.prepare_run_dir(
-        run_dir,
-        "exp1",
-        config_json,
-        fresh,
-        lambda data: _check_config(data, run_dir / "config.json"),
-        RUN_KIND,
-        lambda d: _finished(d, config_json),
-        # A folder written before a field existed (task_kwargs) holds it at its default.
-        lambda data: to_dict(from_dict(Exp1Config, data)),
-    )
-
-
-def run_exp1(
-    config: Exp1Config,
-    out: str | os.PathLike,
-    workers: int | None = None,
-    fresh: bool = False,
-    figures: bool = True,
-    quiet: bool = False,
-) -> dict:
-    """Runs Experiment 1 into `out` (resuming what is there) and returns the summary.
-
-    Holds the run folder's lock throughout: a second process on the same folder is refused
-    (`RunLockedError`). SIGINT/SIGTERM stop every Follower at its next trial boundary after a
-    checkpoint and raise `RunInterrupted`; calling again resumes.
-    """
-    if not isinstance(config, Exp1Config):
-        raise TypeError(f"config must be an Exp1Config, got {type(config).__name__}")
-    if workers is not None:
-        check_range("run_exp1", "workers", workers, 1, None, integer=True)
-    run_dir = Path(out)
-    runs.ensure_writable(run_dir)
-    with run_lock(run_dir).acquire():
-        names = list(config.followers)
-        # Workers of an earlier, killed run may still hold a Follower: they stop at their next
-        # trial boundary, so wait for them before touching anything.
-        for name in names:
-            follower_lock(run_dir, file_label(name)).acquire(wait=runs.FOLLOWER_LOCK_WAIT).release()
-        prepare_run_dir(run_dir, to_dict(config), fresh)
-        remove_stale_temporaries(run_dir)  # safe: no one else writes here now
-        workers = max(1, min(workers or os.cpu_count() or 1, len(names)))
-        progress = None if quiet else Progress(names)
-        with StopRequest(announce=not quiet).installed() as stop:
-            run_members(
-                _member_job,
-                to_dict(config),
-                names,
-                run_dir,
-                config.n_trials,
-                workers,
-                progress.update if progress else None,
-                stop,
-                lambda signum, saved: _interrupted(run_dir, config, signum, saved),
-            )
-        return finish_exp1(run_dir, config, figures)
-
-
-def _interrupted(
-    run_dir: Path, config: Exp1Config, signum: int, saved: dict[str, tuple[int, int]]
-) -> RunInterrupted:
-    total = config.n_trials
-    parts = []
-    for name in config.followers:
-        done, _ = saved.get(name, (_checkpoint_trials(run_dir, name), total))
-        state = "finished" if done == total else f"{done}/{total} trials saved"
-        parts.append(f"{name} {state}")
-    return RunInterrupted(
-        f"stopped by {runs.signal_name(signum)}: {', '.join(parts)}. Run the same command on "
-        f"{run_dir} again to resume from there (--fresh starts over)",
-        signum,
-        saved,
-    )
-
-
-def finish_exp1(run_dir: Path, config: Exp1Config, figures: bool = True) -> dict:
-    """Writes trials.csv, summary.json and the figures from the per-Follower files."""
-    from ssrl.experiments.metrics import summarize_exp1
-
-    run_dir = Path(run_dir)
-    with run_lock(run_dir).acquire():
-        labels = {n: file_label(n) for n in config.followers}
-        unfinished = [n for n, lb in labels.items() if not (run_dir / f"trials_{lb}.csv").exists()]
-        if unfinished:
-            total = config.n_trials
-            states = ", ".join(f"{n} {_checkpoint_trials(run_dir, n)}/{total}" for n in unfinished)
-            raise ValueError(
-                f"{run_dir}: the run is not finished (trials saved: {states}); run `ssrl exp1` "
-                "with the same options and --out again to resume it"
-            )
-        runs.write_trials_csv(run_dir, labels.values(), TRIAL_COLUMNS)
-        steps = {n: records.read_steps(run_dir, lb) for n, lb in labels.items()}
+    def read_steps(self, run_dir: Path, label: str) -> dict[str, np.ndarray]:
         # A run made before the probe: its flags replayed after it (`posthoc`), if there.
-        steps = {n: records.with_identified(run_dir, labels[n], st) for n, st in steps.items()}
-        rows = read_trials(run_dir / "trials.csv")
+        return records.with_identified(run_dir, label, records.read_steps(run_dir, label))
+
+    def summarize(self, run_dir: Path, config: Exp1Config, rows: dict, steps: dict) -> dict:
         from tasks import truck
 
         summary = summarize_exp1(config, list(truck.DEFAULT_GOALS), rows, steps)
         for name, f in summary["followers"].items():
             # Trials a physics fault ended (stepper.UNSTABLE): counted, never hidden.
             f["unstable_trials"] = sum(r["status"] == UNSTABLE for r in rows[name])
-        atomic_write_json(run_dir / "summary.json", summary)
-        if figures:
-            from ssrl.experiments.figures import exp1_figures
-
-            exp1_figures(run_dir, config, truck.DEFAULT_GOALS, rows, steps, summary)
         return summary
 
+    def figures(
+        self, run_dir: Path, config: Exp1Config, rows: dict, steps: dict, summary: dict
+    ) -> None:
+        from tasks import truck
 
-_ROW_TYPES = {
-    "trial": int,
-    "phase": int,
-    "situation": int,
-    "n_situations": int,
-    "success": int,
-    "steps": int,
-    "return": float,
-    "final_x": float,
-    "final_y": float,
-}
+        exp1_figures(run_dir, config, truck.DEFAULT_GOALS, rows, steps, summary)
 
 
-def read_trials(path: Path) -> dict[str, list[dict]]:
-    """trials.csv as {follower: [row, ...]} with typed values."""
-    return runs.read_csv_rows(Path(path), _ROW_TYPES)
-
-
-def load_config(run_dir: str | os.PathLike) -> Exp1Config:
-    """The Exp1Config of a run folder, checked field by field (errors name the file)."""
-    path = Path(run_dir) / "config.json"
-    data = runs.read_run_json(path, "exp1")
-    try:
-        return from_dict(Exp1Config, data["config"])
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
+EXP1 = Exp1()
+run_exp1 = EXP1.run
+finish_exp1 = EXP1.finish
+load_config = EXP1.load_config
+read_trials = EXP1.read_trials

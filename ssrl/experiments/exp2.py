@@ -20,7 +20,7 @@ episode: common random numbers), one process per Follower, and writes a run fold
   success.png            success over the Leader's learning episodes, all Followers (Fig. 18)
   exp1/                  the Experiment 1 run that trained the Followers, when no --from is given
 
-The run engine is Experiment 1's (`runs`, `parallel`, `progress`, `stepper`, `records`): a run
+The run lifecycle is the engine's, as for Experiment 1 (`engine.experiment.Experiment`): a run
 lock, a versioned config.json checked on resume, checkpoints, resume to identical files, a
 clean stop at an episode boundary on SIGINT/SIGTERM, and a physics fault ending the episode
 with status "unstable" (counted in the summary as `unstable_episodes`).
@@ -35,33 +35,22 @@ three Exp1 goals are that checkpoint + U, UR and R.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ssrl.config import (
-    ConfigError,
-    FollowerConfig,
-    check_range,
-    check_task_kwargs,
-    from_dict,
-    to_dict,
-)
-from ssrl.engine import records, runs
+from ssrl.config import ConfigError, FollowerConfig, check_range, check_task_kwargs
+from ssrl.engine import runs
+from ssrl.engine.experiment import Experiment, trial_seed
 from ssrl.engine.identifiability import SwitchProbe, attach_physics
-from ssrl.engine.parallel import StopRequest, run_members
-from ssrl.engine.progress import Progress
-from ssrl.engine.runlock import follower_lock, run_lock
-from ssrl.engine.runs import RunInterrupted, json_ready
 from ssrl.engine.stepper import UNSTABLE, StepBuffer, Stepper
-from ssrl.experiments.exp1 import trial_seed
+from ssrl.experiments.exp1 import EXP1, Exp1Config, run_exp1
 from ssrl.experiments.metrics import (
     SITUATION_USE_SHARE,
     delay_stats,
@@ -76,18 +65,29 @@ from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
 from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.lattice import LatticeFollower
 from ssrl.followers.mmrl import MMRLConfig, MMRLFollower
-from ssrl.followers.modular import FORMAT_VERSION, OracleFollower, _ModularFollower
-from ssrl.followers.registry import FOLLOWERS, build_follower, check_follower_spec, file_label
+from ssrl.followers.modular import OracleFollower, _ModularFollower
+from ssrl.followers.registry import (
+    FOLLOWERS,
+    build_follower,
+    check_follower_list,
+    file_label,
+    load_follower,
+)
 from ssrl.leader import PDLeader
 from ssrl.planner import PlannerConfig, QPlanner
-from ssrl.storage import (
-    atomic_savez,
-    atomic_write_json,
-    load_npz,
-    remove_stale_temporaries,
-)
+from ssrl.storage import atomic_savez, load_npz
 
-__all__ = ["Exp2Config", "LatticeFollower", "finish_exp2", "run_exp2", "summarize_exp2"]
+__all__ = [
+    "EXP2",
+    "Exp2",
+    "Exp2Config",
+    "LatticeFollower",
+    "finish_exp2",
+    "load_config",
+    "read_trials",
+    "run_exp2",
+    "summarize_exp2",
+]
 
 ALL_FOLLOWERS = (
     "single",
@@ -172,22 +172,8 @@ class Exp2Config:
         check_range(o, "segment_time_limit", self.segment_time_limit, 0, None, low_open=True)
         check_range(o, "block", self.block, 1, None, integer=True)
         check_range(o, "checkpoint_every", self.checkpoint_every, 1, None, integer=True)
-        if isinstance(self.followers, str) or not isinstance(self.followers, Sequence):
-            raise ConfigError(
-                f"{o}.followers must be a sequence of follower names, got {self.followers!r}"
-            )
-        object.__setattr__(self, "followers", tuple(self.followers))
-        if not self.followers:
-            raise ConfigError(f"{o}.followers is empty")
-        for name in self.followers:
-            if name in EXP2_FOLLOWERS:
-                continue
-            try:
-                check_follower_spec(name)
-            except ConfigError as e:
-                raise ConfigError(f"{o}.followers: {e}") from None
-        if len(set(self.followers)) != len(self.followers):
-            raise ConfigError(f"{o}.followers lists a follower twice: {list(self.followers)}")
+        followers = check_follower_list(o, self.followers, also=EXP2_FOLLOWERS)
+        object.__setattr__(self, "followers", followers)
         for name, cls in (
             ("planner", PlannerConfig),
             ("cusum", CusumConfig),
@@ -206,28 +192,6 @@ class Exp2Config:
 # -- Followers --------------------------------------------------------------------------------
 
 
-def make_exp2_follower(kind: str, goals, config: FollowerConfig, seed=0):
-    """Any of our Followers by kind, untrained."""
-    if kind not in FOLLOWERS:
-        raise ValueError(f"unknown follower kind {kind!r}; ours are {sorted(FOLLOWERS)}")
-    return FOLLOWERS[kind](goals, config, seed)
-
-
-def load_exp2_follower(path):
-    """Reads any of our Followers written with `state_dict()` (ssrl-cusum and mmrl included)."""
-    d = load_npz(path)
-    try:
-        meta = json.loads(str(d["meta"]))
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{path}: follower format version {meta.get('format_version')!r}")
-        config = from_dict(FollowerConfig, meta["config"])
-        follower = make_exp2_follower(meta["kind"], meta["goals"], config)
-        follower.load_state_dict(d)
-    except (KeyError, TypeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not a saved Follower ({type(e).__name__}: {e})") from None
-    return follower
-
-
 def told_oracle_from(trained: _ModularFollower) -> OracleFollower:
     """An oracle that acts with a copy of `trained`'s Q-tables (it learns on its own from
     there): the explicit-communication bound of a Follower trained like `trained`."""
@@ -240,9 +204,7 @@ def _exp1_follower_config(exp1_dir: Path) -> FollowerConfig:
     """The FollowerConfig the Exp1 run used (the default where the folder has no config)."""
     if not (exp1_dir / "config.json").exists():
         return FollowerConfig()
-    from ssrl.experiments.exp1 import load_config
-
-    return load_config(exp1_dir).follower
+    return EXP1.load_config(exp1_dir).follower
 
 
 def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Config):
@@ -273,7 +235,7 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
         if hasattr(follower, "load_state_dict"):
             follower.load_state_dict(load_npz(path))
         return follower
-    base = load_exp2_follower(path)
+    base = load_follower(path)
     if name == "ssrl-cusum":
         follower = CusumSSRLFollower.from_ssrl(base, config.cusum)
     elif name == "ssrl-bocpd":
@@ -512,42 +474,6 @@ class Exp2Member:
         atomic_savez(run_dir / f"planner_{label}.npz", self.planner.state_dict())
 
 
-def checkpoint_meta(config: Exp2Config) -> dict:
-    config_json = json_ready(to_dict(config))
-    return {"experiment": "exp2", "n_trials": config.episodes, "config": config_json}
-
-
-def run_follower(
-    config: Exp2Config,
-    name: str,
-    exp1_dir: str | os.PathLike,
-    run_dir: str | os.PathLike,
-    progress=None,
-    stop_after: int | None = None,
-    stop=None,
-) -> None:
-    """Runs all episodes with one Follower, checkpointing every `checkpoint_every` episodes
-    and resuming from the last checkpoint; writes its trials, steps and end state."""
-    runs.run_member(
-        Exp2Member(config, name, exp1_dir),
-        name,
-        file_label(name),
-        Path(run_dir),
-        config.episodes,
-        config.checkpoint_every,
-        checkpoint_meta(config),
-        TRIAL_COLUMNS,
-        progress,
-        stop_after,
-        stop,
-        unit="episode",
-    )
-
-
-def read_trials(path: Path) -> dict[str, list[dict]]:
-    return runs.read_csv_rows(Path(path), {"episode": int, "success": int, "steps": int})
-
-
 # -- metrics ----------------------------------------------------------------------------------
 
 
@@ -762,80 +688,12 @@ def exp2_figures(run_dir: Path, config: Exp2Config, rows, steps, summary, last: 
 # -- the whole experiment ---------------------------------------------------------------------
 
 
-def run_kind() -> runs.RunKind:
-    """What an Experiment 2 run writes into its folder: all that --fresh may delete."""
-    from ssrl.experiments.exp1 import RUN_KIND as EXP1
-
-    return runs.RunKind(
-        "exp2",
-        files=(
-            r"config\.json",
-            r"trials\.csv",
-            r"summary\.json",
-            r"trials_.+\.csv",
-            r"follower_.+\.npz",
-            r"planner_.+\.npz",
-            r"checkpoint_.+\.npz",
-            r"trajectories\.png",
-            r"success\.png",
-        ),
-        folders=(r"steps_.+",),
-        subruns={"exp1": EXP1},  # the Exp1 run that trained the Followers (no --from)
-    )
-
-
-def _finished(run_dir: Path, config: Exp2Config) -> bool:
-    return (run_dir / "summary.json").exists() and all(
-        (run_dir / f"trials_{file_label(n)}.csv").exists() for n in config.followers
-    )
-
-
-def _check_config(data: dict, path: Path) -> None:
-    try:
-        from_dict(Exp2Config, data)
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
-
-
-def load_config(run_dir: str | os.PathLike) -> Exp2Config:
-    """The Exp2Config of a run folder, checked field by field (errors name the file)."""
-    path = Path(run_dir) / "config.json"
-    data = runs.read_run_json(path, "exp2")
-    try:
-        return from_dict(Exp2Config, data["config"])
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
-
-
-def prepare_run_dir(run_dir: Path, config: Exp2Config, fresh: bool) -> bool:
-    """Creates or reopens a run folder; True if it already holds this config's finished run."""
-    run_dir = Path(run_dir)
-    return runs.prepare_run_dir(
-        run_dir,
-        "exp2",
-        to_dict(config),
-        fresh,
-        lambda data: _check_config(data, run_dir / "config.json"),
-        run_kind(),
-        lambda d: _finished(d, config),
-        # A folder written before the CUSUM's noise fields existed holds them at their defaults.
-        lambda data: to_dict(from_dict(Exp2Config, data)),
-    )
-
-
-def _member_job(config_dict: dict, name: str, run_dir: str, report, stop) -> None:
-    config = from_dict(Exp2Config, config_dict)
-    run_follower(config, name, _exp1_dir(config, Path(run_dir)), run_dir, report, stop=stop)
-
-
 def _exp1_dir(config: Exp2Config, run_dir: Path) -> Path:
     return Path(config.from_dir) if config.from_dir else run_dir / "exp1"
 
 
 def train_exp1(config: Exp2Config, run_dir: Path, workers: int | None, quiet: bool) -> Path:
     """A (smaller) Experiment 1 for the Followers when no trained ones are given."""
-    from ssrl.experiments.exp1 import Exp1Config, run_exp1
-
     # Ours start from one of Exp1's three; a user's Follower is trained under its own name.
     base = tuple(dict.fromkeys(BASE_FILE.get(n, n) for n in config.followers))
     exp1_dir = run_dir / "exp1"
@@ -863,90 +721,63 @@ def check_from_dir(config: Exp2Config) -> None:
             )
 
 
-def run_exp2(
-    config: Exp2Config,
-    out: str | os.PathLike,
-    workers: int | None = None,
-    fresh: bool = False,
-    figures: bool = True,
-    quiet: bool = False,
-) -> dict:
-    """Runs Experiment 2 into `out` (resuming what is there) and returns the summary.
+class Exp2(Experiment):
+    """Experiment 2 as the engine runs it (`engine.experiment.Experiment`)."""
 
-    As `run_exp1`: holds the run folder's lock (a second process is refused, naming the
-    holder); SIGINT/SIGTERM stop every Follower at its next episode boundary after a
-    checkpoint and raise `RunInterrupted`; calling again resumes to the same files.
-    """
-    if not isinstance(config, Exp2Config):
-        raise TypeError(f"config must be an Exp2Config, got {type(config).__name__}")
-    if workers is not None:
-        check_range("run_exp2", "workers", workers, 1, None, integer=True)
-    check_from_dir(config)
-    run_dir = Path(out)
-    runs.ensure_writable(run_dir)
-    with run_lock(run_dir).acquire():
-        names = list(config.followers)
-        for name in names:
-            follower_lock(run_dir, file_label(name)).acquire(wait=runs.FOLLOWER_LOCK_WAIT).release()
-        finished = prepare_run_dir(run_dir, config, fresh)
-        remove_stale_temporaries(run_dir)  # safe: no one else writes here now
+    name = "exp2"
+    config_type = Exp2Config
+    run_kind = runs.RunKind(
+        "exp2",
+        files=(
+            r"config\.json",
+            r"trials\.csv",
+            r"summary\.json",
+            r"trials_.+\.csv",
+            r"follower_.+\.npz",
+            r"planner_.+\.npz",
+            r"checkpoint_.+\.npz",
+            r"trajectories\.png",
+            r"success\.png",
+        ),
+        folders=(r"steps_.+",),
+        subruns={"exp1": EXP1.run_kind},  # the Exp1 run that trained the Followers (no --from)
+    )
+    trial_columns = TRIAL_COLUMNS
+    row_types = {"episode": int, "success": int, "steps": int}
+    unit = "episode"
+
+    def n_trials(self, config: Exp2Config) -> int:
+        return config.episodes
+
+    def make_env(self, config: Exp2Config):
+        return make_env(config)
+
+    def member(self, config: Exp2Config, name: str, run_dir: Path) -> Exp2Member:
+        return Exp2Member(config, name, _exp1_dir(config, Path(run_dir)))
+
+    def summarize(self, run_dir: Path, config: Exp2Config, rows: dict, steps: dict) -> dict:
+        return summarize_exp2(config, rows, steps)
+
+    def figures(
+        self, run_dir: Path, config: Exp2Config, rows: dict, steps: dict, summary: dict
+    ) -> None:
+        exp2_figures(run_dir, config, rows, steps, summary)
+
+    def check_before_run(self, config: Exp2Config) -> None:
+        check_from_dir(config)
+
+    def before_members(
+        self, config: Exp2Config, run_dir: Path, workers: int | None, quiet: bool
+    ) -> None:
         if config.from_dir is None:
             train_exp1(config, run_dir, workers, quiet)
-        if not finished:
-            workers = max(1, min(workers or os.cpu_count() or 1, len(names)))
-            progress = None if quiet else Progress(names)
-            with StopRequest(announce=not quiet, unit="episode").installed() as stop:
-                run_members(
-                    _member_job,
-                    to_dict(config),
-                    names,
-                    run_dir,
-                    config.episodes,
-                    workers,
-                    progress.update if progress else None,
-                    stop,
-                    lambda signum, saved: _interrupted(run_dir, config, signum, saved),
-                )
-        return finish_exp2(run_dir, config, figures)
 
 
-def _interrupted(
-    run_dir: Path, config: Exp2Config, signum: int, saved: dict[str, tuple[int, int]]
-) -> RunInterrupted:
-    total = config.episodes
-    parts = []
-    for name in config.followers:
-        default = (runs.checkpoint_trials(run_dir, file_label(name)), total)
-        done, _ = saved.get(name, default)
-        state = "finished" if done == total else f"{done}/{total} episodes saved"
-        parts.append(f"{name} {state}")
-    return RunInterrupted(
-        f"stopped by {runs.signal_name(signum)}: {', '.join(parts)}. Run the same command on "
-        f"{run_dir} again to resume from there (--fresh starts over)",
-        signum,
-        saved,
-    )
-
-
-def finish_exp2(run_dir: Path, config: Exp2Config, figures: bool = True) -> dict:
-    """Writes trials.csv, summary.json and the figures from the per-Follower files."""
-    run_dir = Path(run_dir)
-    with run_lock(run_dir).acquire():
-        labels = {n: file_label(n) for n in config.followers}
-        unfinished = [n for n, lb in labels.items() if not (run_dir / f"trials_{lb}.csv").exists()]
-        if unfinished:
-            raise ValueError(
-                f"{run_dir}: the run is not finished ({', '.join(unfinished)}); run `ssrl exp2` "
-                "with the same options and --out again to resume it"
-            )
-        runs.write_trials_csv(run_dir, labels.values(), TRIAL_COLUMNS)
-        rows = read_trials(run_dir / "trials.csv")
-        steps = {n: records.read_steps(run_dir, lb) for n, lb in labels.items()}
-        summary = summarize_exp2(config, rows, steps)
-        atomic_write_json(run_dir / "summary.json", summary)
-        if figures:
-            exp2_figures(run_dir, config, rows, steps, summary)
-        return summary
+EXP2 = Exp2()
+run_exp2 = EXP2.run
+finish_exp2 = EXP2.finish
+load_config = EXP2.load_config
+read_trials = EXP2.read_trials
 
 
 def format_exp2_summary(summary: dict) -> str:

@@ -53,7 +53,19 @@ from ssrl.config import ConfigError, from_dict, to_dict
 from ssrl.engine import runs
 from ssrl.engine.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
 from ssrl.engine.progress import SeedProgress, compact_seeds
-from ssrl.experiments.metrics import CONFIDENCE, merged_order, t_interval
+from ssrl.engine.runlock import run_lock
+from ssrl.experiments.exp1 import EXP1, Exp1Config, parse_schedule, run_exp1
+from ssrl.experiments.exp2 import (
+    EXP2,
+    EXP2_FOLLOWERS,
+    Exp2Config,
+    base_file,
+    check_from_dir,
+    run_exp2,
+)
+from ssrl.experiments.metrics import CONFIDENCE, merged_order, moving_average, t_interval
+from ssrl.experiments.report import sweep_report
+from ssrl.followers.registry import FOLLOWERS, file_label, resolve_follower
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
 
 SEED_MAX = 2**32 - 1  # Exp1Config.seed's range
@@ -213,8 +225,6 @@ EXP1_OPTIONS = ("schedule", "trials_per_phase", "switch_every", "trials_per_k", 
 
 
 def _exp1_config(seed: int, options: Mapping[str, Any], followers_key: str):
-    from ssrl.experiments.exp1 import Exp1Config
-
     kwargs: dict[str, Any] = {k: options[k] for k in EXP1_OPTIONS if k in options}
     if followers_key in options:
         kwargs["followers"] = tuple(options[followers_key])
@@ -226,26 +236,20 @@ def _exp1_build(seed: int, options: Mapping[str, Any], run_dir: Path):
 
 
 def _exp1_load(data: Mapping[str, Any]):
-    from ssrl.experiments.exp1 import Exp1Config
-
     return from_dict(Exp1Config, data)
 
 
 def _exp1_finished(config, run_dir: Path) -> bool:
     """A finished run of exactly this config: what a sweep reuses without touching a file."""
-    from ssrl.experiments.exp1 import _finished
-
     try:
         old = read_json(run_dir / "config.json").get("config")
     except (OSError, ValueError, AttributeError):
         return False
     config_json = json.loads(json.dumps(to_dict(config)))
-    return old == config_json and _finished(run_dir, config_json)
+    return old == config_json and EXP1.finished(run_dir, config.followers)
 
 
 def _exp1_run(config, run_dir: Path) -> dict:
-    from ssrl.experiments.exp1 import run_exp1
-
     if _exp1_finished(config, run_dir):  # e.g. an exp1 sweep's seed reused by an exp2 sweep
         return read_json(run_dir / "summary.json")
     # Per-seed figures are left out: the sweep draws its own across seeds.
@@ -253,9 +257,7 @@ def _exp1_run(config, run_dir: Path) -> dict:
 
 
 def _exp1_kind() -> runs.RunKind:
-    from ssrl.experiments.exp1 import RUN_KIND
-
-    return RUN_KIND
+    return EXP1.run_kind
 
 
 def _exp1_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
@@ -268,9 +270,7 @@ def _exp1_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
 
 
 def _exp1_curves(run_dir: Path) -> dict[str, dict[str, list]]:
-    from ssrl.experiments.exp1 import read_trials
-
-    rows = read_trials(run_dir / "trials.csv")
+    rows = EXP1.read_trials(run_dir / "trials.csv")
     return {
         name: {"success": [r["success"] for r in r_], "phase": [r["phase"] for r in r_]}
         for name, r_ in rows.items()
@@ -294,8 +294,6 @@ class Exp2Seed:
 
 
 def _exp2_build(seed: int, options: Mapping[str, Any], run_dir: Path) -> Exp2Seed:
-    from ssrl.experiments.exp2 import Exp2Config
-
     kwargs: dict[str, Any] = {"seed": seed}
     if "episodes" in options:
         kwargs["episodes"] = options["episodes"]
@@ -319,9 +317,6 @@ def _exp2_to_json(config: Exp2Seed) -> dict:
 
 
 def _exp2_load(data: Mapping[str, Any]) -> Exp2Seed:
-    from ssrl.experiments.exp1 import Exp1Config
-    from ssrl.experiments.exp2 import Exp2Config
-
     exp1 = None if data["exp1"] is None else from_dict(Exp1Config, data["exp1"])
     return Exp2Seed(from_dict(Exp2Config, data["exp2"]), exp1)
 
@@ -341,9 +336,6 @@ def _exp2_shared(config_json: dict) -> dict:
 
 def _exp2_check(config: Exp2Seed) -> None:
     """Refuses, before anything runs, an Exp1 that would not train a Follower Exp2 needs."""
-    from ssrl.experiments.exp2 import EXP2_FOLLOWERS, base_file, check_from_dir
-    from ssrl.followers.registry import FOLLOWERS, file_label
-
     # Exp2's own names (oracle-own) are no registry's; the rest are resolved as in any sweep.
     _check_followers_import([n for n in config.exp2.followers if n not in EXP2_FOLLOWERS])
     if config.exp1 is None:
@@ -363,15 +355,12 @@ def _exp2_check(config: Exp2Seed) -> None:
 
 
 def _exp2_run(config: Exp2Seed, run_dir: Path) -> dict:
-    from ssrl.engine.runlock import run_lock
-    from ssrl.experiments.exp2 import prepare_run_dir, run_exp2
-
     if config.exp1 is not None:
         # The Exp2 folder's config.json first: a seed stopped while its Exp1 trains (in
         # seed<N>/exp1) is then a run folder that --fresh recognises and a resume checks.
         runs.ensure_writable(run_dir)
         with run_lock(run_dir).acquire():
-            prepare_run_dir(run_dir, config.exp2, fresh=False)
+            EXP2.prepare_run_dir(run_dir, config.exp2, fresh=False)
         # Trains the Exp1, resumes it, or finds it finished and writes nothing.
         _exp1_run(config.exp1, Path(config.exp2.from_dir))
     return run_exp2(config.exp2, run_dir, workers=1, fresh=False, figures=False, quiet=True)
@@ -382,9 +371,7 @@ def _exp2_followers(config: Exp2Seed) -> tuple[str, ...]:
 
 
 def _exp2_kind() -> runs.RunKind:
-    from ssrl.experiments.exp2 import run_kind
-
-    return run_kind()
+    return EXP2.run_kind
 
 
 def _exp2_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
@@ -393,9 +380,7 @@ def _exp2_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
 
 
 def _exp2_curves(run_dir: Path) -> dict[str, dict[str, list]]:
-    from ssrl.experiments.exp2 import read_trials
-
-    rows = read_trials(run_dir / "trials.csv")
+    rows = EXP2.read_trials(run_dir / "trials.csv")
     return {
         name: {"success": [r["success"] for r in r_], "phase": [0] * len(r_)}
         for name, r_ in rows.items()
@@ -678,8 +663,6 @@ def _success_figure(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from ssrl.experiments.metrics import moving_average
-
     fig = Figure(figsize=(8, 4.2), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -852,7 +835,6 @@ def _exp1_sweep_defaults(exp1_sweep: Path) -> dict[str, Any]:
 
 
 def _schedule(schedule: str | Sequence[str]) -> tuple[str, ...]:
-    from ssrl.experiments.exp1 import parse_schedule
 
     try:
         return parse_schedule(schedule)
@@ -1038,7 +1020,6 @@ def run_sweep(
 
 def _check_followers_import(names: Sequence[str]) -> None:
     """Resolves every follower name once here, so a typo fails now and not in every seed."""
-    from ssrl.followers.registry import resolve_follower
 
     for name in names:
         try:
@@ -1108,7 +1089,6 @@ def _drive(
 
 def format_sweep(sweep: Mapping) -> str:
     """The sweep's tables (`ssrl report`'s, of its sweep.json), then its failed seeds."""
-    from ssrl.experiments.report import sweep_report
 
     lines = [sweep_report(sweep)]
     if sweep["failed_seeds"]:

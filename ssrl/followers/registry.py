@@ -9,12 +9,14 @@ the worker processes the experiments start.
 from __future__ import annotations
 
 import importlib
+import json
+import os
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 
 import numpy as np
 
-from ssrl.config import ConfigError, FollowerConfig
+from ssrl.config import ConfigError, FollowerConfig, from_dict
 from ssrl.followers.base import Follower
 from ssrl.followers.bocpd import BocpdSSRLFollower
 from ssrl.followers.cusum import CusumSSRLFollower
@@ -22,7 +24,9 @@ from ssrl.followers.fixed import FOLLOWERS as _FIXED
 from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import FOLLOWERS as _MODULAR
+from ssrl.followers.modular import FORMAT_VERSION
 from ssrl.followers.reactive import FOLLOWERS as _REACTIVE
+from ssrl.storage import load_npz
 
 # Ours, by name: the paper's method, its baseline in three readings and the oracle
 # (`modular`), the detectors beyond it, the implicit upper bound, and the compliance
@@ -53,6 +57,30 @@ def check_follower_spec(spec: str) -> None:
             f"unknown follower {spec!r}; choose from {sorted(FOLLOWERS)} or give your own as "
             "'package.module:Factory'"
         )
+
+
+def check_follower_list(
+    owner: str, followers: object, also: Collection[str] = ()
+) -> tuple[str, ...]:
+    """`followers` as a tuple of names, each ours, a user's spec or one in `also`; a
+    ConfigError naming `owner` (a config's name) and the bad value otherwise."""
+    if isinstance(followers, str) or not isinstance(followers, Sequence):
+        raise ConfigError(
+            f"{owner}.followers must be a sequence of follower names, got {followers!r}"
+        )
+    names = tuple(followers)
+    if not names:
+        raise ConfigError(f"{owner}.followers is empty")
+    for name in names:
+        if name in also:
+            continue
+        try:
+            check_follower_spec(name)
+        except ConfigError as e:
+            raise ConfigError(f"{owner}.followers: {e}") from None
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{owner}.followers lists a follower twice: {list(names)}")
+    return names
 
 
 def resolve_follower(spec: str) -> FollowerFactory:
@@ -87,3 +115,27 @@ def build_follower(
 def file_label(spec: str) -> str:
     """A file-name-safe label for a follower name."""
     return re.sub(r"[^A-Za-z0-9_.-]", "-", spec)
+
+
+def load_follower(path: str | os.PathLike) -> Follower:
+    """Reads any of our Followers (a kind in FOLLOWERS) saved from its `state_dict()`.
+
+    The file's JSON header names the kind, goals and config; only our kinds are built from it,
+    never a module the file names. Errors name the file.
+    """
+    d = load_npz(path)
+    try:
+        meta = json.loads(str(d["meta"]))
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{path}: follower format version {meta.get('format_version')!r}")
+        kind = meta["kind"]
+        if kind not in FOLLOWERS:
+            raise ValueError(
+                f"{path}: unknown follower kind {kind!r}; ours are {sorted(FOLLOWERS)}"
+            )
+        config = from_dict(FollowerConfig, meta["config"])
+        follower = FOLLOWERS[kind](meta["goals"], config, 0)
+        follower.load_state_dict(d)
+    except (KeyError, TypeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a saved Follower ({type(e).__name__}: {e})") from None
+    return follower

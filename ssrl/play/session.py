@@ -196,7 +196,7 @@ def load_trained(run_dir: str | os.PathLike, name: str):
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no trained Follower {name!r} in {run_dir}")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return engine.load_exp2_follower(path), Path(run_dir).resolve().name, digest
+    return engine.load_follower(path), Path(run_dir).resolve().name, digest
 
 
 def check_follower(follower, name: str) -> None:

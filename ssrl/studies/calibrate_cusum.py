@@ -72,9 +72,10 @@ class GoalData:
 def play(run_dir, cusum: CusumConfig, trials: int, seed_offset: int) -> list[GoalData]:
     """`trials` trials per fixed Leader goal, each goal with a fresh copy of the run's trained
     ssrl as ssrl-cusum under `cusum` (it keeps learning across the goal's trials, as in a run)."""
+    from ssrl.engine.experiment import trial_seed
     from ssrl.engine.rollout import run_trial
-    from ssrl.experiments.exp1 import load_config, make_env, trial_seed
-    from ssrl.experiments.exp2 import load_exp2_follower
+    from ssrl.experiments.exp1 import load_config, make_env
+    from ssrl.followers.registry import load_follower
     from ssrl.leader import PDLeader
 
     run_dir = Path(run_dir)
@@ -83,7 +84,7 @@ def play(run_dir, cusum: CusumConfig, trials: int, seed_offset: int) -> list[Goa
     leader = PDLeader(env.task.goals, control_timestep=env.control_timestep())
     out = []
     for gi, goal in enumerate(env.task.goals):
-        f = _Recording.from_ssrl(load_exp2_follower(run_dir / "follower_ssrl.npz"), cusum)
+        f = _Recording.from_ssrl(load_follower(run_dir / "follower_ssrl.npz"), cusum)
         f.log = []
         logs = []
         for t in range(trials):

@@ -521,8 +521,9 @@ def evaluate(
     Follower; the learning-phase trials are skipped (a frozen policy learns nothing in them).
     `blocks` ("k=1", "k=10", "mid", ...) restricts to some blocks; None runs them all.
     """
+    from ssrl.engine.experiment import trial_seed
     from ssrl.engine.rollout import run_trial
-    from ssrl.experiments.exp1 import make_env, plan_trials, trial_seed
+    from ssrl.experiments.exp1 import make_env, plan_trials
     from ssrl.followers.policy import PolicyFollower
     from ssrl.leader import PDLeader
 

@@ -154,7 +154,7 @@ def error_stream(
     Follower's on this Follower's path, which tells the path from the predictors apart. The
     initial selection is then that Follower's own recorded situation at the block's first step;
     its block must be the same trials (`check_same_trials`)."""
-    from ssrl.experiments.exp2 import load_exp2_follower
+    from ssrl.followers.registry import load_follower
 
     run = RunData(run_dir)
     trials = block_trials(run, follower, block)
@@ -166,7 +166,7 @@ def error_stream(
         check_same_trials(
             block_record(run, follower, block), block_record(pred_run, pred_name, block)
         )
-    trained = load_exp2_follower(pred_run.run_dir / f"follower_{pred_name}.npz")
+    trained = load_follower(pred_run.run_dir / f"follower_{pred_name}.npz")
     preds = trained.recognizer.predictors
     weights = np.concatenate([p.weights for p in preds], axis=1)  # (features, K)
     situation_goal = np.argmax(np.asarray(trained.switching.weights)[: len(preds)], axis=1)

@@ -97,10 +97,11 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
     (`metrics`). Trial 0 only sets the goal before the block; the Followers play 1..trials."""
     from pathlib import Path
 
+    from ssrl.engine.experiment import trial_seed
     from ssrl.engine.rollout import play_trial, record_columns
     from ssrl.engine.stepper import StepBuffer, Stepper
-    from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env, trial_seed
-    from ssrl.experiments.exp2 import load_exp2_follower, told_oracle_from
+    from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env
+    from ssrl.experiments.exp2 import told_oracle_from
     from ssrl.experiments.metrics import (
         delay_stats,
         delays_until_correct,
@@ -109,9 +110,10 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
         identifiability_entry,
     )
     from ssrl.followers.ideal import IdealObserverFollower
+    from ssrl.followers.registry import load_follower
     from ssrl.leader import GoalSchedule
 
-    trained = load_exp2_follower(Path(exp1_dir) / "follower_ssrl.npz")
+    trained = load_follower(Path(exp1_dir) / "follower_ssrl.npz")
     schedule = GoalSchedule.every(
         k, GOAL_ORDER, trials + 1, np.random.default_rng(_block_seed(seed, k))
     )
@@ -126,7 +128,7 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
             follower = IdealObserverFollower.from_trained(trained)
             attach_physics(follower, env)
         else:
-            follower = load_exp2_follower(Path(exp1_dir) / "follower_ssrl.npz")
+            follower = load_follower(Path(exp1_dir) / "follower_ssrl.npz")
         follower.rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
         capacity = round(config.time_limit / env.control_timestep()) + 1
         buffer = StepBuffer(**record_columns(config.follower.max_predictors + 1), capacity=capacity)

@@ -23,15 +23,15 @@ import numpy as np
 
 from ssrl.engine import records
 from ssrl.engine.identifiability import TOLERANCE, SwitchProbe
+from ssrl.engine.replay import RunData, replay_trial
 from ssrl.engine.runlock import follower_lock, run_lock
+from ssrl.experiments.exp1 import EXP1, finish_exp1, load_config, plan_trials, switch_to_identify
 from ssrl.followers.registry import file_label
+from ssrl.storage import read_json
 
 
 def replay_flags(run, follower: str, log: Callable[[str], None] | None = None) -> np.ndarray:
     """The per-step `identified` flags of one Follower of an Exp1 run (`replay.RunData`)."""
-    from ssrl.engine.replay import replay_trial
-    from ssrl.experiments.exp1 import make_env, plan_trials, switch_to_identify
-
     plans = plan_trials(run.config)
     st = run.steps(follower)
     offsets = st["step_offsets"]
@@ -40,7 +40,7 @@ def replay_flags(run, follower: str, log: Callable[[str], None] | None = None) -
             f"{run.run_dir}: {follower} has {len(offsets) - 1} trials recorded, the config "
             f"plans {len(plans)}"
         )
-    env = make_env(run.config)
+    env = EXP1.make_env(run.config)
     probe = SwitchProbe(env)
     flags = np.zeros(int(offsets[-1]), np.int8)
     todo = [t for t in range(len(plans)) if switch_to_identify(plans, t) is not None]
@@ -67,10 +67,6 @@ def identify_run(
 
     Holds the run lock and every Follower's lock throughout: a run folder in use is refused
     (`RunLockedError`), as is an unfinished run or an Experiment 2 run."""
-    from ssrl.engine.replay import RunData
-    from ssrl.experiments.exp1 import finish_exp1, load_config
-    from ssrl.storage import read_json
-
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").exists():
         raise FileNotFoundError(f"{run_dir} is no run folder: it has no config.json")
@@ -85,7 +81,7 @@ def identify_run(
                 raise ValueError(f"{run_dir}: {name} has not finished; resume the run first")
         if not (run_dir / "trials.csv").exists():
             raise ValueError(f"{run_dir}: no trials.csv; run `ssrl summarize` on it first")
-        run = RunData(run_dir)
+        run = RunData(run_dir, EXP1)
         for name in names:
             label = file_label(name)
             st = run.steps(name)

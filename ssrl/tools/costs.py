@@ -28,7 +28,6 @@ def checkpoint_times(
     trials run in about a minute; a chunk then holds fewer steps than at the paper's scale,
     the same at trial 400 as at trial 4000, which is what the row compares.
     """
-    from ssrl.config import to_dict
     from ssrl.engine import runs
     from ssrl.experiments import exp1
     from ssrl.followers.registry import file_label
@@ -43,7 +42,7 @@ def checkpoint_times(
     times: dict[int, float] = {}
     with tempfile.TemporaryDirectory() as d:
         run_dir = Path(d)
-        exp1.prepare_run_dir(run_dir, to_dict(config), fresh=False)
+        exp1.EXP1.prepare_run_dir(run_dir, config, fresh=False)
         runs.run_member(
             exp1.Exp1Member(config, follower),
             follower,
@@ -51,7 +50,7 @@ def checkpoint_times(
             run_dir,
             config.n_trials,
             every,
-            exp1.checkpoint_meta(config),
+            exp1.EXP1.checkpoint_meta(config),
             exp1.TRIAL_COLUMNS,
             on_checkpoint=lambda done, s: times.__setitem__(done, s),
         )

@@ -37,6 +37,15 @@ def _import_replay():
     return replay
 
 
+def _open_run(run: RunData | str | os.PathLike) -> RunData:
+    """`run` opened for replay as the Experiment 1 run folder it is (video renders Exp1 trials)."""
+    replay = _import_replay()
+    # Imports dm_control: only after _import_replay has checked MUJOCO_GL.
+    from ssrl.experiments.exp1 import EXP1
+
+    return run if isinstance(run, replay.RunData) else replay.RunData(run, EXP1)
+
+
 class _Bar:
     """A plain-text progress bar on stderr: live on a terminal, one line per video otherwise."""
 
@@ -132,10 +141,10 @@ def render_trial(
     if out_path is None and not keep_frames:
         raise ValueError("nothing to do: give out_path or keep_frames=True")
     replay = _import_replay()
-    run = run if isinstance(run, replay.RunData) else replay.RunData(run)
+    run = _open_run(run)
     row = run.row(follower, trial)  # validates follower and trial
     run.steps(follower)
-    env = env or replay.make_env(run.config)
+    env = env or run.experiment.make_env(run.config)
     dt = float(env.control_timestep())
     fps = float(fps) if fps is not None else 1.0 / (every * dt)
     n_steps = int(row["steps"])
@@ -309,10 +318,9 @@ def render_run(
         raise FileNotFoundError(f"{run_dir}: not a run folder (no config.json)")
     if not (run_dir / "trials.csv").exists():
         raise FileNotFoundError(f"{run_dir}: the run has not finished (no trials.csv)")
-    replay = _import_replay()
-    run = replay.RunData(run_dir)
+    run = _open_run(run_dir)
     chosen = check_trials(run, default_trials(run) if trials is None else trials)
-    env = replay.make_env(run.config)
+    env = run.experiment.make_env(run.config)
     out = Path(out_dir)
     paths: list[Path] = []
     with FrameRenderer(env.physics.model, width, height, camera) as fr:
@@ -354,11 +362,10 @@ def video_main(
         check_camera(camera)
         pairs = None
         if trials is not None:
-            replay = _import_replay()
             rd = Path(run_dir)
             if not (rd / "trials.csv").exists() and (rd / "config.json").exists():
                 raise FileNotFoundError(f"{rd}: the run has not finished (no trials.csv)")
-            pairs = parse_trials(trials, replay.RunData(rd))
+            pairs = parse_trials(trials, _open_run(rd))
         paths = render_run(run_dir, out or "videos", pairs, camera, width, height, fps)
     except RenderingUnavailable as e:
         print(f"ssrl video: error: {e}", file=sys.stderr)
