@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ssrl.engine.replay import RunData, replay_trial
+from ssrl.experiments.exp1 import EXP1
 from ssrl.experiments.metrics import delay_stats, delays_until_correct, false_switches
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector
 from ssrl.followers.modular import predictor_features
@@ -156,12 +157,12 @@ def error_stream(
     its block must be the same trials (`check_same_trials`)."""
     from ssrl.followers.registry import load_follower
 
-    run = RunData(run_dir)
+    run = RunData(run_dir, EXP1)
     trials = block_trials(run, follower, block)
     if predictors_from is None and predictors is None:
         pred_run, pred_name = run, follower  # today's stream, bit for bit
     else:
-        pred_run = run if predictors_from is None else RunData(predictors_from)
+        pred_run = run if predictors_from is None else RunData(predictors_from, EXP1)
         pred_name = follower if predictors is None else predictors
         check_same_trials(
             block_record(run, follower, block), block_record(pred_run, pred_name, block)
