@@ -6,7 +6,7 @@ Layers (each imports only from the layers below it):
   ssrl.cli -- the `ssrl` command, thin over the rest.
 
 Importing ssrl sets nothing in the environment and loads no OpenGL library: off-screen
-rendering chooses its backend when something first renders (`ssrl.video.gl`).
+rendering chooses its backend when something first renders (`ssrl.engine.gl`).
 """
 
 import warnings

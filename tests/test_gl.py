@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from ssrl.video import gl
+from ssrl.engine import gl
 
 pytestmark = pytest.mark.skipif(
     not Path("/proc/self/maps").exists(), reason="needs Linux's /proc/self/maps"

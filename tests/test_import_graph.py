@@ -1,4 +1,6 @@
-"""The layers of ssrl as its imports draw them: no circle, and no import of what is not there.
+"""The layers of ssrl as its imports draw them: each layer imports only from those below it, no
+circle, no private name taken from another module, no import of what is not there, and an
+import inside a function only where it says why.
 
 Read from the source (module- and function-level imports alike), so a circle that Python
 tolerates at run time, because one side imports inside a function, still shows.
@@ -39,7 +41,8 @@ def _imports(name: str, path: Path) -> list[tuple[str, list[str]]]:
 
 def _edges(mods: dict[str, Path]) -> dict[str, set[str]]:
     """Module -> the ssrl modules it imports (a package's own submodules are not its parents'
-    business: ``ssrl.video.scene`` importing ``ssrl.video.gl`` is not an edge to ``ssrl.video``)."""
+    business: ``ssrl.video.scene`` importing ``ssrl.video.overlay`` is not an edge to
+    ``ssrl.video``)."""
     edges: dict[str, set[str]] = {m: set() for m in mods}
     for m, p in mods.items():
         for base, names in _imports(m, p):
@@ -91,6 +94,158 @@ def _circles(edges: dict[str, set[str]]) -> list[list[str]]:
                 if len(comp) > 1:
                     found.append(sorted(comp))
     return found
+
+
+# The rooms, bottom first: a module imports only from its own layer and those below it.
+LAYERS = (
+    ("base", ("ssrl", "ssrl.storage", "ssrl.config")),
+    ("learners", ("ssrl.learners",)),
+    ("followers", ("ssrl.followers", "ssrl.leader", "ssrl.planner")),
+    ("engine", ("ssrl.engine",)),
+    ("adapters", ("ssrl.adapters",)),
+    ("experiments", ("ssrl.experiments",)),
+    ("video", ("ssrl.video", "ssrl.play")),
+    ("studies", ("ssrl.studies",)),
+    ("tools", ("ssrl.tools",)),
+    ("cli", ("ssrl.cli", "ssrl.__main__")),
+)
+
+# Private names (_x) shared across modules, each with the reason it stays.
+PRIVATE_ALLOWED = {
+    # The learners' argument checks, state helpers and batch update live in predictors and
+    # serve the other learners and two Followers; the learners are being reworked on another
+    # branch, which is to make them public in one place (left to it: a rename here would
+    # conflict).
+    ("ssrl.learners.qlearning", "ssrl.learners.predictors"),
+    ("ssrl.learners.recognizer", "ssrl.learners.predictors"),
+    ("ssrl.learners.switching", "ssrl.learners.predictors"),
+    ("ssrl.learners.switching", "ssrl.learners.qlearning"),
+    ("ssrl.followers.modular", "ssrl.learners.predictors"),
+    ("ssrl.followers.mmrl", "ssrl.learners.predictors"),
+}
+
+# Modules whose function-level imports of ssrl need no comment each, and why.
+LAZY_MODULES = {
+    # A sub-command's module is imported when that sub-command runs, so `ssrl --help` and the
+    # light commands start without MuJoCo, dm_control or the optional extras.
+    "ssrl.cli": "one import per sub-command, when it runs",
+}
+
+
+def layer_of(module: str) -> int:
+    """The index in LAYERS of the longest prefix that holds `module`."""
+    best = None
+    for i, (_, prefixes) in enumerate(LAYERS):
+        for p in prefixes:
+            if (module == p or module.startswith(p + ".")) and (best is None or len(p) > best[1]):
+                best = (i, len(p))
+    assert best is not None, f"{module} is in no layer of LAYERS"
+    return best[0]
+
+
+def _upward(edges: dict[str, set[str]]) -> list[str]:
+    return sorted(
+        f"{m} ({LAYERS[layer_of(m)][0]}) imports {t} ({LAYERS[layer_of(t)][0]})"
+        for m, targets in edges.items()
+        for t in targets
+        if layer_of(t) > layer_of(m)
+    )
+
+
+def test_the_layer_check_finds_an_upward_import():
+    edges = {"ssrl.engine.replay": {"ssrl.experiments.exp1", "ssrl.followers.registry"}}
+    assert _upward(edges) == [
+        "ssrl.engine.replay (engine) imports ssrl.experiments.exp1 (experiments)"
+    ]
+    assert layer_of("ssrl.leader") == layer_of("ssrl.followers.base")
+    assert layer_of("ssrl") < layer_of("ssrl.learners.predictors")
+
+
+def test_every_module_imports_only_from_its_layer_and_below():
+    upward = _upward(_edges(_modules()))
+    assert not upward, "imports against the layer order:\n" + "\n".join(upward)
+
+
+def _private_imports(mods: dict[str, Path]) -> list[tuple[str, str, str]]:
+    """(module, imported module, name) of every private name taken from another module."""
+    found = []
+    for m, p in mods.items():
+        for base, names in _imports(m, p):
+            if base.split(".")[0] != "ssrl" or base == m:
+                continue
+            for n in names:
+                if n.startswith("_") and not (n.startswith("__") and n.endswith("__")):
+                    found.append((m, base, n))
+    return found
+
+
+def test_no_private_name_is_imported_from_another_module():
+    bad = [
+        f"{m}: from {base} import {n}"
+        for m, base, n in _private_imports(_modules())
+        if (m, base) not in PRIVATE_ALLOWED
+    ]
+    assert not bad, "private names imported across modules:\n" + "\n".join(bad)
+
+
+def _function_level_imports(path: Path) -> list[tuple[int, str]]:
+    """(line, imported module) of every import of ssrl inside a function."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            continue
+        for sub in ast.walk(node):
+            if isinstance(sub, ast.ImportFrom) and sub.level == 0 and sub.module:
+                targets = [sub.module]
+            elif isinstance(sub, ast.Import):
+                targets = [a.name for a in sub.names]
+            else:
+                continue
+            out += [(sub.lineno, t) for t in targets if t.split(".")[0] == "ssrl"]
+    return sorted(set(out))
+
+
+def _says_why(lines: list[str], lineno: int) -> bool:
+    """A comment on the import's line or on the lines right above it (past the other imports
+    of the same block)."""
+    if "#" in lines[lineno - 1]:
+        return True
+    i = lineno - 2
+    while i >= 0:
+        text = lines[i].strip()
+        if text.startswith("#"):
+            return True
+        if not (text.startswith(("from ", "import ")) or text.endswith((",", "(", ")"))):
+            return False
+        i -= 1
+    return False
+
+
+def test_the_comment_check_needs_a_comment():
+    lines = [
+        "def f():",
+        "    # GL: loaded at the first frame",
+        "    from a import b",
+        "    import c",
+    ]
+    assert _says_why(lines, 3) and _says_why(lines, 4)
+    assert not _says_why(["def f():", "    x = 1", "    from a import b"], 3)
+
+
+def test_every_function_level_import_of_ssrl_says_why():
+    """Imports inside functions hide the graph: they stay only for a heavy optional dependency
+    (torch, Ray, GL, gymnasium) or a real circle at import time, each saying so."""
+    silent = []
+    for m, p in _modules().items():
+        if m in LAZY_MODULES:
+            continue
+        lines = p.read_text().splitlines()
+        silent += [
+            f"{p.relative_to(ROOT)}:{n}: import of {t}"
+            for n, t in _function_level_imports(p)
+            if not _says_why(lines, n)
+        ]
+    assert not silent, "function-level imports without a reason:\n" + "\n".join(silent)
 
 
 def test_the_cycle_finder_finds_a_circle():

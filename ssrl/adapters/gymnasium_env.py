@@ -36,7 +36,7 @@ is what PPO's Gaussian policy and SAC's tanh squashing assume. Gymnasium's
 out-of-range values are clipped by MuJoCo as in the task.
 
 Rendering (``render_mode="rgb_array"``) opens an off-screen renderer at the first `render()`
-(`ssrl.video.gl`: EGL on a machine without a display unless ``MUJOCO_GL`` says otherwise);
+(`ssrl.engine.gl`: EGL on a machine without a display unless ``MUJOCO_GL`` says otherwise);
 building and stepping an environment loads no OpenGL library.
 """
 
@@ -54,6 +54,7 @@ try:
 except ImportError as e:  # the optional extra
     raise ImportError("ssrl.adapters.gymnasium_env needs Gymnasium: pip install 'ssrl[gym]'") from e
 
+from ssrl.engine.gl import OffscreenRenderer
 from ssrl.leader import PDGains, PDLeader
 from tasks import truck
 
@@ -183,8 +184,6 @@ def render_frame(seat: Any) -> np.ndarray | None:
     if seat.render_mode != "rgb_array":
         return None
     if seat._renderer is None:
-        from ssrl.video.gl import OffscreenRenderer
-
         h, w = RENDER_SIZE
         seat._renderer = OffscreenRenderer(seat._env.physics.model, w, h)
     physics = seat._env.physics

@@ -39,6 +39,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from ssrl.engine.stepper import PHYSICS_FAULTS
 from ssrl.leader import PDLeader
 
 # x (m), y (m), heading (rad), yaw rate (rad/s): the order of `sense`.
@@ -79,7 +80,6 @@ class PhysicsFork:
     def predict(self, action: Sequence[float]) -> np.ndarray | None:
         """What the Follower would sense after one control step with the full 4-vector
         `action` from the run's present state; None if the fork's physics faulted."""
-        from ssrl.engine.stepper import PHYSICS_FAULTS
 
         self.calls += 1
         src, dst = self.physics._raw_data, self.copy._raw_data

@@ -51,6 +51,7 @@ from ssrl.engine.runs import (
 from ssrl.engine.stepper import StepBuffer, Stepper
 from ssrl.experiments.figures import exp1_figures
 from ssrl.experiments.metrics import summarize_exp1
+from ssrl.followers.modular import FOLLOWERS, check_saved_state
 from ssrl.followers.registry import build_follower, check_follower_list
 from ssrl.leader import GoalSchedule, PDLeader
 from ssrl.storage import atomic_savez
@@ -302,7 +303,6 @@ class Exp1Member:
         return {f"follower.{k}": v for k, v in self.follower.state_dict().items()}
 
     def load_state_dict(self, state) -> None:
-        from ssrl.followers.modular import FOLLOWERS, check_saved_state
 
         state = {k[len("follower.") :]: v for k, v in state.items() if k.startswith("follower.")}
         if type(self.follower) is FOLLOWERS.get(self.name):

@@ -51,6 +51,7 @@ from ssrl.engine.experiment import Experiment, trial_seed
 from ssrl.engine.identifiability import SwitchProbe, attach_physics
 from ssrl.engine.stepper import UNSTABLE, StepBuffer, Stepper
 from ssrl.experiments.exp1 import EXP1, Exp1Config, run_exp1
+from ssrl.experiments.figures import pyplot
 from ssrl.experiments.metrics import (
     SITUATION_USE_SHARE,
     delay_stats,
@@ -65,7 +66,7 @@ from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
 from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.lattice import LatticeFollower
 from ssrl.followers.mmrl import MMRLConfig, MMRLFollower
-from ssrl.followers.modular import OracleFollower, _ModularFollower
+from ssrl.followers.modular import ModularFollower, OracleFollower
 from ssrl.followers.registry import (
     FOLLOWERS,
     build_follower,
@@ -192,7 +193,7 @@ class Exp2Config:
 # -- Followers --------------------------------------------------------------------------------
 
 
-def told_oracle_from(trained: _ModularFollower) -> OracleFollower:
+def told_oracle_from(trained: ModularFollower) -> OracleFollower:
     """An oracle that acts with a copy of `trained`'s Q-tables (it learns on its own from
     there): the explicit-communication bound of a Follower trained like `trained`."""
     oracle = OracleFollower(trained.goals, trained.config, 0)
@@ -649,9 +650,8 @@ def _draw_arena(ax) -> None:
 
 
 def exp2_figures(run_dir: Path, config: Exp2Config, rows, steps, summary, last: int = 200) -> None:
-    from ssrl.experiments.figures import _plt
 
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.collections import LineCollection
 
     names = list(config.followers)

@@ -14,7 +14,9 @@ GOAL_RADIUS = 1.0
 SMOOTH = 50  # trials in the moving averages of the time-course figures
 
 
-def _plt():
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (files only, no display), loaded at the first
+    figure: importing an experiment loads no plotting library."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -54,7 +56,7 @@ def trajectories(
     max_per_panel: int = 1000,
 ) -> None:
     """Figs. 10-11: every trial's path per Follower and phase; red reached, grey missed."""
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.collections import LineCollection
 
     names = list(rows)
@@ -90,7 +92,7 @@ def trajectories(
 
 def success_curves(path: Path, rows: Mapping[str, list[dict]], window: int = SMOOTH) -> None:
     """Moving success rate of every Follower, phase boundaries dashed."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 3.2))
     for name, r in rows.items():
         ax.plot(moving_average([x["success"] for x in r], window), label=name, lw=1.2)
@@ -119,7 +121,7 @@ def goal_probabilities(
     path: Path, goal_names: Sequence[str], rows: Mapping[str, list[dict]], steps: Mapping[str, dict]
 ) -> None:
     """Fig. 12: share of decision steps with internal goal m selected, over trials."""
-    plt = _plt()
+    plt = pyplot()
     # Followers told the Leader's goal (oracle, single-told) would only plot the schedule.
     names = [n for n in rows if not getattr(FOLLOWERS.get(n), "listens", False)] or list(rows)
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.4 * len(names)), squeeze=False)
@@ -141,7 +143,7 @@ def goal_probabilities(
 
 def situation_probabilities(path: Path, rows: list[dict], st: Mapping[str, np.ndarray]) -> None:
     """Fig. 13: mean posterior P(situation j) per trial (SSRL)."""
-    plt = _plt()
+    plt = pyplot()
     post = st["posterior"].astype(np.float64)
     offsets = st["step_offsets"]
     n = len(offsets) - 1
@@ -166,7 +168,7 @@ def situation_probabilities(path: Path, rows: list[dict], st: Mapping[str, np.nd
 
 def reward_functions(path: Path, goals: Mapping[str, Sequence[float]], kappa: float) -> None:
     """Fig. 14: the internal reward G^m (eq. 19) of each goal over the arena."""
-    plt = _plt()
+    plt = pyplot()
     xs = np.linspace(-2, 9, 221)
     X, Y = np.meshgrid(xs, xs)
     fig, axes = plt.subplots(1, len(goals), figsize=(3.4 * len(goals), 3.0), squeeze=False)
@@ -184,7 +186,7 @@ def reward_functions(path: Path, goals: Mapping[str, Sequence[float]], kappa: fl
 
 def switching_figure(path: Path, switching: list[dict]) -> None:
     """Success against k (log axis) per Follower; detection delay against k where recognised."""
-    plt = _plt()
+    plt = pyplot()
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.4))
     names = list(dict.fromkeys(e["follower"] for e in switching))
     for name in names:

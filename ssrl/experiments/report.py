@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.engine.progress import compact_seeds
+from ssrl.experiments.metrics import SITUATION_USE_SHARE, merged_order, t_interval
 from ssrl.storage import read_json
 
 IDENT_KEYS = (
@@ -122,11 +124,10 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     return "\n".join(lines)
 
 
-def _mean_sd(values: Sequence[float | None], digits: int = 2) -> str:
+def mean_sd(values: Sequence[float | None], digits: int = 2) -> str:
     """Mean ± sample standard deviation [95 % Student-t interval] over seeds, then the per-seed
     values in seed order. A seed whose value is None (an order statistic that falls on an
     undetected switch) is shown as "—", and then no mean is given."""
-    from ssrl.experiments.metrics import t_interval
 
     per_seed = ", ".join("—" if v is None else f"{v:.{digits}f}" for v in values)
     undetected = sum(v is None for v in values)
@@ -144,7 +145,7 @@ def _mean_sd(values: Sequence[float | None], digits: int = 2) -> str:
 def _nmi_cell(values: Sequence[float | None]) -> str:
     """NMI or purity over seeds; "-" for a Follower with no situations (None in every seed,
     or a summary from before the metric)."""
-    return "-" if all(v is None for v in values) else _mean_sd(values, 3)
+    return "-" if all(v is None for v in values) else mean_sd(values, 3)
 
 
 def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
@@ -174,13 +175,13 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         lines[-1] += "---|" * 4
     for name in followers:
         got = [s["followers"][name] for s in summaries]
-        extra = "".join(f" {_mean_sd([g.get(k) for g in got], 0)} |" for k in IDENT_KEYS if ident)
+        extra = "".join(f" {mean_sd([g.get(k) for g in got], 0)} |" for k in IDENT_KEYS if ident)
         lines.append(
-            f"| `{name}` | {_mean_sd([g['success_last100'] for g in got])} "
-            f"| {_mean_sd([g['success_rate'] for g in got])} "
-            f"| {_mean_sd([g['detection_delay_median'] for g in got], 0)} "
-            f"| {_mean_sd([g['detection_delay_p90'] for g in got], 0)} "
-            f"| {_mean_sd([g['false_switch_rate'] for g in got])} "
+            f"| `{name}` | {mean_sd([g['success_last100'] for g in got])} "
+            f"| {mean_sd([g['success_rate'] for g in got])} "
+            f"| {mean_sd([g['detection_delay_median'] for g in got], 0)} "
+            f"| {mean_sd([g['detection_delay_p90'] for g in got], 0)} "
+            f"| {mean_sd([g['false_switch_rate'] for g in got])} "
             f"| {_nmi_cell([g.get('situation_purity') for g in got])} "
             f"| {_nmi_cell([g.get('situation_nmi') for g in got])} |" + extra
         )
@@ -262,7 +263,6 @@ def _ident_cells(e: Mapping, n: int, excess: bool = True) -> str:
 
 
 def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
-    from ssrl.engine.progress import compact_seeds
 
     done = sweep["completed_seeds"]
     text = f"{what}, {len(done)} seeds ({compact_seeds(done)}): {how}"
@@ -367,7 +367,6 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
 
 def _share() -> str:
     """`metrics.SITUATION_USE_SHARE` as the tables write a percentage ("1 %")."""
-    from ssrl.experiments.metrics import SITUATION_USE_SHARE
 
     return f"{100 * SITUATION_USE_SHARE:g} %"
 
@@ -378,7 +377,6 @@ def _per_key_table(
     """A table of a by-key metric (sweep.Metric kind "by_key"): one row per (label, its keys'
     stats), one column per key, in the keys' order over all rows (`metrics.merged_order`);
     each cell its mean ± sd [interval] with one decimal, "-" where the row has no such key."""
-    from ssrl.experiments.metrics import merged_order
 
     keys = merged_order([list(stats) for _, stats in rows])
     width = row_head.count("|") + 1 + len(keys)

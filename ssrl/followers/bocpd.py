@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ssrl.config import FollowerConfig
-from ssrl.followers.modular import SSRLFollower, _prefixed, _recognize, predictor_features
+from ssrl.followers.modular import SSRLFollower, predictor_features, prefixed, recognize
 from ssrl.learners.bocpd import RunLengthPosterior, robust_log_lik
 
 
@@ -114,7 +114,7 @@ class BocpdDetector:
 
     def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
         self.config = BocpdConfig(**json.loads(str(d["config"])))
-        self.posterior = RunLengthPosterior.from_state_dict(_prefixed(d, "run."))
+        self.posterior = RunLengthPosterior.from_state_dict(prefixed(d, "run."))
         self.scale2 = float(d["scale2"])
         self.n_alarms = int(d["n_alarms"])
 
@@ -155,7 +155,7 @@ class BocpdSSRLFollower(SSRLFollower):
         rec_ = self.recognizer
         old_candidate = rec_._candidate
         cand_err = old_candidate._error(phi, y) if old_candidate is not None else None
-        rec = _recognize(rec_, phi, y)
+        rec = recognize(rec_, phi, y)
         if rec.dropped:
             self.switching.remove_last_situation()
         if rec.allocated:
@@ -177,4 +177,4 @@ class BocpdSSRLFollower(SSRLFollower):
 
     def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
         super().load_state_dict(d)
-        self.detector.load_state_dict(_prefixed(d, "bocpd."))
+        self.detector.load_state_dict(prefixed(d, "bocpd."))

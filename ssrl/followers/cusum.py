@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ssrl.config import FollowerConfig
-from ssrl.followers.modular import SSRLFollower, _recognize, predictor_features
+from ssrl.followers.modular import SSRLFollower, predictor_features, recognize
 
 NOISE_MODELS = ("gaussian", "student-t")
 
@@ -136,7 +136,7 @@ class CusumSSRLFollower(SSRLFollower):
         # The candidate's a-priori error on this sample, before the recognizer lets it learn it.
         old_candidate = rec_._candidate
         cand_err = old_candidate._error(phi, y) if old_candidate is not None else None
-        rec = _recognize(rec_, phi, y)
+        rec = recognize(rec_, phi, y)
         self._posterior = rec.posterior
         if rec.dropped:
             self.switching.remove_last_situation()

@@ -38,7 +38,7 @@ import numpy as np
 
 from ssrl.config import FollowerConfig
 from ssrl.followers.base import FollowerObservation, TrialOutcome
-from ssrl.followers.modular import _ModularFollower
+from ssrl.followers.modular import ModularFollower
 from ssrl.leader import PDLeader, wrap_angle
 
 HAZARD = 0.01  # P(the Leader changes goal) per control step
@@ -93,7 +93,7 @@ def gaussian_log_likelihood(y: np.ndarray, prediction, sigma: np.ndarray = SIGMA
     return -0.5 * float(r @ r)
 
 
-class IdealObserverFollower(_ModularFollower):
+class IdealObserverFollower(ModularFollower):
     """The exact Bayesian posterior over the Leader's goals; acts with the MAP goal."""
 
     name = "ideal-observer"
@@ -116,7 +116,7 @@ class IdealObserverFollower(_ModularFollower):
         self._reset_filter_trial()
 
     @classmethod
-    def from_trained(cls, trained: _ModularFollower) -> IdealObserverFollower:
+    def from_trained(cls, trained: ModularFollower) -> IdealObserverFollower:
         """An ideal observer acting with a copy of `trained`'s Q-tables (Exp2, as `oracle`)."""
         out = cls(trained.goals, trained.config, 0)
         out.q = trained.copied_q_tables(out.name)

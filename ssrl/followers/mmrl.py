@@ -28,10 +28,11 @@ import numpy as np
 from ssrl.config import FollowerConfig
 from ssrl.followers.modular import (
     N_FEATURES,
+    ModularFollower,
     SSRLFollower,
-    _ModularFollower,
-    _prefixed,
     predictor_features,
+    prefixed,
+    progress,
 )
 from ssrl.learners.predictors import LinearPredictor, _update_batch
 
@@ -69,7 +70,7 @@ class MMRLConfig:
             raise ValueError(f"MMRLConfig: need sigma > 0, alpha <= 1, floor < 1/M: {self}")
 
 
-class MMRLFollower(_ModularFollower):
+class MMRLFollower(ModularFollower):
     """Doya et al.'s MMRL recognition behind this project's Q-tables and switching network."""
 
     name = "mmrl"
@@ -150,7 +151,6 @@ class MMRLFollower(_ModularFollower):
         self._set_goal(self.switching.select(self.situation, self.rng), obs.position)
 
     def _end_of_trial_credit(self, m: int, d_end: float) -> None:
-        from ssrl.followers.modular import progress
 
         if self.situation >= 0:
             self.switching.update(self.situation, m, progress(self._goal_start_distance, d_end))
@@ -168,7 +168,7 @@ class MMRLFollower(_ModularFollower):
         super().load_state_dict(d)
         self.mmrl = MMRLConfig(**json.loads(str(d["mmrl.config"])))
         self.modules = [
-            LinearPredictor.from_state_dict(_prefixed(d, f"module{i}."))
+            LinearPredictor.from_state_dict(prefixed(d, f"module{i}."))
             for i in range(self.mmrl.n_modules)
         ]
         self.responsibility = np.array(d["responsibility"], dtype=np.float64)

@@ -40,6 +40,7 @@ from ssrl.learners.predictors import _check_float
 from ssrl.learners.qlearning import FOLLOWER_ACTIONS, QTable, StateDiscretizer
 from ssrl.learners.recognizer import Recognition, RecognizerConfig, SituationRecognizer
 from ssrl.learners.switching import GoalSwitchingNetwork
+from ssrl.storage import atomic_savez, load_npz
 
 # The action table as Python floats: the same numbers as FOLLOWER_ACTIONS, read without a
 # numpy scalar per step.
@@ -81,7 +82,7 @@ def predictor_features(
     )
 
 
-class _ModularFollower:
+class ModularFollower:
     """Q-learning toward a selected internal goal; subclasses choose the goal."""
 
     name = "modular"
@@ -267,12 +268,12 @@ class _ModularFollower:
         self.situation = int(meta["situation"])
         self.rng.bit_generator.state = meta["rng"]
         for i in range(len(self.q)):
-            self.q[i] = QTable.from_state_dict(_prefixed(d, f"q{i}."))
+            self.q[i] = QTable.from_state_dict(prefixed(d, f"q{i}."))
         if self.switching is not None:
-            self.switching = GoalSwitchingNetwork.from_state_dict(_prefixed(d, "switching."))
+            self.switching = GoalSwitchingNetwork.from_state_dict(prefixed(d, "switching."))
 
 
-def _recognize(recognizer: SituationRecognizer, phi: np.ndarray, y: np.ndarray) -> Recognition:
+def recognize(recognizer: SituationRecognizer, phi: np.ndarray, y: np.ndarray) -> Recognition:
     """recognizer.step(phi, y) for features built from checked observations; only features
     that overflowed (positions near 1e308) take the checked path, which names them."""
     if math.isfinite(float(phi.sum())):
@@ -296,11 +297,12 @@ def _check_observation(obs: FollowerObservation) -> None:
                 raise ValueError(f"FollowerObservation.{name} must be finite, got {value!r}")
 
 
-def _prefixed(d: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+def prefixed(d: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    """The entries of `d` under `prefix`, the prefix removed: one part of a state dict."""
     return {k[len(prefix) :]: v for k, v in d.items() if k.startswith(prefix)}
 
 
-class SSRLFollower(_ModularFollower):
+class SSRLFollower(ModularFollower):
     """The paper's Situation-Sensitive RL Follower (section 4)."""
 
     name = "ssrl"
@@ -341,7 +343,7 @@ class SSRLFollower(_ModularFollower):
 
     def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
         phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
-        rec = _recognize(self.recognizer, phi, np.array([float(obs.yaw_rate)]))
+        rec = recognize(self.recognizer, phi, np.array([float(obs.yaw_rate)]))
         self._posterior = rec.posterior
         if rec.dropped:
             self.switching.remove_last_situation()
@@ -375,11 +377,11 @@ class SSRLFollower(_ModularFollower):
 
     def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
         super().load_state_dict(d)
-        self.recognizer = SituationRecognizer.from_state_dict(_prefixed(d, "recognizer."))
+        self.recognizer = SituationRecognizer.from_state_dict(prefixed(d, "recognizer."))
         self._posterior = np.array(d["posterior"], dtype=np.float64)
 
 
-class SingleFollower(_ModularFollower):
+class SingleFollower(ModularFollower):
     """The paper's baseline: one Q-table for every goal and a one-row switching network."""
 
     name = "single"
@@ -402,7 +404,7 @@ class SingleFollower(_ModularFollower):
         self.switching.update(0, m, progress(self._goal_start_distance, d_end))
 
 
-class OracleFollower(_ModularFollower):
+class OracleFollower(ModularFollower):
     """Explicit communication: told the Leader's goal, it uses that goal's Q-table."""
 
     name = "oracle"
@@ -424,7 +426,7 @@ class OracleFollower(_ModularFollower):
             self._set_goal(m, obs.position)
 
 
-class SingleGivenFollower(_ModularFollower):
+class SingleGivenFollower(ModularFollower):
     """The baseline with an explicitly given internal goal (section 5.2): one Q-table, one
     fixed goal, no switching module. The goal is the first of `goals` until `give_goal`."""
 
@@ -457,7 +459,7 @@ def progress(d_start: float, d_end: float) -> float:
     return 1.0 - d_end / max(d_start, 1e-9)
 
 
-FOLLOWERS: dict[str, type[_ModularFollower]] = {
+FOLLOWERS: dict[str, type[ModularFollower]] = {
     "ssrl": SSRLFollower,
     "single": SingleFollower,
     "single-given": SingleGivenFollower,
@@ -471,7 +473,7 @@ def make_follower(
     goals: Mapping[str, Sequence[float]],
     config: FollowerConfig | None = None,
     seed: int | np.random.SeedSequence = 0,
-) -> _ModularFollower:
+) -> ModularFollower:
     """One of our Followers by name."""
     try:
         cls = FOLLOWERS[name]
@@ -534,16 +536,14 @@ def check_saved_state(fresh: Mapping[str, np.ndarray], saved: Mapping[str, np.nd
             raise ValueError(f"{key!r} = {got.tolist()!r}, the config gives {want.tolist()}")
 
 
-def save_follower(follower: _ModularFollower, path) -> None:
+def save_follower(follower: ModularFollower, path) -> None:
     """Writes a Follower to an .npz file (arrays and a JSON header; no pickle)."""
-    from ssrl.storage import atomic_savez
 
     atomic_savez(path, follower.state_dict())
 
 
-def load_follower(path) -> _ModularFollower:
+def load_follower(path) -> ModularFollower:
     """Reads a Follower written by `save_follower`."""
-    from ssrl.storage import load_npz
 
     d = load_npz(path)
     try:

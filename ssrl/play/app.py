@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from ssrl.config import FollowerConfig
+from ssrl.play.session import PlayConfig, PlaySession, load_trained
 
 
 def default_out() -> Path:
@@ -26,10 +27,10 @@ def play_main(
 ) -> int:
     """Serves a play session until Ctrl-C; every finished trial is on disk as it ends."""
     try:
+        # aiohttp (the play extra) is optional: loaded only when a session is served.
         from ssrl.play.server import PlayServer, serve
     except ImportError as e:
         raise ValueError(f"ssrl play needs aiohttp: pip install 'ssrl[play]' ({e})") from None
-    from ssrl.play.session import PlayConfig, PlaySession, load_trained
 
     trained, run_name, digest = (None, None, None)
     if from_run is not None:

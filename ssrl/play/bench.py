@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.play.session import PlayConfig, PlaySession, source_commit
+
 
 def quantiles(values) -> dict:
     v = np.asarray(list(values), np.float64)
@@ -39,8 +41,8 @@ def quantiles(values) -> dict:
 def measure(presses: int = 80, interval: float = 0.23, seed: int = 0) -> dict:
     from playwright.sync_api import sync_playwright
 
+    # The browser and the server need the play extra (Playwright, aiohttp): loaded here only.
     from ssrl.play.browser import ServerThread, launch_chromium
-    from ssrl.play.session import PlayConfig, PlaySession, source_commit
 
     with tempfile.TemporaryDirectory() as tmp:
         session = PlaySession(PlayConfig(seed=seed, time_limit=600.0), Path(tmp) / "s")

@@ -32,8 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.engine.experiment import trial_seed
+from ssrl.engine.rollout import run_trial
+from ssrl.experiments.exp1 import load_config, make_env
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
 from ssrl.followers.modular import predictor_features
+from ssrl.followers.registry import load_follower
+from ssrl.leader import PDLeader
+from ssrl.storage import atomic_write_text
 
 FIT_SEED_OFFSET = 1_000_000  # trial seeds of the fit set: (run seed, offset + goal * 10^4 + t)
 MEASURE_SEED_OFFSET = 2_000_000  # and of the measurement set
@@ -72,11 +78,6 @@ class GoalData:
 def play(run_dir, cusum: CusumConfig, trials: int, seed_offset: int) -> list[GoalData]:
     """`trials` trials per fixed Leader goal, each goal with a fresh copy of the run's trained
     ssrl as ssrl-cusum under `cusum` (it keeps learning across the goal's trials, as in a run)."""
-    from ssrl.engine.experiment import trial_seed
-    from ssrl.engine.rollout import run_trial
-    from ssrl.experiments.exp1 import load_config, make_env
-    from ssrl.followers.registry import load_follower
-    from ssrl.leader import PDLeader
 
     run_dir = Path(run_dir)
     config = load_config(run_dir)
@@ -293,7 +294,5 @@ def calibrate_cusum_main(run_dir, trials: int = 100, seed: int = 0, out=None) ->
     summary = _finite(calibrate_cusum(run_dir, trials, seed))
     print(format_summary(summary))
     if out is not None:
-        from ssrl.storage import atomic_write_text
-
         atomic_write_text(Path(out), json.dumps(summary, indent=1) + "\n")
     return 0

@@ -70,6 +70,11 @@ from typing import Any
 
 import numpy as np
 
+from ssrl.engine.experiment import trial_seed
+from ssrl.engine.rollout import run_trial
+from ssrl.experiments.exp1 import Exp1Config, make_env, plan_trials
+from ssrl.followers.policy import PolicyFollower
+from ssrl.leader import PDLeader
 from ssrl.storage import atomic_savez, atomic_write_json, atomic_write_text, load_npz, read_json
 
 CURVE_COLUMNS = (
@@ -279,6 +284,7 @@ def policy_kwargs(config: TrainConfig) -> dict[str, Any]:
 
 
 def action_scale() -> list[float]:
+    # The adapter imports gymnasium, an optional extra: loaded only where a policy is used.
     from ssrl.adapters.gymnasium_env import STEER_DRIVE_HIGH
 
     return STEER_DRIVE_HIGH.tolist()
@@ -521,11 +527,6 @@ def evaluate(
     Follower; the learning-phase trials are skipped (a frozen policy learns nothing in them).
     `blocks` ("k=1", "k=10", "mid", ...) restricts to some blocks; None runs them all.
     """
-    from ssrl.engine.experiment import trial_seed
-    from ssrl.engine.rollout import run_trial
-    from ssrl.experiments.exp1 import make_env, plan_trials
-    from ssrl.followers.policy import PolicyFollower
-    from ssrl.leader import PDLeader
 
     follower = PolicyFollower(policy)
     env = make_env(exp1_config)
@@ -873,8 +874,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         n = train(config, args.steps, args.out, log=lambda m: print(m, flush=True))
         print(f"trained to {n} env steps in {args.out}")
     elif args.command == "evaluate":
-        from ssrl.experiments.exp1 import Exp1Config
-
         switch = tuple(int(x) for x in args.switch_every.split(",") if x.strip())
         config = Exp1Config(
             schedule=args.schedule,

@@ -45,7 +45,8 @@ from ssrl.experiments.exp1 import EXP1
 from ssrl.experiments.metrics import delay_stats, delays_until_correct, false_switches
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector
 from ssrl.followers.modular import predictor_features
-from ssrl.storage import atomic_write_json
+from ssrl.followers.registry import load_follower
+from ssrl.storage import atomic_write_json, read_json
 
 # The default grid: each knob swept with the detector's others at their defaults.
 GRID: dict[str, dict[str, list[float]]] = {
@@ -155,7 +156,6 @@ def error_stream(
     Follower's on this Follower's path, which tells the path from the predictors apart. The
     initial selection is then that Follower's own recorded situation at the block's first step;
     its block must be the same trials (`check_same_trials`)."""
-    from ssrl.followers.registry import load_follower
 
     run = RunData(run_dir, EXP1)
     trials = block_trials(run, follower, block)
@@ -577,8 +577,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     if args.crossed_summary:
-        from ssrl.storage import read_json
-
         print(
             crossed_table([read_json(Path(d) / "detect_sweep.json") for d in args.crossed_summary])
         )

@@ -9,18 +9,35 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ssrl.engine.experiment import trial_seed
 from ssrl.engine.identifiability import (
     SENSED,
     TOLERANCE,
     SwitchProbe,
     attach_physics,
 )
-from ssrl.leader import PDLeader
+from ssrl.engine.rollout import play_trial, record_columns, run_trial
+from ssrl.engine.stepper import StepBuffer, Stepper
+from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env
+from ssrl.experiments.exp2 import told_oracle_from
+from ssrl.experiments.metrics import (
+    delay_stats,
+    delays_until_correct,
+    false_switches,
+    goal_of_situation,
+    identifiability_entry,
+)
+from ssrl.experiments.report import mean_sd
+from ssrl.followers.ideal import IdealObserverFollower
+from ssrl.followers.registry import load_follower
+from ssrl.followers.scripted import ConstantFollower, CopyFollower
+from ssrl.leader import GoalSchedule, PDLeader
+from ssrl.play.session import source_commit
+from ssrl.storage import atomic_write_json, read_json
+from ssrl.studies.posthoc import identify_run
 
 
 def _study_trial(env, old, new, partner, switch_step, probe, seed):
-    from ssrl.engine.rollout import run_trial
-    from ssrl.followers.scripted import ConstantFollower, CopyFollower
 
     env.task.random.seed(seed)
     follower = CopyFollower(env.task.goals) if partner == "copy" else ConstantFollower(0.0, 3.0)
@@ -96,22 +113,6 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
     excess delays, false switches per 100 steps: as the runs' switching summaries count them
     (`metrics`). Trial 0 only sets the goal before the block; the Followers play 1..trials."""
     from pathlib import Path
-
-    from ssrl.engine.experiment import trial_seed
-    from ssrl.engine.rollout import play_trial, record_columns
-    from ssrl.engine.stepper import StepBuffer, Stepper
-    from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env
-    from ssrl.experiments.exp2 import told_oracle_from
-    from ssrl.experiments.metrics import (
-        delay_stats,
-        delays_until_correct,
-        false_switches,
-        goal_of_situation,
-        identifiability_entry,
-    )
-    from ssrl.followers.ideal import IdealObserverFollower
-    from ssrl.followers.registry import load_follower
-    from ssrl.leader import GoalSchedule
 
     trained = load_follower(Path(exp1_dir) / "follower_ssrl.npz")
     schedule = GoalSchedule.every(
@@ -229,7 +230,6 @@ def format_compare(r: dict) -> str:
 def summary_table(results: Sequence[dict]) -> str:
     """The README's table over seeds: per k and Follower, each measure as mean ± sample sd
     [95 % Student-t interval] (per-seed values, in the order given), `report`'s style."""
-    from ssrl.experiments.report import _mean_sd
 
     seeds = [r["seed"] for r in results]
     if len(set(seeds)) != len(seeds):
@@ -249,7 +249,7 @@ def summary_table(results: Sequence[dict]) -> str:
     for k in ks:
         for name in results[0]["blocks"][k]:
             cells = [
-                _mean_sd([r["blocks"][k][name][key] for r in results], digits)
+                mean_sd([r["blocks"][k][name][key] for r in results], digits)
                 for key, _, digits in COLUMNS
             ]
             lines.append(f"| {k} | `{name}` | " + " | ".join(cells) + " |")
@@ -300,37 +300,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.replay:
         import time
 
-        from ssrl.studies.posthoc import identify_run
-
         t0 = time.perf_counter()
         identify_run(args.replay, figures=not args.no_figures)
         print(f"{args.replay}: done in {time.perf_counter() - t0:.1f} s")
         return 0
     if args.summary:
-        from ssrl.storage import read_json
-
         print(summary_table([read_json(p) for p in args.summary]))
         return 0
     if args.compare:
         ks = [int(x) for x in args.k.split(",") if x.strip()]
         r = compare_blocks(args.compare, ks, args.trials, args.seed)
         if args.json:
-            from ssrl.storage import atomic_write_json
-
             atomic_write_json(args.json, r)
         print(format_compare(r))
         return 0
     if args.tolerance_summary:
-        from ssrl.storage import read_json
-
         print(format_tolerance(read_json(args.tolerance_summary)))
         return 0
     r = tolerance_study(range(args.seeds))
     if args.json:
         import sys
-
-        from ssrl.play.session import source_commit
-        from ssrl.storage import atomic_write_json
 
         record = {k: v for k, v in r.items() if not k.startswith("seconds_")}
         record["delays"] = {f"{scale:g}": d for scale, d in r["delays"].items()}
@@ -381,7 +370,6 @@ def format_tolerance(r: dict) -> str:
     """The tolerance study's table: per tolerance scale, the delays' median, p90 and max, the
     switches never identified, and how many have the same delay as at the tolerance itself.
     `r` is `tolerance_study`'s result or the JSON that `--json` wrote from it."""
-    from ssrl.experiments.metrics import delay_stats
 
     delays = {float(scale): d for scale, d in r["delays"].items()}
     if 1.0 not in delays:

@@ -37,6 +37,10 @@ import mujoco
 import numpy as np
 from dm_control.rl import control
 
+from ssrl.engine.rollout import run_trial
+from ssrl.engine.timing import side_by_side
+from ssrl.followers.scripted import ConstantFollower, CopyFollower
+from ssrl.leader import PDLeader
 from tasks import checkpoints as cp
 from tasks import truck
 
@@ -289,9 +293,6 @@ def check_bicycle(setup: Setup) -> Check:
 
 def check_leader_needs_follower(setup: Setup, seeds: Sequence[int] = (0, 1, 2)) -> Check:
     """tests/test_truck_physics.py: test_leader_needs_the_follower."""
-    from ssrl.engine.rollout import run_trial
-    from ssrl.followers.scripted import ConstantFollower, CopyFollower
-    from ssrl.leader import PDLeader
 
     alone_ok = together_ok = n = 0
     closest_alone, slowest_together = math.inf, 0
@@ -435,7 +436,6 @@ def drive_path(env, moves, lag=0):
     """The Leader with a partner copying a PD controller toward the Leader's sub-goal, or toward
     the previous one for `lag` control steps after each switch (None: forever). Returns the
     task's status, the checkpoints reached and the path (tests/test_checkpoints_task.py too)."""
-    from ssrl.leader import PDLeader
 
     task, lattice = env.task, env.task.lattice
     goals = {str(i): xy for i, xy in enumerate(lattice.nodes)}
@@ -636,7 +636,6 @@ def machine() -> str:
 def bench_physics_per_second(seconds: float = 20.0, rounds: int = 9):
     """`ssrl bench` row: one simulated second of bare mj_step, chosen set-up against `OLD`,
     interleaved round by round (the ratio is the speed-up the set-up buys)."""
-    from ssrl.engine.timing import side_by_side
 
     new, old = _physics_runner(CHOSEN, seconds), _physics_runner(OLD, seconds)
     return side_by_side(

@@ -18,7 +18,19 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from ssrl.engine.replay import StepView
+from ssrl.engine.rollout import run_trial
+from ssrl.engine.stepper import StepBuffer, Stepper
 from ssrl.engine.timing import BenchRow, interleaved, side_by_side
+from ssrl.experiments.exp1 import Exp1Config, Exp1Member, run_exp1
+from ssrl.experiments.sweep import run_sweep
+from ssrl.followers.base import TrialOutcome
+from ssrl.followers.modular import make_follower
+from ssrl.leader import PDLeader
+from ssrl.studies.physics import bench_physics_per_second
+from ssrl.tools.costs import bench_checkpoint as checkpoint_row
+from ssrl.tools.profile_agents import PAPER_FOLLOWERS, replayer
+from ssrl.video import Caption, FrameRenderer, VideoFile, check_size
 
 _ACTION = (0.2, 3.0, 0.2, 3.0)  # both agents pushing and turning: a typical control step
 
@@ -65,8 +77,6 @@ def bench_stepper(steps: int = 400, rounds: int = 9) -> BenchRow:
     """One control step of `Stepper.step` on its lean path (both agents' commands in, the
     Follower's view out: the Leader's PD law, the task's step, the fault check, the path
     record) against `mj_step` for the same substeps. The Follower's action is fixed."""
-    from ssrl.engine.stepper import StepBuffer, Stepper
-    from ssrl.leader import PDLeader
     from tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})
@@ -99,10 +109,6 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
 
     The Follower replays a recorded stream of observations, so only its own cost is timed.
     """
-    from ssrl.engine.rollout import run_trial
-    from ssrl.followers.base import TrialOutcome
-    from ssrl.followers.modular import make_follower
-    from ssrl.leader import PDLeader
     from tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})
@@ -156,7 +162,6 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
 def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
     """A whole (reduced) Experiment 1, three Followers in one process, per control step,
     against raw physics for the same number of control steps."""
-    from ssrl.experiments.exp1 import Exp1Config, run_exp1
     from tasks import truck
 
     # The three Followers BENCHMARKS.md measured (the default list has grown since).
@@ -207,7 +212,6 @@ def exp1_line(small: int = 2, large: int = 100, rounds: int = 3) -> dict[str, fl
         return _EXP1_LINE[key]
     import csv
 
-    from ssrl.experiments.exp1 import Exp1Config, run_exp1
     from tasks import truck
 
     raw, _ = raw_physics(truck.load("push"))
@@ -301,8 +305,7 @@ def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
     second, identical member whose results must be equal. Medians over trials of the per-trial
     costs per step; the name carries the `env.step` path's ratio from the same run. Trials
     only: a run's fixed costs (building the environments, the run folder's writes) are out."""
-    from ssrl.engine.stepper import Stepper
-    from ssrl.experiments.exp1 import Exp1Config, Exp1Member
+    import time
 
     config = Exp1Config(trials_per_phase=trials_per_phase)
     lean_t, full_t, raw_t = [], [], []
@@ -343,7 +346,6 @@ def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
 
 def _bench_states(frames: int):
     """`frames` states of a cart driven in a curve, and step views whose situation switches."""
-    from ssrl.engine.replay import StepView
     from tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0, "time_limit": 1e6})
@@ -366,7 +368,6 @@ def bench_video_pipeline(
     """Frames per second of the whole pipeline (render + trail + overlay + encode to MP4)
     against bare `OffscreenRenderer` rendering of the same states, same camera, resolution and
     scene flags (shadows off), interleaved round by round; medians."""
-    from ssrl.video import Caption, FrameRenderer, VideoFile, check_size
 
     check_size(width, height)
     if frames < 2 or rounds < 1:
@@ -426,7 +427,6 @@ def bench_sweep(n_seeds: int = 4, trials_per_phase: int = 10, rounds: int = 2) -
     All three followers, figures off (drawn once, in the driver, after the parallel part). The
     times include starting the worker processes, as a user's sweep does.
     """
-    from ssrl.experiments.sweep import run_sweep
 
     def sweep(workers: int) -> None:
         with tempfile.TemporaryDirectory() as d:
@@ -457,16 +457,13 @@ def bench_sweep(n_seeds: int = 4, trials_per_phase: int = 10, rounds: int = 2) -
 
 def bench_physics() -> BenchRow:
     """One simulated second of bare mj_step: the chosen set-up against the old 5 ms one."""
-    from ssrl.studies.physics import bench_physics_per_second
 
     return bench_physics_per_second()
 
 
 def bench_checkpoint() -> BenchRow:
     """A checkpoint write at trial ~4000 against one at trial ~400 of the same run."""
-    from ssrl.tools.costs import bench_checkpoint as run
-
-    return run()
+    return checkpoint_row()
 
 
 def bench_followers(rounds: int = 9, n_trials: int = 9, n_steps: int = 480) -> BenchRow:
@@ -476,7 +473,6 @@ def bench_followers(rounds: int = 9, n_trials: int = 9, n_steps: int = 480) -> B
 
     Issue 12 gives the whole run 1.3x the physics; this is the agents' share of it.
     """
-    from ssrl.tools.profile_agents import PAPER_FOLLOWERS, replayer
 
     per_follower = []
     t_raw_all: list[float] = []

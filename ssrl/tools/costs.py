@@ -15,6 +15,11 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ssrl.engine import runs
+from ssrl.engine.timing import BenchRow
+from ssrl.experiments import exp1
+from ssrl.followers.registry import file_label
+
 if TYPE_CHECKING:
     from ssrl.engine.timing import BenchRow
 
@@ -28,9 +33,6 @@ def checkpoint_times(
     trials run in about a minute; a chunk then holds fewer steps than at the paper's scale,
     the same at trial 400 as at trial 4000, which is what the row compares.
     """
-    from ssrl.engine import runs
-    from ssrl.experiments import exp1
-    from ssrl.followers.registry import file_label
 
     per_phase = -(-trials // 3)
     config = exp1.Exp1Config(
@@ -59,7 +61,6 @@ def checkpoint_times(
 
 def bench_checkpoint(trials: int = 4000, every: int = 100) -> BenchRow:
     """The `checkpoint` row: median checkpoint write at trials ~4000 against ~400, one run."""
-    from ssrl.engine.timing import BenchRow
 
     times = checkpoint_times(trials, every)
     # Five checkpoints around each point.

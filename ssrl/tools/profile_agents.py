@@ -28,6 +28,11 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from ssrl.engine.rollout import run_trial
+from ssrl.followers.base import TrialOutcome
+from ssrl.followers.registry import FOLLOWERS
+from ssrl.leader import PDLeader
+
 PAPER_FOLLOWERS = ("ssrl", "single", "oracle")
 ALL_FOLLOWERS = ("ssrl", "single", "oracle", "ssrl-cusum", "mmrl")
 
@@ -172,10 +177,6 @@ def decision_costs(
 def replayer(name: str, n_trials: int, n_steps: int) -> tuple[Callable[[], None], int, object]:
     """A Follower `name` after `n_trials` real trials, and a function that replays its last
     `n_steps` observations through it as one trial; also the environment."""
-    from ssrl.engine.rollout import run_trial
-    from ssrl.followers.base import TrialOutcome
-    from ssrl.followers.registry import FOLLOWERS
-    from ssrl.leader import PDLeader
     from tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})

@@ -38,7 +38,7 @@ Design choices:
 * If the OpenGL backend cannot start, `RenderingUnavailable` says what to install.
 
 * Nothing sets `MUJOCO_GL`: the OpenGL backend is chosen when the first renderer opens
-  (`ssrl.video.gl`: a user's `MUJOCO_GL`, else GLFW with a display, else EGL), so importing
+  (`ssrl.engine.gl`: a user's `MUJOCO_GL`, else GLFW with a display, else EGL), so importing
   this package, MuJoCo or the tasks loads no OpenGL library.
 
 The package by responsibility: `gl` (backend choice, `OffscreenRenderer`), `overlay` (palette
@@ -47,8 +47,8 @@ and text panel), `scene` (`FrameRenderer`, `Trail`), `encode` (`VideoFile`, `rea
 `ssrl.tools.bench.bench_video_pipeline`.
 """
 
+from ssrl.engine.gl import OffscreenRenderer, RenderingUnavailable, backend
 from ssrl.video.encode import VideoFile, check_fps, read_video, write_still
-from ssrl.video.gl import OffscreenRenderer, RenderingUnavailable, backend
 from ssrl.video.overlay import NO_SITUATION, SITUATION_COLORS, Caption, situation_color
 from ssrl.video.scene import (
     CAMERAS,

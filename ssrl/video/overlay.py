@@ -95,7 +95,7 @@ class Caption:
     speed: float = 1.0  # playback speed relative to real time, shown when not 1
 
 
-class _Overlay:
+class Overlay:
     """The top-right text panel, laid out for one frame size."""
 
     def __init__(self, width: int, height: int, goal_colors: dict[str, tuple]) -> None:

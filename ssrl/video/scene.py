@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ssrl.video.gl import OffscreenRenderer, import_mujoco
-from ssrl.video.overlay import Caption, _Overlay, situation_color
+from ssrl.engine.gl import OffscreenRenderer, import_mujoco
+from ssrl.video.overlay import Caption, Overlay, situation_color
 
 if TYPE_CHECKING:
     from ssrl.engine.replay import StepView
@@ -145,7 +145,7 @@ def _box_between(mj, geom, a, b, half_width: float, half_height: float, rgba) ->
 class FrameRenderer:
     """Renders frames of one model: scene + trail + goal highlights + recolouring + panel.
 
-    Uses a single `OffscreenRenderer` (`ssrl.video.gl`); the model's goal-site and grip
+    Uses a single `OffscreenRenderer` (`ssrl.engine.gl`); the model's goal-site and grip
     colours are changed per frame and restored by `close()`. Call `reset_trail()` at the start
     of every trial.
     """
@@ -193,7 +193,7 @@ class FrameRenderer:
         }
         if self._grip >= 0:
             m.geom_matid[self._grip] = -1  # a material's colour would override geom_rgba
-        self.overlay = _Overlay(width, height, self.goal_colors) if overlay else None
+        self.overlay = Overlay(width, height, self.goal_colors) if overlay else None
         self.trail = Trail()
         self._n_bars = 1  # situation slots seen this trial: bars stay once a slot was used
         self._ring = np.stack(

@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ssrl.engine.gl import RenderingUnavailable, import_mujoco, unavailable
 from ssrl.video.encode import VideoFile, check_fps
-from ssrl.video.gl import RenderingUnavailable, import_mujoco, unavailable
 from ssrl.video.overlay import Caption
 from ssrl.video.scene import CAMERAS, FrameRenderer, check_camera, check_size
 
@@ -28,6 +28,7 @@ def _import_replay():
     """Imports the replay layer and the task; dm_control refuses an invalid MUJOCO_GL on import."""
     import_mujoco()
     try:
+        # dm_control reads MUJOCO_GL at import: imported after import_mujoco() has checked it.
         from ssrl.engine import replay
         from tasks import truck  # noqa: F401  (imports dm_control)
     except (ImportError, RuntimeError) as e:
