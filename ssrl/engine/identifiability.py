@@ -1,4 +1,4 @@
-"""How early any observer could tell that the Leader changed its goal (issue 15).
+"""How early any observer could tell that the Leader changed its goal: the in-run probe.
 
 After a switch, at each control step, the run's physics is forked: a second MjData receives a
 copy of the whole state (`mujoco.mj_copyData`: qpos, qvel, act, time, warm start, controls),

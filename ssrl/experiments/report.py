@@ -92,7 +92,7 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         lines.append("|---|---|")
         lines += [f"| {name} | {_cell(v, 3)} |" for name, v in nmi]
     if all("switching" in s for s in summaries):
-        # Runs that measured it (issue 15) add the identifiability and excess delays.
+        # Runs made with the identifiability probe add the identifiability and excess delays.
         ident = any(IDENT_KEYS[0] in e for s in summaries for e in s["switching"])
         head = "| follower | k | success | goal match | purity | NMI | delay median | delay p90 |"
         if ident:
@@ -170,7 +170,7 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     ident = any(IDENT_KEYS[0] in f for s in summaries for f in s["followers"].values())
-    if ident:  # runs that measured it (issue 15)
+    if ident:  # runs made with the identifiability probe
         lines[-2] += IDENT_HEAD
         lines[-1] += "---|" * 4
     for name in followers:

@@ -394,8 +394,8 @@ _DELAYS = tuple(
     for kind in ("detection", "majority", "goal")
     for q in ("median", "p90")
 )
-# Issue 15: the earliest any observer could tell (None: the switch was never identifiable) and
-# the detection delay beyond it (None: never detected).
+# The identifiability probe's: the earliest any observer could tell (None: the switch was
+# never identifiable) and the detection delay beyond it (None: never detected).
 _IDENT = tuple(
     Metric(f"{kind}_delay_{q}", none_means=none)
     for kind, none in (("identifiability", "unidentifiable"), ("excess", "undetected"))

@@ -1,4 +1,4 @@
-"""The ideal observer: the exact Bayesian posterior over the Leader's goal (issue 15, part 3).
+"""The ideal observer: the exact Bayesian posterior over the Leader's goal.
 
 An implicit upper bound: never told the goal, it knows everything else. It knows the Leader's
 PD law for every candidate goal (`ssrl.leader.PDLeader` with the Leader's gains) and is given

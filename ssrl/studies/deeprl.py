@@ -1,6 +1,6 @@
 """A deep-RL Follower: RecurrentPPO (sb3-contrib, LSTM) trained on the Follower's seat.
 
-The comparison of issue 14: a generic recurrent policy, which has to infer the Leader's goal from
+The comparison: a generic recurrent policy, which has to infer the Leader's goal from
 its own history, against SSRL's situation recognition. ``pip install '.[sb3]'``.
 
     python -m ssrl.studies.deeprl train --k 10 --steps 1000000 --seed 0 --out runs/rppo-k10

@@ -1,4 +1,4 @@
-"""The physics timestep and contact study (issue 12), guarded by the fidelity tests.
+"""The physics timestep and contact study, guarded by the fidelity tests.
 
 Each `Setup` names every simulation option the study varies -- the physics timestep, the
 integrator, the solver's iterations and tolerance, the friction cone, which geoms collide, and

@@ -471,7 +471,7 @@ def bench_followers(rounds: int = 9, n_trials: int = 9, n_steps: int = 480) -> B
     trial calls it, plus the Leader's), the mean over ssrl, single and oracle, against one
     control step of raw physics, interleaved round by round.
 
-    Issue 12 gives the whole run 1.3x the physics; this is the agents' share of it.
+    The whole run's target is 1.3x the physics; this is the agents' share of it.
     """
 
     per_follower = []

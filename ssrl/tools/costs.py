@@ -4,8 +4,8 @@ an Experiment 1 run's time goes (physics, the Follower, recording, checkpoints, 
 `bench_checkpoint` runs one Follower's Experiment 1 of ~4000 trials and times every checkpoint
 write (its new step-record chunk plus the Follower's state): the writes around trial 4000
 against those around trial 400 of the same run. With chunked step records a checkpoint writes
-only what is new, so the ratio should stay near 1 (target <= 1.5); before chunks each
-checkpoint recompressed the whole history and the ratio grew with the run.
+only what is new, so the ratio should stay near 1 (target <= 1.5); a checkpoint that rewrote
+the whole history would grow with the run.
 """
 
 from __future__ import annotations
