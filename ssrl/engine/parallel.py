@@ -8,7 +8,8 @@ process group (the parent tells them through an event), and a worker whose paren
 outright notices, stops at its next trial boundary and exits.
 
 `LocalBackend` is the sweeps' pool: one task per spawned process, where a worker that dies
-fails only its own task. `sigterm_interrupts` makes SIGTERM stop a sweep's driver as Ctrl-C does.
+fails only its own task; `RayBackend` runs the same tasks on a Ray cluster.
+`sigterm_interrupts` makes SIGTERM stop a sweep's driver as Ctrl-C does.
 """
 
 from __future__ import annotations
@@ -411,6 +412,61 @@ class _Slot:
     conn: Any
     seed: int | None = None  # the seed it runs now
     ready: bool = False  # it got past its start-up
+
+
+class RayBackend:
+    """Tasks (a sweep's seeds) as Ray tasks of one CPU each, each running `fn`; Ray is imported
+    only here (an optional extra), and its absence is an ImportError.
+
+    Every node needs `ssrl` (and any user's follower module) installed. Each seed's run folder
+    is written where its task runs: point `out` at a shared file system to resume on a cluster.
+    The results themselves come back through Ray.
+    """
+
+    name = "ray"
+
+    def __init__(self, fn: Callable[..., Any], address: str | None, workers: int | None) -> None:
+        import ray
+
+        self._ray = ray
+        self._owns = not ray.is_initialized()
+        if self._owns:
+            kwargs: dict[str, Any] = {"address": address, "log_to_driver": False}
+            if address is None:  # a local Ray of our own: as many CPUs as workers asked for
+                kwargs.update(num_cpus=workers, include_dashboard=False)
+            ray.init(**kwargs)
+        self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        # Retries are the sweep's own (once, for every backend alike), so Ray's are off.
+        self._remote = ray.remote(num_cpus=1, max_retries=0)(fn)
+        self._refs: dict = {}
+
+    def capacity(self) -> int:
+        return self.workers - len(self._refs)
+
+    def submit(self, seed: int, args: tuple) -> None:
+        self._refs[self._remote.remote(*args)] = seed
+
+    def wait(self, timeout: float) -> list[Event]:
+        if not self._refs:
+            time.sleep(timeout)
+            return []
+        ready, _ = self._ray.wait(list(self._refs), num_returns=len(self._refs), timeout=timeout)
+        events: list[Event] = []
+        for ref in ready:
+            seed = self._refs.pop(ref)
+            try:
+                events.append((seed, True, self._ray.get(ref)))
+            except Exception as e:  # RayTaskError (the seed's own), WorkerCrashedError, ...
+                events.append((seed, False, str(e)))
+        return events
+
+    def close(self, interrupted: bool = False) -> None:
+        for ref in self._refs:
+            # Not forced: a KeyboardInterrupt inside the task, whose files are all whole.
+            self._ray.cancel(ref, force=False)
+        self._refs.clear()
+        if self._owns:
+            self._ray.shutdown()
 
 
 def default_workers() -> int:

@@ -51,7 +51,12 @@ import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
 from ssrl.engine import runs
-from ssrl.engine.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
+from ssrl.engine.parallel import (
+    LocalBackend,
+    RayBackend,
+    default_workers,
+    sigterm_interrupts,
+)
 from ssrl.engine.progress import SeedProgress, compact_seeds
 from ssrl.engine.runlock import run_lock
 from ssrl.experiments.exp1 import EXP1, Exp1Config, parse_schedule, run_exp1
@@ -700,64 +705,6 @@ def _success_figure(
 # -- backends --------------------------------------------------------------------------------
 
 
-class RayBackend:
-    """Seeds as Ray tasks of one CPU each; Ray is imported only here (an optional extra).
-
-    Every node needs `ssrl` (and any user's follower module) installed. Each seed's run folder
-    is written where its task runs: point `out` at a shared file system to resume on a cluster.
-    The results themselves come back through Ray.
-    """
-
-    name = "ray"
-
-    def __init__(self, address: str | None, workers: int | None) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise SweepError(
-                "the ray backend needs Ray: pip install 'ssrl[ray]' (or use --backend local)"
-            ) from None
-        self._ray = ray
-        self._owns = not ray.is_initialized()
-        if self._owns:
-            kwargs: dict[str, Any] = {"address": address, "log_to_driver": False}
-            if address is None:  # a local Ray of our own: as many CPUs as workers asked for
-                kwargs.update(num_cpus=workers, include_dashboard=False)
-            ray.init(**kwargs)
-        self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        # Retries are the sweep's own (once, for every backend alike), so Ray's are off.
-        self._remote = ray.remote(num_cpus=1, max_retries=0)(run_seed)
-        self._refs: dict = {}
-
-    def capacity(self) -> int:
-        return self.workers - len(self._refs)
-
-    def submit(self, seed: int, args: tuple) -> None:
-        self._refs[self._remote.remote(*args)] = seed
-
-    def wait(self, timeout: float) -> list[Event]:
-        if not self._refs:
-            time.sleep(timeout)
-            return []
-        ready, _ = self._ray.wait(list(self._refs), num_returns=len(self._refs), timeout=timeout)
-        events: list[Event] = []
-        for ref in ready:
-            seed = self._refs.pop(ref)
-            try:
-                events.append((seed, True, self._ray.get(ref)))
-            except Exception as e:  # RayTaskError (the seed's own), WorkerCrashedError, ...
-                events.append((seed, False, str(e)))
-        return events
-
-    def close(self, interrupted: bool = False) -> None:
-        for ref in self._refs:
-            # Not forced: a KeyboardInterrupt inside the task, whose files are all whole.
-            self._ray.cancel(ref, force=False)
-        self._refs.clear()
-        if self._owns:
-            self._ray.shutdown()
-
-
 # -- the sweep -------------------------------------------------------------------------------
 
 
@@ -977,7 +924,12 @@ def run_sweep(
             min(workers or default_workers(), len(seed_list)), run_seed
         )
     else:
-        pool = RayBackend(address, workers)
+        try:
+            pool = RayBackend(run_seed, address, workers)
+        except ImportError:
+            raise SweepError(
+                "the ray backend needs Ray: pip install 'ssrl[ray]' (or use --backend local)"
+            ) from None
     progress = SeedProgress(
         f"sweep {exp.name} [{pool.name}, {pool.workers} workers]", len(seed_list), stream, quiet
     )
