@@ -11,7 +11,7 @@ from ssrl.config import FollowerConfig
 from ssrl.experiments import exp2
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector, BocpdSSRLFollower
-from ssrl.followers.registry import FOLLOWERS
+from ssrl.followers.registry import FOLLOWERS, load_follower
 from ssrl.learners.bocpd import RunLengthPosterior, gaussian_log_lik
 from ssrl.storage import atomic_savez, load_npz
 
@@ -92,7 +92,7 @@ def test_follower_is_registered_and_resumes_bit_identically(tmp_path):
     sits = drive(f, [0] * 300 + [1] * 300, seed=0)
     assert f.recognizer.n_situations == 2 and len(set(sits[-100:].tolist())) == 1
     atomic_savez(tmp_path / "f.npz", f.state_dict())
-    g = exp2.load_follower(tmp_path / "f.npz")
+    g = load_follower(tmp_path / "f.npz")
     assert type(g) is BocpdSSRLFollower
     a, b = f.state_dict(), g.state_dict()
     assert a.keys() == b.keys()

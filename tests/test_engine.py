@@ -331,7 +331,7 @@ def test_a_physics_fault_ends_the_episode_as_unstable_and_the_run_goes_on(
     trained, tmp_path, monkeypatch
 ):
     make_env = exp2.make_env
-    monkeypatch.setattr(exp2, "make_env", lambda c: BlowUp(make_env(c)))
+    monkeypatch.setattr(exp2.run, "make_env", lambda c: BlowUp(make_env(c)))
     config = tiny2(trained, episodes=3, followers=("single",))
     summary = run_exp2(config, tmp_path, workers=1, quiet=True, figures=False)
     rows = exp2.read_trials(tmp_path / "trials.csv")["single"]

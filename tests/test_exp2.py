@@ -16,7 +16,7 @@ from ssrl.followers.base import FollowerObservation, TrialOutcome
 from ssrl.followers.cusum import CusumSSRLFollower
 from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import SSRLFollower
-from ssrl.followers.registry import build_follower
+from ssrl.followers.registry import build_follower, load_follower
 from ssrl.learners.predictors import LinearPredictor
 from ssrl.planner import PlannerConfig, QPlanner, simulate_perfect
 from ssrl.storage import atomic_savez, read_json
@@ -138,7 +138,7 @@ def test_every_follower_round_trips_exactly(kind, trained_ssrl, tmp_path):
     if not oracle:  # the oracle needs the explicit channel to act
         drive(f, schedule, seed=4)
     atomic_savez(tmp_path / "f.npz", f.state_dict())
-    g = exp2.load_follower(tmp_path / "f.npz")
+    g = load_follower(tmp_path / "f.npz")
     assert type(g) is type(f)
     a, b = f.state_dict(), g.state_dict()
     assert a.keys() == b.keys()

@@ -44,7 +44,7 @@ _IMPORT_BUILD_STEP_TRAIN = textwrap.dedent(
     from tasks import checkpoints, truck
     import ssrl.cli, ssrl.tools.bench, ssrl.video
     import ssrl.experiments.exp1, ssrl.experiments.exp2, ssrl.experiments.sweep
-    import ssrl.engine.replay, ssrl.experiments.demo, ssrl.experiments.figures
+    import ssrl.engine.replay, ssrl.experiments.demo, ssrl.experiments.exp1.figures
     import gymnasium as gym
     import ssrl.adapters.gymnasium_env as g
     import ssrl.adapters.pettingzoo_env as pz

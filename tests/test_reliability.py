@@ -729,7 +729,7 @@ FAULTS = {1: (5, "blow-up"), 2: (7, "nan"), 3: (0, "fatal"), 4: (-1, "reset")}
 
 def test_a_physics_fault_ends_the_trial_as_unstable_and_the_run_goes_on(tmp_path, monkeypatch):
     make_env = exp1.make_env
-    monkeypatch.setattr(exp1, "make_env", lambda c: FaultyEnv(make_env(c), FAULTS))
+    monkeypatch.setattr(exp1.run, "make_env", lambda c: FaultyEnv(make_env(c), FAULTS))
     config = Exp1Config(
         schedule=("up", "right"),
         trials_per_phase=3,
