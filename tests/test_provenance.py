@@ -131,12 +131,12 @@ def test_the_report_names_one_commit_or_marks_a_mix():
 @pytest.mark.skipif(os.name != "posix", reason="POSIX paths")
 def test_an_exp2_config_stores_from_dir_relative_and_loads_it_resolved(tmp_path):
     from ssrl.config import to_dict
-    from ssrl.experiments.exp2 import Exp2Config, load_config, stored_config
+    from ssrl.experiments.exp2 import EXP2, Exp2Config, load_config
 
     run = tmp_path / "exp2"
     run.mkdir()
     exp1 = tmp_path / "exp1"
-    data = stored_config(to_dict(Exp2Config(from_dir=str(exp1))), run)
+    data = EXP2.stored(to_dict(Exp2Config(from_dir=str(exp1))), run)
     assert data["from_dir"] == "../exp1"
     (run / "config.json").write_text(
         json.dumps({"experiment": "exp2", "format_version": 2, "config": data})
@@ -148,4 +148,4 @@ def test_an_exp2_config_stores_from_dir_relative_and_loads_it_resolved(tmp_path)
         json.dumps({"experiment": "exp2", "format_version": 2, "config": data_abs})
     )
     assert Path(load_config(run).from_dir) == exp1
-    assert stored_config(data_abs, run) == data
+    assert EXP2.stored(data_abs, run) == data

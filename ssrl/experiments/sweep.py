@@ -51,9 +51,26 @@ import numpy as np
 
 from ssrl.config import ConfigError, from_dict, to_dict
 from ssrl.engine import runs
-from ssrl.engine.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
+from ssrl.engine.parallel import (
+    LocalBackend,
+    RayBackend,
+    default_workers,
+    sigterm_interrupts,
+)
 from ssrl.engine.progress import SeedProgress, compact_seeds
-from ssrl.experiments.metrics import CONFIDENCE, merged_order, t_interval
+from ssrl.engine.runlock import run_lock
+from ssrl.experiments.exp1 import EXP1, Exp1Config, parse_schedule, run_exp1
+from ssrl.experiments.exp2 import (
+    EXP2,
+    EXP2_FOLLOWERS,
+    Exp2Config,
+    base_file,
+    check_from_dir,
+    run_exp2,
+)
+from ssrl.experiments.metrics import CONFIDENCE, merged_order, moving_average, t_interval
+from ssrl.experiments.report import sweep_report
+from ssrl.followers.registry import FOLLOWERS, file_label, resolve_follower
 from ssrl.provenance import portable_path, resolve_path, seed_commits, stamp
 from ssrl.storage import atomic_write_json, atomic_write_text, read_json
 
@@ -214,8 +231,6 @@ EXP1_OPTIONS = ("schedule", "trials_per_phase", "switch_every", "trials_per_k", 
 
 
 def _exp1_config(seed: int, options: Mapping[str, Any], followers_key: str):
-    from ssrl.experiments.exp1 import Exp1Config
-
     kwargs: dict[str, Any] = {k: options[k] for k in EXP1_OPTIONS if k in options}
     if followers_key in options:
         kwargs["followers"] = tuple(options[followers_key])
@@ -227,26 +242,20 @@ def _exp1_build(seed: int, options: Mapping[str, Any], run_dir: Path):
 
 
 def _exp1_load(data: Mapping[str, Any]):
-    from ssrl.experiments.exp1 import Exp1Config
-
     return from_dict(Exp1Config, data)
 
 
 def _exp1_finished(config, run_dir: Path) -> bool:
     """A finished run of exactly this config: what a sweep reuses without touching a file."""
-    from ssrl.experiments.exp1 import _finished
-
     try:
         old = read_json(run_dir / "config.json").get("config")
     except (OSError, ValueError, AttributeError):
         return False
     config_json = json.loads(json.dumps(to_dict(config)))
-    return old == config_json and _finished(run_dir, config_json)
+    return old == config_json and EXP1.finished(run_dir, config.followers)
 
 
 def _exp1_run(config, run_dir: Path) -> dict:
-    from ssrl.experiments.exp1 import run_exp1
-
     if _exp1_finished(config, run_dir):  # e.g. an exp1 sweep's seed reused by an exp2 sweep
         return read_json(run_dir / "summary.json")
     # Per-seed figures are left out: the sweep draws its own across seeds.
@@ -254,9 +263,7 @@ def _exp1_run(config, run_dir: Path) -> dict:
 
 
 def _exp1_kind() -> runs.RunKind:
-    from ssrl.experiments.exp1 import RUN_KIND
-
-    return RUN_KIND
+    return EXP1.run_kind
 
 
 def _exp1_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
@@ -269,9 +276,7 @@ def _exp1_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
 
 
 def _exp1_curves(run_dir: Path) -> dict[str, dict[str, list]]:
-    from ssrl.experiments.exp1 import read_trials
-
-    rows = read_trials(run_dir / "trials.csv")
+    rows = EXP1.read_trials(run_dir / "trials.csv")
     return {
         name: {"success": [r["success"] for r in r_], "phase": [r["phase"] for r in r_]}
         for name, r_ in rows.items()
@@ -295,8 +300,6 @@ class Exp2Seed:
 
 
 def _exp2_build(seed: int, options: Mapping[str, Any], run_dir: Path) -> Exp2Seed:
-    from ssrl.experiments.exp2 import Exp2Config
-
     kwargs: dict[str, Any] = {"seed": seed}
     if "episodes" in options:
         kwargs["episodes"] = options["episodes"]
@@ -320,9 +323,6 @@ def _exp2_to_json(config: Exp2Seed) -> dict:
 
 
 def _exp2_load(data: Mapping[str, Any]) -> Exp2Seed:
-    from ssrl.experiments.exp1 import Exp1Config
-    from ssrl.experiments.exp2 import Exp2Config
-
     exp1 = None if data["exp1"] is None else from_dict(Exp1Config, data["exp1"])
     return Exp2Seed(from_dict(Exp2Config, data["exp2"]), exp1)
 
@@ -342,9 +342,6 @@ def _exp2_shared(config_json: dict) -> dict:
 
 def _exp2_check(config: Exp2Seed) -> None:
     """Refuses, before anything runs, an Exp1 that would not train a Follower Exp2 needs."""
-    from ssrl.experiments.exp2 import EXP2_FOLLOWERS, base_file, check_from_dir
-    from ssrl.followers.registry import FOLLOWERS, file_label
-
     # Exp2's own names (oracle-own) are no registry's; the rest are resolved as in any sweep.
     _check_followers_import([n for n in config.exp2.followers if n not in EXP2_FOLLOWERS])
     if config.exp1 is None:
@@ -364,15 +361,12 @@ def _exp2_check(config: Exp2Seed) -> None:
 
 
 def _exp2_run(config: Exp2Seed, run_dir: Path) -> dict:
-    from ssrl.engine.runlock import run_lock
-    from ssrl.experiments.exp2 import prepare_run_dir, run_exp2
-
     if config.exp1 is not None:
         # The Exp2 folder's config.json first: a seed stopped while its Exp1 trains (in
         # seed<N>/exp1) is then a run folder that --fresh recognises and a resume checks.
         runs.ensure_writable(run_dir)
         with run_lock(run_dir).acquire():
-            prepare_run_dir(run_dir, config.exp2, fresh=False)
+            EXP2.prepare_run_dir(run_dir, config.exp2, fresh=False)
         # Trains the Exp1, resumes it, or finds it finished and writes nothing.
         _exp1_run(config.exp1, Path(config.exp2.from_dir))
     return run_exp2(config.exp2, run_dir, workers=1, fresh=False, figures=False, quiet=True)
@@ -383,9 +377,7 @@ def _exp2_followers(config: Exp2Seed) -> tuple[str, ...]:
 
 
 def _exp2_kind() -> runs.RunKind:
-    from ssrl.experiments.exp2 import run_kind
-
-    return run_kind()
+    return EXP2.run_kind
 
 
 def _exp2_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
@@ -394,9 +386,7 @@ def _exp2_cells(summary: Mapping) -> Iterator[tuple[str, str, tuple, dict]]:
 
 
 def _exp2_curves(run_dir: Path) -> dict[str, dict[str, list]]:
-    from ssrl.experiments.exp2 import read_trials
-
-    rows = read_trials(run_dir / "trials.csv")
+    rows = EXP2.read_trials(run_dir / "trials.csv")
     return {
         name: {"success": [r["success"] for r in r_], "phase": [0] * len(r_)}
         for name, r_ in rows.items()
@@ -410,8 +400,8 @@ _DELAYS = tuple(
     for kind in ("detection", "majority", "goal")
     for q in ("median", "p90")
 )
-# Issue 15: the earliest any observer could tell (None: the switch was never identifiable) and
-# the detection delay beyond it (None: never detected).
+# The identifiability probe's: the earliest any observer could tell (None: the switch was
+# never identifiable) and the detection delay beyond it (None: never detected).
 _IDENT = tuple(
     Metric(f"{kind}_delay_{q}", none_means=none)
     for kind, none in (("identifiability", "unidentifiable"), ("excess", "undetected"))
@@ -679,8 +669,6 @@ def _success_figure(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from ssrl.experiments.metrics import moving_average
-
     fig = Figure(figsize=(8, 4.2), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -716,64 +704,6 @@ def _success_figure(
 
 
 # -- backends --------------------------------------------------------------------------------
-
-
-class RayBackend:
-    """Seeds as Ray tasks of one CPU each; Ray is imported only here (an optional extra).
-
-    Every node needs `ssrl` (and any user's follower module) installed. Each seed's run folder
-    is written where its task runs: point `out` at a shared file system to resume on a cluster.
-    The results themselves come back through Ray.
-    """
-
-    name = "ray"
-
-    def __init__(self, address: str | None, workers: int | None) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise SweepError(
-                "the ray backend needs Ray: pip install 'ssrl[ray]' (or use --backend local)"
-            ) from None
-        self._ray = ray
-        self._owns = not ray.is_initialized()
-        if self._owns:
-            kwargs: dict[str, Any] = {"address": address, "log_to_driver": False}
-            if address is None:  # a local Ray of our own: as many CPUs as workers asked for
-                kwargs.update(num_cpus=workers, include_dashboard=False)
-            ray.init(**kwargs)
-        self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        # Retries are the sweep's own (once, for every backend alike), so Ray's are off.
-        self._remote = ray.remote(num_cpus=1, max_retries=0)(run_seed)
-        self._refs: dict = {}
-
-    def capacity(self) -> int:
-        return self.workers - len(self._refs)
-
-    def submit(self, seed: int, args: tuple) -> None:
-        self._refs[self._remote.remote(*args)] = seed
-
-    def wait(self, timeout: float) -> list[Event]:
-        if not self._refs:
-            time.sleep(timeout)
-            return []
-        ready, _ = self._ray.wait(list(self._refs), num_returns=len(self._refs), timeout=timeout)
-        events: list[Event] = []
-        for ref in ready:
-            seed = self._refs.pop(ref)
-            try:
-                events.append((seed, True, self._ray.get(ref)))
-            except Exception as e:  # RayTaskError (the seed's own), WorkerCrashedError, ...
-                events.append((seed, False, str(e)))
-        return events
-
-    def close(self, interrupted: bool = False) -> None:
-        for ref in self._refs:
-            # Not forced: a KeyboardInterrupt inside the task, whose files are all whole.
-            self._ray.cancel(ref, force=False)
-        self._refs.clear()
-        if self._owns:
-            self._ray.shutdown()
 
 
 # -- the sweep -------------------------------------------------------------------------------
@@ -856,7 +786,6 @@ def _exp1_sweep_defaults(exp1_sweep: Path) -> dict[str, Any]:
 
 
 def _schedule(schedule: str | Sequence[str]) -> tuple[str, ...]:
-    from ssrl.experiments.exp1 import parse_schedule
 
     try:
         return parse_schedule(schedule)
@@ -999,7 +928,12 @@ def run_sweep(
             min(workers or default_workers(), len(seed_list)), run_seed
         )
     else:
-        pool = RayBackend(address, workers)
+        try:
+            pool = RayBackend(run_seed, address, workers)
+        except ImportError:
+            raise SweepError(
+                "the ray backend needs Ray: pip install 'ssrl[ray]' (or use --backend local)"
+            ) from None
     progress = SeedProgress(
         f"sweep {exp.name} [{pool.name}, {pool.workers} workers]", len(seed_list), stream, quiet
     )
@@ -1044,7 +978,6 @@ def run_sweep(
 
 def _check_followers_import(names: Sequence[str]) -> None:
     """Resolves every follower name once here, so a typo fails now and not in every seed."""
-    from ssrl.followers.registry import resolve_follower
 
     for name in names:
         try:
@@ -1114,7 +1047,6 @@ def _drive(
 
 def format_sweep(sweep: Mapping) -> str:
     """The sweep's tables (`ssrl report`'s, of its sweep.json), then its failed seeds."""
-    from ssrl.experiments.report import sweep_report
 
     lines = [sweep_report(sweep)]
     if sweep["failed_seeds"]:

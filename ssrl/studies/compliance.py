@@ -35,10 +35,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ssrl.config import ConfigError, check_range, to_dict
+from ssrl.config import ConfigError, check_range, from_dict, to_dict
+from ssrl.engine.runs import json_ready
+from ssrl.experiments.exp1 import Exp1Config, Exp1Member, parse_schedule, run_exp1
+from ssrl.experiments.metrics import t_interval
 from ssrl.followers.base import FollowerObservation
 from ssrl.followers.ideal import IdealObserverFollower
+from ssrl.followers.registry import check_follower_spec, file_label
+from ssrl.followers.scripted import CopyFollower
 from ssrl.leader import PDLeader
+from ssrl.storage import atomic_write_json, load_npz, read_json
 from ssrl.studies.compliance_report import (
     FORMAT_VERSION,
     draw_figures,
@@ -107,8 +113,6 @@ class ComplianceConfig:
     """Processes at once (default: one per core)."""
 
     def __post_init__(self) -> None:
-        from ssrl.experiments.exp1 import parse_schedule
-        from ssrl.followers.registry import check_follower_spec
 
         o = type(self).__name__
         object.__setattr__(self, "sweeps", _check_sweeps(o, self.sweeps))
@@ -196,7 +200,6 @@ def told_copy(goals, config, seed):
     """The reachability reference: told the Leader's goal, it issues the Leader's own PD
     commands (`scripted.CopyFollower`), so where the Leader lets go it carries on as the Leader
     would have. No learning; a registry factory (goals, config, seed)."""
-    from ssrl.followers.scripted import CopyFollower
 
     return CopyFollower(goals)
 
@@ -261,7 +264,6 @@ def _check_sweeps(owner: str, sweeps: Any) -> dict[str, tuple]:
 
 
 def _train_config(config: ComplianceConfig, seed: int, task_kwargs: dict):
-    from ssrl.experiments.exp1 import Exp1Config
 
     return Exp1Config(
         schedule=config.schedule,
@@ -287,11 +289,6 @@ def play_block(config_json: dict, name: str, run_dir: str, tables_from: str | No
     """One Follower's k = 1 block after the schedule (`Exp1Member.run_trial`, learning on),
     from the end-of-schedule state in ``run_dir/train`` (its own, or `tables_from`'s Q-tables,
     or none for a Follower that learns nothing)."""
-    from ssrl.config import from_dict
-    from ssrl.engine.runs import json_ready
-    from ssrl.experiments.exp1 import Exp1Config, Exp1Member
-    from ssrl.followers.registry import file_label
-    from ssrl.storage import atomic_write_json, load_npz, read_json
 
     block = from_dict(Exp1Config, config_json)
     path = Path(run_dir) / f"kblock_{file_label(name)}.json"
@@ -327,7 +324,6 @@ def play_block(config_json: dict, name: str, run_dir: str, tables_from: str | No
 
 
 def _train(config: ComplianceConfig, seed: int, task_kwargs: dict, workers: int) -> None:
-    from ssrl.experiments.exp1 import run_exp1
 
     train = _train_config(config, seed, task_kwargs)
     run_exp1(
@@ -370,14 +366,12 @@ def run_study(config: ComplianceConfig, quiet: bool = False) -> None:
 
 
 def _t_interval(values: Sequence[float]) -> dict:
-    from ssrl.experiments.metrics import t_interval
 
     return t_interval(values)
 
 
 def _learned(run_dir: Path) -> dict[str, list[float]]:
     """Each trained Follower's success over the last 100 trials of each phase."""
-    from ssrl.storage import read_json
 
     summary = read_json(run_dir / "train" / "summary.json")
     return {
@@ -435,7 +429,6 @@ def provenance(command: str) -> dict:
 
 def build_summary(config: ComplianceConfig, command: str = "") -> dict:
     """summary.json from the finished runs in `config.out` (relative paths only)."""
-    from ssrl.storage import read_json
 
     points = []
     plan = config.plan()
@@ -447,8 +440,6 @@ def build_summary(config: ComplianceConfig, command: str = "") -> dict:
         for seed in config.seeds:
             d = seed_dir(config, kw, seed)
             for name in config.followers if trained else config.untrained():
-                from ssrl.followers.registry import file_label
-
                 block = read_json(d / f"kblock_{file_label(name)}.json")
                 s = block["success"]
                 entry = per_follower.setdefault(
@@ -572,7 +563,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run_from_args(args: argparse.Namespace) -> int:
     """Runs the study of the options (resuming) and writes its summary, table and figures;
     with --summary only reprints and redraws."""
-    from ssrl.storage import atomic_write_json, read_json
 
     if args.summary:
         summary = read_json(args.summary)

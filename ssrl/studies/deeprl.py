@@ -1,6 +1,6 @@
 """A deep-RL Follower: RecurrentPPO (sb3-contrib, LSTM) trained on the Follower's seat.
 
-The comparison of issue 14: a generic recurrent policy, which has to infer the Leader's goal from
+The comparison: a generic recurrent policy, which has to infer the Leader's goal from
 its own history, against SSRL's situation recognition. ``pip install '.[sb3]'``.
 
     python -m ssrl.studies.deeprl train --k 10 --steps 1000000 --seed 0 --out runs/rppo-k10
@@ -70,6 +70,11 @@ from typing import Any
 
 import numpy as np
 
+from ssrl.engine.experiment import trial_seed
+from ssrl.engine.rollout import run_trial
+from ssrl.experiments.exp1 import Exp1Config, make_env, plan_trials
+from ssrl.followers.policy import PolicyFollower
+from ssrl.leader import PDLeader
 from ssrl.provenance import stamp
 from ssrl.storage import atomic_savez, atomic_write_json, atomic_write_text, load_npz, read_json
 
@@ -280,6 +285,7 @@ def policy_kwargs(config: TrainConfig) -> dict[str, Any]:
 
 
 def action_scale() -> list[float]:
+    # The adapter imports gymnasium, an optional extra: loaded only where a policy is used.
     from ssrl.adapters.gymnasium_env import STEER_DRIVE_HIGH
 
     return STEER_DRIVE_HIGH.tolist()
@@ -522,10 +528,6 @@ def evaluate(
     Follower; the learning-phase trials are skipped (a frozen policy learns nothing in them).
     `blocks` ("k=1", "k=10", "mid", ...) restricts to some blocks; None runs them all.
     """
-    from ssrl.engine.rollout import run_trial
-    from ssrl.experiments.exp1 import make_env, plan_trials, trial_seed
-    from ssrl.followers.policy import PolicyFollower
-    from ssrl.leader import PDLeader
 
     follower = PolicyFollower(policy)
     env = make_env(exp1_config)
@@ -873,8 +875,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         n = train(config, args.steps, args.out, log=lambda m: print(m, flush=True))
         print(f"trained to {n} env steps in {args.out}")
     elif args.command == "evaluate":
-        from ssrl.experiments.exp1 import Exp1Config
-
         switch = tuple(int(x) for x in args.switch_every.split(",") if x.strip())
         config = Exp1Config(
             schedule=args.schedule,

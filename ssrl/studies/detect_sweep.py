@@ -42,11 +42,13 @@ import numpy as np
 
 from ssrl.engine.replay import RunData, replay_trial
 from ssrl.experiments.detection import detect
+from ssrl.experiments.exp1 import EXP1
 from ssrl.experiments.metrics import delay_stats
 from ssrl.followers.bocpd import BocpdConfig, BocpdDetector
 from ssrl.followers.modular import predictor_features
+from ssrl.followers.registry import load_follower
 from ssrl.provenance import stamp
-from ssrl.storage import atomic_write_json
+from ssrl.storage import atomic_write_json, read_json
 
 # The default grid: each knob swept with the detector's others at their defaults.
 GRID: dict[str, dict[str, list[float]]] = {
@@ -156,19 +158,18 @@ def error_stream(
     Follower's on this Follower's path, which tells the path from the predictors apart. The
     initial selection is then that Follower's own recorded situation at the block's first step;
     its block must be the same trials (`check_same_trials`)."""
-    from ssrl.experiments.exp2 import load_exp2_follower
 
-    run = RunData(run_dir)
+    run = RunData(run_dir, EXP1)
     trials = block_trials(run, follower, block)
     if predictors_from is None and predictors is None:
         pred_run, pred_name = run, follower  # today's stream, bit for bit
     else:
-        pred_run = run if predictors_from is None else RunData(predictors_from)
+        pred_run = run if predictors_from is None else RunData(predictors_from, EXP1)
         pred_name = follower if predictors is None else predictors
         check_same_trials(
             block_record(run, follower, block), block_record(pred_run, pred_name, block)
         )
-    trained = load_exp2_follower(pred_run.run_dir / f"follower_{pred_name}.npz")
+    trained = load_follower(pred_run.run_dir / f"follower_{pred_name}.npz")
     preds = trained.recognizer.predictors
     weights = np.concatenate([p.weights for p in preds], axis=1)  # (features, K)
     situation_goal = np.argmax(np.asarray(trained.switching.weights)[: len(preds)], axis=1)
@@ -579,8 +580,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     if args.crossed_summary:
-        from ssrl.storage import read_json
-
         print(
             crossed_table([read_json(Path(d) / "detect_sweep.json") for d in args.crossed_summary])
         )

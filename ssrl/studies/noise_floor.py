@@ -35,6 +35,23 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.engine.identifiability import (
+    PhysicsFork,
+    excess_delays,
+    identifiability_delays,
+    sense_timestep,
+    shadow_leader,
+)
+from ssrl.engine.records import with_identified
+from ssrl.engine.replay import RunData, replay_trial
+from ssrl.experiments.detection import detect
+from ssrl.experiments.exp1 import make_env
+from ssrl.experiments.metrics import delay_stats
+from ssrl.followers.registry import file_label
+from ssrl.provenance import stamp
+from ssrl.storage import atomic_write_json
+from ssrl.studies.detect_sweep import block_trials, identifiability_floor
+
 SIGMA = 0.06  # rad/s: the trained predictors' RMS yaw-rate residual
 MAX_FALSE = 0.5  # false switches per 100 control steps
 THRESHOLDS = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0)  # nats
@@ -95,8 +112,6 @@ def floor(
     """The CUSUM's delays at each threshold and the floor: the smallest threshold whose mean
     false-switch rate is <= `max_false` per 100 steps. `real`: the noise-free reading of each
     step's outcome; `truth`: the Leader's goal per step; `switch_steps`: its switches."""
-    from ssrl.experiments.detection import detect
-    from ssrl.experiments.metrics import delay_stats
 
     truth = np.asarray(truth, np.int64)
     real = np.asarray(real, np.float64)
@@ -141,7 +156,6 @@ class GoalPredictions:
     derivative memory), and the real one."""
 
     def __init__(self, env) -> None:
-        from ssrl.engine.identifiability import PhysicsFork
 
         self.fork = PhysicsFork(env)
         self.goals = list(env.task.goals.values())
@@ -160,7 +174,6 @@ class GoalPredictions:
         self.leader = None
 
     def before_step(self, obs, follower_action) -> None:
-        from ssrl.engine.identifiability import shadow_leader
 
         row = []
         for xy in self.goals:
@@ -170,7 +183,6 @@ class GoalPredictions:
         self.predicted.append(np.array(row))
 
     def after_step(self, timestep) -> bool:
-        from ssrl.engine.identifiability import sense_timestep
 
         self.real.append(sense_timestep(timestep))
         return False
@@ -181,9 +193,6 @@ def block_predictions(
 ) -> dict[str, np.ndarray]:
     """Replays a finished Exp1 run's block trials (first `trials` of them) with
     `GoalPredictions`: per step the predicted and real sensed readings and the Leader's goal."""
-    from ssrl.engine.replay import RunData, replay_trial
-    from ssrl.experiments.exp1 import make_env
-    from ssrl.studies.detect_sweep import block_trials
 
     run = RunData(run_dir)
     chosen = block_trials(run, follower, block)[:trials]
@@ -222,7 +231,6 @@ def noise_floor(
 ) -> dict:
     """`floor` on the yaw rate of a run's replayed block, with the block's median
     identifiability delay (the full-state, noise-free bound) beside it."""
-    from ssrl.studies.detect_sweep import identifiability_floor
 
     data = block_predictions(run_dir, follower, block, trials)
     lg = data["leader_goal"]
@@ -255,17 +263,11 @@ def _excess(run_dir, follower: str, data: Mapping, switch_steps, floor_delays) -
     """The replayed Follower's own detection delays on the same steps (the one rule, on its
     recorded goal) against both bounds, per switch: detection minus the noise-aware floor's
     delay, and minus the full-state, noise-free identifiability delay (its recorded flags)."""
-    from ssrl.engine.identifiability import excess_delays, identifiability_delays
-    from ssrl.engine.records import with_identified
-    from ssrl.engine.replay import RunData
-    from ssrl.experiments.detection import detect
-    from ssrl.experiments.metrics import delay_stats
 
     a, b = (int(x) for x in data["records"])
     lg = data["leader_goal"]
     if b - a != lg.size or floor_delays is None:
         return None  # a faulted trial shortened the replay, or no threshold met the rate
-    from ssrl.followers.registry import file_label
 
     st = with_identified(Path(run_dir), file_label(follower), RunData(run_dir).steps(follower))
     found = detect(st["goal"][a:b].astype(np.int64), lg, switch_steps)
@@ -315,9 +317,6 @@ def format_floor(r: Mapping) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     import argparse
-
-    from ssrl.provenance import stamp
-    from ssrl.storage import atomic_write_json
 
     p = argparse.ArgumentParser(prog="ssrl noise-floor", description=__doc__.split("\n")[0])
     p.add_argument("--from", dest="run", required=True, help="a finished Exp1 run folder")

@@ -4,8 +4,8 @@ an Experiment 1 run's time goes (physics, the Follower, recording, checkpoints, 
 `bench_checkpoint` runs one Follower's Experiment 1 of ~4000 trials and times every checkpoint
 write (its new step-record chunk plus the Follower's state): the writes around trial 4000
 against those around trial 400 of the same run. With chunked step records a checkpoint writes
-only what is new, so the ratio should stay near 1 (target <= 1.5); before chunks each
-checkpoint recompressed the whole history and the ratio grew with the run.
+only what is new, so the ratio should stay near 1 (target <= 1.5); a checkpoint that rewrote
+the whole history would grow with the run.
 """
 
 from __future__ import annotations
@@ -14,6 +14,11 @@ import statistics
 import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from ssrl.engine import runs
+from ssrl.engine.timing import BenchRow
+from ssrl.experiments import exp1
+from ssrl.followers.registry import file_label
 
 if TYPE_CHECKING:
     from ssrl.engine.timing import BenchRow
@@ -28,10 +33,6 @@ def checkpoint_times(
     trials run in about a minute; a chunk then holds fewer steps than at the paper's scale,
     the same at trial 400 as at trial 4000, which is what the row compares.
     """
-    from ssrl.config import to_dict
-    from ssrl.engine import runs
-    from ssrl.experiments import exp1
-    from ssrl.followers.registry import file_label
 
     per_phase = -(-trials // 3)
     config = exp1.Exp1Config(
@@ -43,7 +44,7 @@ def checkpoint_times(
     times: dict[int, float] = {}
     with tempfile.TemporaryDirectory() as d:
         run_dir = Path(d)
-        exp1.prepare_run_dir(run_dir, to_dict(config), fresh=False)
+        exp1.EXP1.prepare_run_dir(run_dir, config, fresh=False)
         runs.run_member(
             exp1.Exp1Member(config, follower),
             follower,
@@ -51,7 +52,7 @@ def checkpoint_times(
             run_dir,
             config.n_trials,
             every,
-            exp1.checkpoint_meta(config),
+            exp1.EXP1.checkpoint_meta(config),
             exp1.TRIAL_COLUMNS,
             on_checkpoint=lambda done, s: times.__setitem__(done, s),
         )
@@ -60,7 +61,6 @@ def checkpoint_times(
 
 def bench_checkpoint(trials: int = 4000, every: int = 100) -> BenchRow:
     """The `checkpoint` row: median checkpoint write at trials ~4000 against ~400, one run."""
-    from ssrl.engine.timing import BenchRow
 
     times = checkpoint_times(trials, every)
     # Five checkpoints around each point.

@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ssrl.engine.gl import RenderingUnavailable, import_mujoco, unavailable
 from ssrl.video.encode import VideoFile, check_fps
-from ssrl.video.gl import RenderingUnavailable, import_mujoco, unavailable
 from ssrl.video.overlay import Caption
 from ssrl.video.scene import CAMERAS, FrameRenderer, check_camera, check_size
 
@@ -28,6 +28,7 @@ def _import_replay():
     """Imports the replay layer and the task; dm_control refuses an invalid MUJOCO_GL on import."""
     import_mujoco()
     try:
+        # dm_control reads MUJOCO_GL at import: imported after import_mujoco() has checked it.
         from ssrl.engine import replay
         from tasks import truck  # noqa: F401  (imports dm_control)
     except (ImportError, RuntimeError) as e:
@@ -35,6 +36,15 @@ def _import_replay():
             raise unavailable(e) from e
         raise
     return replay
+
+
+def _open_run(run: RunData | str | os.PathLike) -> RunData:
+    """`run` opened for replay as the Experiment 1 run folder it is (video renders Exp1 trials)."""
+    replay = _import_replay()
+    # Imports dm_control: only after _import_replay has checked MUJOCO_GL.
+    from ssrl.experiments.exp1 import EXP1
+
+    return run if isinstance(run, replay.RunData) else replay.RunData(run, EXP1)
 
 
 class _Bar:
@@ -132,10 +142,10 @@ def render_trial(
     if out_path is None and not keep_frames:
         raise ValueError("nothing to do: give out_path or keep_frames=True")
     replay = _import_replay()
-    run = run if isinstance(run, replay.RunData) else replay.RunData(run)
+    run = _open_run(run)
     row = run.row(follower, trial)  # validates follower and trial
     run.steps(follower)
-    env = env or replay.make_env(run.config)
+    env = env or run.experiment.make_env(run.config)
     dt = float(env.control_timestep())
     fps = float(fps) if fps is not None else 1.0 / (every * dt)
     n_steps = int(row["steps"])
@@ -309,10 +319,9 @@ def render_run(
         raise FileNotFoundError(f"{run_dir}: not a run folder (no config.json)")
     if not (run_dir / "trials.csv").exists():
         raise FileNotFoundError(f"{run_dir}: the run has not finished (no trials.csv)")
-    replay = _import_replay()
-    run = replay.RunData(run_dir)
+    run = _open_run(run_dir)
     chosen = check_trials(run, default_trials(run) if trials is None else trials)
-    env = replay.make_env(run.config)
+    env = run.experiment.make_env(run.config)
     out = Path(out_dir)
     paths: list[Path] = []
     with FrameRenderer(env.physics.model, width, height, camera) as fr:
@@ -354,11 +363,10 @@ def video_main(
         check_camera(camera)
         pairs = None
         if trials is not None:
-            replay = _import_replay()
             rd = Path(run_dir)
             if not (rd / "trials.csv").exists() and (rd / "config.json").exists():
                 raise FileNotFoundError(f"{rd}: the run has not finished (no trials.csv)")
-            pairs = parse_trials(trials, replay.RunData(rd))
+            pairs = parse_trials(trials, _open_run(rd))
         paths = render_run(run_dir, out or "videos", pairs, camera, width, height, fps)
     except RenderingUnavailable as e:
         print(f"ssrl video: error: {e}", file=sys.stderr)
