@@ -45,7 +45,7 @@ from ssrl.engine.identifiability import (
 from ssrl.engine.records import with_identified
 from ssrl.engine.replay import RunData, replay_trial
 from ssrl.experiments.detection import detect
-from ssrl.experiments.exp1 import make_env
+from ssrl.experiments.exp1 import EXP1, make_env
 from ssrl.experiments.metrics import delay_stats
 from ssrl.followers.registry import file_label
 from ssrl.provenance import stamp
@@ -194,7 +194,7 @@ def block_predictions(
     """Replays a finished Exp1 run's block trials (first `trials` of them) with
     `GoalPredictions`: per step the predicted and real sensed readings and the Leader's goal."""
 
-    run = RunData(run_dir)
+    run = RunData(run_dir, EXP1)
     chosen = block_trials(run, follower, block)[:trials]
     env = make_env(run.config)
     probe = GoalPredictions(env)
@@ -269,7 +269,8 @@ def _excess(run_dir, follower: str, data: Mapping, switch_steps, floor_delays) -
     if b - a != lg.size or floor_delays is None:
         return None  # a faulted trial shortened the replay, or no threshold met the rate
 
-    st = with_identified(Path(run_dir), file_label(follower), RunData(run_dir).steps(follower))
+    recorded = RunData(run_dir, EXP1).steps(follower)
+    st = with_identified(Path(run_dir), file_label(follower), recorded)
     found = detect(st["goal"][a:b].astype(np.int64), lg, switch_steps)
     out = {"detection": delay_stats(found.delays), "false_switch_rate": found.false_switch_rate}
     out["excess_over_noise_aware"] = delay_stats(excess_delays(found.delays, floor_delays))
