@@ -131,41 +131,53 @@ class FollowerConfig:
     """
 
     # Situation recognizer (section 4.1, eqs. 4-6).
-    # sigma: eq. 5 temperature. Averaged errors of the right and a wrong predictor differ by
-    # ~0.03 (rad/s)^2 on this cart; sigma = 0.05 makes that a posterior ratio of e^6.
     sigma: float = 0.05
-    # delta_l, delta_u: a predictor's own averaged error is 0.003-0.008 on its situation and
-    # >= 0.034 on another's; the thresholds sit between, apart enough to avoid churn.
+    """Eq. 5 temperature, (rad/s)^2, > 0. Averaged errors of the right and a wrong predictor
+    differ by ~0.03 (rad/s)^2 on this cart; 0.05 makes that a posterior ratio of e^6."""
     delta_l: float = 0.012
+    """Lower error threshold, (rad/s)^2, 0 < delta_l < delta_u. A predictor's own averaged
+    error is 0.003-0.008 on its situation and >= 0.034 on another's; the thresholds sit
+    between, apart enough to avoid churn."""
     delta_u: float = 0.03
-    # decay: exponential averaging rate of e (per control step): a ~30-step (3 s) memory,
-    # carried across trials so a trial starts in the previous trial's situation.
+    """Upper error threshold, (rad/s)^2, > delta_l: above it a sample is no known situation's."""
     decay: float = 1.0 / 30.0
-    # max_predictors: the cap; a sample that would allocate past it is ignored ("capped").
+    """Exponential averaging rate of the errors, per control step, in (0, 1]: a ~30-step (3 s)
+    memory, carried across trials so a trial starts in the previous trial's situation."""
     max_predictors: int = 8
-    # promote_steps: a candidate joins the list after this many consecutive steps below
-    # delta_l (5 averaging time constants), so a decaying old predictor can claim it first.
+    """Most predictors (situations), 1-64; a sample that would allocate past it is ignored."""
     promote_steps: int = 150
-    # ridge: the ridge regression's lambda on features of order 1.
+    """Control steps, >= 1, a candidate must stay below delta_l to join the list (5 averaging
+    time constants), so a decaying old predictor can claim it first."""
     ridge: float = 1e-2
+    """The ridge regression's lambda on features of order 1, > 0."""
 
     # Q-learning (section 4.2, eqs. 7-9).
-    q_lr: float = 0.1  # alpha
-    gamma: float = 0.95  # a 20-step (2 s) horizon, a quarter of a trial
-    beta: float = 200.0  # Boltzmann inverse temperature, per unit of Q
-    q_init: float = 0.0  # optimistic: the shaped reward is negative outside the goal radius
-    kappa: float = 0.1  # eq. 19 slope outside the goal radius
-    rho_max: float = 8.0  # m; [0, rho_max] in n_rho bins, beyond in the last
+    q_lr: float = 0.1
+    """Q-learning rate alpha, in (0, 1]."""
+    gamma: float = 0.95
+    """Discount per control step, in [0, 1): a 20-step (2 s) horizon, a quarter of a trial."""
+    beta: float = 200.0
+    """Boltzmann inverse temperature, per unit of Q, >= 0."""
+    q_init: float = 0.0
+    """Initial Q value: optimistic, as the shaped reward is negative outside the goal radius."""
+    kappa: float = 0.1
+    """Eq. 19 slope of the shaped reward outside the goal radius, > 0."""
+    rho_max: float = 8.0
+    """Distance range of the state bins, m, > 0: [0, rho_max] in n_rho bins, beyond in the last."""
     n_rho: int = 10
+    """Distance bins of the Q-table state, 1-1000."""
     n_alpha: int = 8
+    """Bearing bins of the Q-table state, 2-1000."""
 
     # Goal-switching network (section 4.3, eqs. 10-11).
-    switch_lr: float = 0.1  # nu: a ~10-trial memory of each (situation, goal) pair's reward
-    switch_beta: float = 20.0  # B: w is a progress fraction in [.., 1]; 0.2 apart is e^4
-    # switch_init: optimistic, as q_init is: an untried goal looks as good as a reached one
-    # (R = 1), so every goal is tried in a new situation. With 0, the first goal tried that
-    # makes any progress (R > 0) locks out the untried ones at B = 20.
+    switch_lr: float = 0.1
+    """Learning rate nu, in (0, 1]: a ~10-trial memory of each (situation, goal) pair's reward."""
+    switch_beta: float = 20.0
+    """Inverse temperature B, >= 0: w is a progress fraction in [.., 1]; 0.2 apart is e^4."""
     switch_init: float = 1.0
+    """Initial weight w: optimistic, as q_init is, so an untried goal looks as good as a reached
+    one (R = 1) and every goal is tried in a new situation. With 0, the first goal tried that
+    makes any progress (R > 0) locks out the untried ones at B = 20."""
 
     def __post_init__(self) -> None:
         o = type(self).__name__

@@ -124,22 +124,32 @@ class Exp1Config:
     """Experiment 1. Defaults are the paper's scale: G1 -> G2 -> G3, 1000 trials each."""
 
     schedule: tuple[str, ...] = GOAL_ORDER
+    """The Leader's goal in each learning phase, in order: goal names or 1-3 (GOAL_ORDER)."""
     trials_per_phase: int = 1000
+    """Trials in each phase of the schedule, >= 1."""
     seed: int = 0
+    """Seeds the start poses and every Follower, 0 to 2^32 - 1."""
     followers: tuple[str, ...] = ("ssrl", "single", "single-given", "single-told", "oracle")
-    time_limit: float = 16.0  # s per trial (160 decisions)
-    checkpoint_every: int = 100  # trials between resumable checkpoints
+    """The Followers, each run on the same trials: registered names (followers.registry) or a
+    user's as package.module:factory."""
+    time_limit: float = 16.0
+    """Seconds per trial, > 0 (16 s: 160 decisions)."""
+    checkpoint_every: int = 100
+    """Trials between resumable checkpoints, >= 1."""
     follower: FollowerConfig = field(default_factory=FollowerConfig)
-    # After the schedule: evaluation blocks, learning still on, in which the Leader picks a new
-    # random goal every k trials (k = 1: every trial), one block of trials_per_k per k.
+    """The parameters of every Follower's learners."""
     switch_every: tuple[int, ...] = ()
+    """After the schedule, evaluation blocks (learning still on) in which the Leader picks a new
+    random goal every k trials (k = 1: every trial), one block of trials_per_k per k >= 1."""
     trials_per_k: int = 300
-    # Then a block in which the Leader changes goal once inside every trial, at a random step.
+    """Trials in each switch_every block, >= 1."""
     mid_trial_trials: int = 0
-    mid_trial_steps: tuple[int, int] = (20, 80)  # the switch step is uniform in this range
-    # The task's conditions (`tasks.conditions`: authority, an intermittent Leader, sensor
-    # noise, leader_delay); empty: the paper's task.
+    """Then trials in which the Leader changes goal once inside every trial, >= 0."""
+    mid_trial_steps: tuple[int, int] = (20, 80)
+    """(first, last) control step of the mid-trial switch, drawn uniformly; inside a trial."""
     task_kwargs: dict[str, Any] = field(default_factory=dict)
+    """The task's conditions (tasks.conditions: authority, an intermittent Leader, sensor
+    noise, leader_delay) as a JSON object; empty: the paper's task."""
 
     def __post_init__(self) -> None:
         o = type(self).__name__

@@ -148,20 +148,33 @@ class Exp2Config:
     `followers`: ours (ALL_FOLLOWERS) or a user's as "package.module:factory"."""
 
     seed: int = 0
+    """Seeds the start poses, the Leader's planner and the Followers, 0 to 2^32 - 1."""
     episodes: int = 300
+    """The Leader's learning episodes per Follower, >= 1."""
     followers: tuple[str, ...] = ALL_FOLLOWERS
+    """The Followers: ours (ALL_FOLLOWERS) or a user's as package.module:factory."""
     from_dir: str | None = None
+    """A finished Exp1 run folder with the trained follower_*.npz; None: train them first, with
+    an Exp1 of exp1_trials_per_phase trials per phase, into <out>/exp1."""
     exp1_trials_per_phase: int = 500
+    """Trials per phase of the Exp1 that trains the Followers when from_dir is None, >= 1."""
     segment_time_limit: float = 20.0
-    block: int = 50  # episodes per point of the learning curve
-    checkpoint_every: int = 20  # episodes between resumable checkpoints
+    """Seconds allowed for each segment (one move between nodes) of an episode, > 0."""
+    block: int = 50
+    """Episodes per point of the learning curve, >= 1."""
+    checkpoint_every: int = 20
+    """Episodes between resumable checkpoints, >= 1."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    """The Leader's Q-learning planner."""
     cusum: CusumConfig = field(default_factory=CusumConfig)
+    """The CUSUM detector of ssrl-cusum."""
     bocpd: BocpdConfig = field(default_factory=BocpdConfig)
+    """The change-point detector of ssrl-bocpd."""
     mmrl: MMRLConfig = field(default_factory=MMRLConfig)
-    # The task's conditions (`tasks.conditions`), for the arena and for the Exp1 this run
-    # trains first; empty: the paper's task.
+    """The mixture of modules of mmrl."""
     task_kwargs: dict[str, Any] = field(default_factory=dict)
+    """The task's conditions (tasks.conditions), for the arena and for the Exp1 this run trains
+    first, as a JSON object; empty: the paper's task."""
 
     def __post_init__(self) -> None:
         o = type(self).__name__

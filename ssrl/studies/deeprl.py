@@ -233,26 +233,47 @@ class TrainConfig:
     """RecurrentPPO on the Follower's seat (module docstring: where the values come from)."""
 
     k: int = 10
+    """A new Leader goal every k episodes, never the previous one, >= 1."""
     seed: int = 0
+    """Seeds the envs' start poses and goal schedules and the policy's initial weights."""
     n_envs: int = 8
+    """Environments stepped together, >= 1."""
     time_limit: float = 16.0
-    checkpoint_every: int = 50_000  # env steps between checkpoints
-    vec_env: str = "dummy"  # "dummy" (one process) or "subproc"
+    """Seconds per episode, > 0, as an Exp1 trial (160 decisions)."""
+    checkpoint_every: int = 50_000
+    """Env steps between resumable checkpoints, >= 1."""
+    vec_env: str = "dummy"
+    """How the envs run: "dummy" (one process) or "subproc" (one process each)."""
     n_steps: int = 1024
+    """Env steps per env between policy updates, >= 1."""
     batch_size: int = 256
+    """Minibatch size of each gradient step, >= 1."""
     n_epochs: int = 10
+    """Passes over each rollout per update, >= 1."""
     learning_rate: float = 1e-3
+    """Adam's learning rate."""
     gamma: float = 0.99
+    """Discount per decision, in [0, 1]: a trial is 160 decisions, the goal reached at its end."""
     gae_lambda: float = 0.95
+    """GAE's lambda, in [0, 1]."""
     clip_range: float = 0.2
+    """PPO's clip range of the probability ratio, > 0."""
     ent_coef: float = 0.0
+    """Weight of the entropy bonus, >= 0."""
     use_sde: bool = True
+    """State-dependent exploration noise (gSDE) instead of independent Gaussian noise."""
     sde_sample_freq: int = 4
+    """Env steps between gSDE noise resamplings."""
     lstm_hidden_size: int = 64
+    """Units of the LSTM of actor and critic each."""
     net_arch: tuple[int, ...] = (64,)
+    """Units of each dense layer after the LSTM, for actor and critic each."""
     norm_obs: bool = True
+    """Normalise observations with VecNormalize's running statistics."""
     norm_reward: bool = True
+    """Normalise rewards with VecNormalize's running return statistics."""
     extra: dict = field(default_factory=dict)
+    """More keyword arguments for RecurrentPPO, as given."""
 
     def __post_init__(self) -> None:
         for name in ("k", "n_envs", "checkpoint_every", "n_steps", "batch_size", "n_epochs"):

@@ -60,19 +60,30 @@ class Setup:
     """Every simulation option the study varies; `apply_setup` writes all of them."""
 
     name: str
-    timestep: float = 0.005  # s; must divide truck.CONTROL_TIMESTEP
+    """The set-up's name in the study's tables."""
+    timestep: float = 0.005
+    """Physics timestep, s; must divide truck.CONTROL_TIMESTEP."""
     integrator: str = "implicitfast"
+    """MuJoCo's integrator (Euler, implicit, implicitfast, RK4)."""
     cone: str = "pyramidal"
+    """MuJoCo's friction cone: pyramidal or elliptic."""
     solver: str = "Newton"
+    """MuJoCo's constraint solver: PGS, CG or Newton."""
     iterations: int = 100
+    """Most solver iterations per step."""
     ls_iterations: int = 50
+    """Most line-search iterations per solver iteration."""
     tolerance: float = 1e-8
+    """Solver tolerance for early termination."""
     noslip_iterations: int = 0
-    body_contact: bool = True  # deck and axle beams collide with the ground (tyres always do)
-    # Body contact in Experiment 2's arena (None: as `body_contact`): a cart in a pit may rest
-    # on a pit edge with its deck or axle.
+    """Iterations of the no-slip solver after the main one (0: off)."""
+    body_contact: bool = True
+    """Deck and axle beams collide with the ground (tyres always do)."""
     arena_body_contact: bool | None = None
-    disable: tuple[str, ...] = ()  # <flag NAME="disable"/> switches
+    """Body contact in Experiment 2's arena (None: as body_contact): a cart in a pit may rest on
+    a pit edge with its deck or axle."""
+    disable: tuple[str, ...] = ()
+    """MuJoCo's <flag NAME="disable"/> switches."""
 
     def __post_init__(self) -> None:
         n = truck.CONTROL_TIMESTEP / self.timestep
