@@ -1,4 +1,9 @@
-"""The `ssrl` command: thin sub-commands over the experiment layer."""
+"""The `ssrl` command: thin sub-commands over the experiment layer.
+
+Each sub-command's options that are config fields are generated from the config dataclass
+(`ssrl.options`): their defaults and help live on the dataclass. The options of a run, not of
+its config (--out, --workers, --fresh), are written here once, in `_run_options`.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,100 @@ import argparse
 import shlex
 import signal
 import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from ssrl import __version__
+from ssrl.options import add_options, checked, list_type, name_flags, options_of, positive_int
+
+# The module a missing import belongs to -> the extra that installs it, and what it is.
+EXTRAS = {
+    "torch": ("sb3", "PyTorch"),
+    "stable_baselines3": ("sb3", "Stable-Baselines3"),
+    "sb3_contrib": ("sb3", "sb3-contrib"),
+    "gymnasium": ("gym", "Gymnasium"),
+    "pettingzoo": ("pettingzoo", "PettingZoo"),
+    "ray": ("ray", "Ray"),
+    "aiohttp": ("play", "aiohttp"),
+}
+
+
+def install_hint(extra: str) -> str:
+    """The one spelling of an extra's install command."""
+    return f"pip install 'ssrl[{extra}]'"
+
+
+# Sub-commands that parse their own options: `ssrl NAME ...` runs the module's main(argv).
+PASSTHROUGH = {
+    "physics-study": (
+        "ssrl.studies.physics",
+        "the timestep and contact study: each set-up's cost and fidelity-test errors",
+    ),
+    "detect-sweep": (
+        "ssrl.studies.detect_sweep",
+        "median detection delay against false switches per knob of each detector (a replay)",
+    ),
+    "identifiability": (
+        "ssrl.studies.identifiability",
+        "identifiability delays of the Leader's switches at tol/10, tol, 10 tol, and their cost",
+    ),
+    "deeprl": (
+        "ssrl.studies.deeprl",
+        f"a RecurrentPPO Follower: train, evaluate on exp1's trials, tabulate "
+        f"(needs {install_hint('sb3')})",
+    ),
+}
+
+
+# -- checks shared by the sub-commands ------------------------------------------------------
+
+
+def out_folder(out: str | None, default: str, flag: str = "--out") -> str:
+    """The output folder: `out` or `default`, refused when it names a file."""
+    folder = out or default
+    if Path(folder).exists() and not Path(folder).is_dir():
+        raise NotADirectoryError(f"{flag} {folder}: is a file, not a folder")
+    return folder
+
+
+def check_followers(names: Sequence[str], flag: str, ours: Sequence[str] = ()) -> None:
+    """Resolves every Follower name now (imports a user's module), before any trial runs."""
+    from ssrl.config import ConfigError
+    from ssrl.followers.registry import resolve_follower
+
+    for name in names:
+        if name in ours:
+            continue
+        try:
+            resolve_follower(name)
+        except ConfigError as e:
+            raise ConfigError(f"{flag}: {e}") from None
+
+
+def folder_message(e: OSError) -> str:
+    """A file-versus-folder mix-up in words: which path is a file where a folder is needed (or
+    the other way round), instead of errno text."""
+    path = Path(e.filename) if e.filename else None
+    if path is None:
+        return str(e)
+    if isinstance(e, IsADirectoryError):
+        return f"{path}: is a folder, not a file"
+    for part in [*reversed(path.parents), path]:
+        if str(part) not in ("", ".") and part.exists() and not part.is_dir():
+            return f"{part}: is a file, not a folder"
+    return f"{path}: is a file where a folder is needed"
+
+
+def extra_message(e: ModuleNotFoundError) -> str | None:
+    """What to install when `e` is an optional dependency's missing module."""
+    top = (e.name or "").split(".")[0]
+    if top not in EXTRAS:
+        return None
+    extra, what = EXTRAS[top]
+    return f"this needs {what} (module {top!r} is not installed): {install_hint(extra)}"
+
+
+# -- the sub-commands -------------------------------------------------------------------------
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -22,29 +121,6 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _task_kwargs(text: str | None) -> dict:
-    """--task-kwargs: a JSON object, or @FILE naming a JSON file that holds one."""
-    import json
-
-    from ssrl.config import ConfigError
-
-    if not text:
-        return {}
-    source = "--task-kwargs"
-    if text.startswith("@"):
-        from pathlib import Path
-
-        source = text[1:]
-        text = Path(source).read_text()
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{source}: not JSON ({e})") from None
-    if not isinstance(value, dict):
-        raise ConfigError(f"{source}: must be a JSON object of task conditions, got {value!r}")
-    return value
-
-
 def _exp1(args: argparse.Namespace) -> int:
     from ssrl.config import ConfigError, FollowerConfig, from_dict
     from ssrl.experiments.exp1 import Exp1Config, run_exp1
@@ -56,28 +132,68 @@ def _exp1(args: argparse.Namespace) -> int:
             follower = from_dict(FollowerConfig, read_json(args.follower_config))
         except ConfigError as e:
             raise ConfigError(f"{args.follower_config}: {e}") from None
-    config = Exp1Config(
-        schedule=args.schedule,
-        trials_per_phase=args.trials_per_phase,
-        seed=args.seed,
-        followers=tuple(f.strip() for f in args.followers.split(",") if f.strip()),
-        checkpoint_every=args.checkpoint_every,
-        follower=follower,
-        switch_every=_int_list(args.switch_every, "--switch-every"),
-        trials_per_k=args.trials_per_k,
-        mid_trial_trials=args.mid_trial_trials,
-        task_kwargs=_task_kwargs(args.task_kwargs),
-    )
-    out = args.out or f"runs/exp1-seed{config.seed}"
+    (options,) = [o for o in options_of(args) if o.cls is Exp1Config]
+    config = options.build(args, follower=follower)
+    check_followers(config.followers, "--followers")
+    out = out_folder(args.out, f"runs/exp1-seed{config.seed}")
     summary = run_exp1(config, out, workers=args.workers, fresh=args.fresh)
     print(f"run folder: {out}")
     print(format_exp1_summary(summary))
     return 0
 
 
-def _summarize(args: argparse.Namespace) -> int:
-    from pathlib import Path
+def _exp2(args: argparse.Namespace) -> int:
+    from ssrl.experiments.exp2 import EXP2_FOLLOWERS, format_exp2_summary, run_exp2
 
+    (options,) = options_of(args)
+    config = options.build(args)
+    check_followers(config.followers, "--followers", ours=EXP2_FOLLOWERS)
+    out = out_folder(args.out, f"runs/exp2-seed{config.seed}")
+    summary = run_exp2(config, out, workers=args.workers, fresh=args.fresh)
+    print(f"run folder: {out}")
+    print(format_exp2_summary(summary))
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from ssrl.experiments.sweep import exit_code, format_sweep, run_sweep
+
+    options: dict = {}
+    for o in options_of(args):
+        options.update(o.given(args))
+    out = out_folder(args.out, f"runs/sweep-{args.experiment}")
+    sweep = run_sweep(
+        args.experiment,
+        args.seeds,
+        out,
+        backend=args.backend,
+        address=args.address,
+        workers=args.workers,
+        followers=args.followers,
+        fresh=args.fresh,
+        exp1_followers=args.exp1_followers,
+        **options,
+    )
+    print(f"sweep folder: {out}")
+    print(format_sweep(sweep))
+    return exit_code(sweep)
+
+
+def _sweep_flags(args: argparse.Namespace) -> dict[str, str]:
+    # Exp1Config.followers is the sweep's --followers in an exp1 sweep, --exp1-followers in exp2.
+    exp1 = "--followers" if args.experiment == "exp1" else "--exp1-followers"
+    return {"Exp1Config.followers": exp1, "Exp2Config.followers": "--followers"}
+
+
+def _video(args: argparse.Namespace) -> int:
+    from ssrl.video import video_main
+
+    return video_main(
+        args.run_dir, args.out, args.trials, args.camera, args.width, args.height, args.fps
+    )
+
+
+def _summarize(args: argparse.Namespace) -> int:
     from ssrl.storage import read_json
 
     run_dir = Path(args.run_dir)
@@ -97,57 +213,14 @@ def _summarize(args: argparse.Namespace) -> int:
     return 0
 
 
-def _video(args: argparse.Namespace) -> int:
-    from ssrl.video import video_main
-
-    return video_main(
-        args.run_dir, args.out, args.trials, args.camera, args.width, args.height, args.fps
-    )
-
-
-def _exp2(args: argparse.Namespace) -> int:
-    from ssrl.experiments.exp2 import exp2_main
-
-    return exp2_main(
-        args.from_dir,
-        args.seed,
-        args.out,
-        args.episodes,
-        args.followers,
-        args.workers,
-        args.fresh,
-        checkpoint_every=args.checkpoint_every,
-        task_kwargs=_task_kwargs(args.task_kwargs),
-    )
-
-
-def _sweep(args: argparse.Namespace) -> int:
-    from ssrl.experiments.sweep import sweep_main
-
-    return sweep_main(
-        args.experiment,
-        args.seeds,
-        args.backend,
-        args.address,
-        args.out,
-        args.workers,
-        args.trials_per_phase,
-        args.followers,
-        fresh=args.fresh,
-        schedule=args.schedule,
-        switch_every=args.switch_every,
-        trials_per_k=args.trials_per_k,
-        mid_trial_trials=args.mid_trial_trials,
-        episodes=args.episodes,
-        exp1_followers=args.exp1_followers,
-        from_dir=args.from_dir,
-        exp1_sweep=args.exp1_sweep,
-    )
-
-
 def _report(args: argparse.Namespace) -> int:
     from ssrl.experiments.report import per_seed_report, report
 
+    for d in args.run_dirs:
+        if not Path(d).exists():
+            raise FileNotFoundError(f"{d}: no such folder")
+        if not Path(d).is_dir() and Path(d).name != "sweep.json":
+            raise NotADirectoryError(f"{d}: is a file, not a run or sweep folder")
     print(per_seed_report(args.run_dirs) if args.per_seed else report(args.run_dirs))
     return 0
 
@@ -163,9 +236,7 @@ def _calibrate(args: argparse.Namespace) -> int:
             print(format_summary(read_json(args.summary)))
             return 0
         if args.from_run is None:
-            raise SystemExit(
-                "ssrl calibrate cusum: --from RUN (an Experiment 1 run folder) or --summary JSON"
-            )
+            raise ValueError("cusum needs --from RUN (an Experiment 1 run folder) or --summary")
         trials = 100 if args.trials is None else args.trials
         return calibrate_cusum_main(args.from_run, trials, args.seed, args.json)
     from ssrl.studies.calibrate import calibrate_main
@@ -173,41 +244,11 @@ def _calibrate(args: argparse.Namespace) -> int:
     return calibrate_main(30 if args.trials is None else args.trials, args.seed)
 
 
-# Sub-commands that parse their own options: `ssrl NAME ...` runs the module's main(argv).
-PASSTHROUGH = {
-    "physics-study": (
-        "ssrl.studies.physics",
-        "the timestep and contact study: each set-up's cost and fidelity-test errors",
-    ),
-    "detect-sweep": (
-        "ssrl.studies.detect_sweep",
-        "median detection delay against false switches per knob of each detector (a replay)",
-    ),
-    "identifiability": (
-        "ssrl.studies.identifiability",
-        "identifiability delays of the Leader's switches at tol/10, tol, 10 tol, and their cost",
-    ),
-    "deeprl": (
-        "ssrl.studies.deeprl",
-        "a RecurrentPPO Follower: train, evaluate on exp1's trials, tabulate (needs .[sb3])",
-    ),
-}
-
-
 def _passthrough(name: str, argv: list[str]) -> int:
     import importlib
 
     module = importlib.import_module(PASSTHROUGH[name][0])
     return module.main(argv) or 0
-
-
-def _int_list(text: str | None, flag: str) -> tuple[int, ...]:
-    if not text:
-        return ()
-    try:
-        return tuple(int(x) for x in text.split(","))
-    except ValueError:
-        raise ValueError(f"{flag} takes a comma list of integers, got {text!r}") from None
 
 
 def format_exp1_summary(summary: dict) -> str:
@@ -242,175 +283,83 @@ def format_exp1_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def add_play_parser(sub) -> None:
-    """`ssrl play`: a person leads through a web page, the Follower infers their goal."""
-    p = sub.add_parser("play", help="lead the cart yourself in a web page; the Follower follows")
-    p.add_argument("--follower", default="ssrl", help="a registered or 'package.module:Factory'")
-    p.add_argument("--from", dest="from_run", help="an Exp1 run folder with the trained Follower")
-    p.add_argument("--out", help="the session's new folder (default: play-sessions/<time>)")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
-    p.add_argument("--port", type=int, default=8765)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--schedule", choices=("every", "mid", "free"), default="every")
-    p.add_argument("-k", type=int, default=3, help="with --schedule every: trials per goal")
-    p.add_argument("--time-limit", type=float, default=20.0, help="seconds per trial")
-
-    def run(args: argparse.Namespace) -> int:
-        from ssrl.play.app import play_main
-
-        options = vars(args).copy()
-        for name in ("command", "func"):
-            options.pop(name, None)
-        return play_main(**options)
-
-    p.set_defaults(func=run)
+# -- the parser ---------------------------------------------------------------------------------
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="ssrl", description="Situation-Sensitive Reinforcement Learning on a shared cart."
+def _run_options(p: argparse.ArgumentParser, what: str, default_out: str, units: str) -> None:
+    """--out, --workers and --fresh: how a run is made, not what it computes."""
+    p.add_argument("--out", metavar="DIR", help=f"{what} folder (default {default_out})")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        metavar="N",
+        help=f"{units} at once, >= 1 (default: one per core)",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    p.add_argument(
+        "--fresh",
+        action="store_true",
+        help=f"start over: delete what an earlier {what} wrote in --out (refused for a folder "
+        f"that is not one)",
+    )
 
-    from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config
-    from ssrl.experiments.exp2 import ALL_FOLLOWERS, Exp2Config
-    from ssrl.followers.registry import FOLLOWERS
 
-    e1, e2 = Exp1Config, Exp2Config  # the defaults of every option below are theirs
+Adder = Callable[[argparse._SubParsersAction], None]
 
-    p = sub.add_parser("demo", help="the Leader with a copying, idle and straight partner")
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the Leader with a copying, idle and straight partner",
+        description="One trial per goal of the PD Leader with three scripted partners: one that "
+        "copies the Leader, one that idles, one that drives straight.",
+    )
     p.add_argument("--seed", type=int, default=0, help="start-pose noise seed (default 0)")
     p.set_defaults(func=_demo)
 
-    p = sub.add_parser("exp1", help="Experiment 1: the Leader switches goal every phase")
-    schedule = ",".join(str(GOAL_ORDER.index(g) + 1) for g in e1.schedule)
-    p.add_argument(
-        "--schedule",
-        default=schedule,
-        help=f"Leader goals per phase, 1-3 or {', '.join(GOAL_ORDER)} (default {schedule})",
-    )
-    p.add_argument(
-        "--trials-per-phase",
-        type=int,
-        default=e1.trials_per_phase,
-        help=f"trials per phase of the schedule (default {e1.trials_per_phase})",
-    )
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=e1.seed,
-        help=f"seeds the start poses and every Follower (default {e1.seed})",
-    )
-    p.add_argument(
-        "--followers",
-        default=",".join(e1.followers),
-        help=f"comma list: {', '.join(FOLLOWERS)} or package.module:factory "
-        f"(default {','.join(e1.followers)})",
-    )
-    p.add_argument("--out", help="run folder (default runs/exp1-seed<SEED>)")
-    p.add_argument("--workers", type=int, help="parallel processes (default: one per core)")
-    p.add_argument(
-        "--checkpoint-every",
-        type=int,
-        default=e1.checkpoint_every,
-        help=f"trials per checkpoint (default {e1.checkpoint_every})",
-    )
-    p.add_argument("--follower-config", help="JSON file of FollowerConfig fields to override")
-    p.add_argument(
-        "--switch-every",
-        help="after the schedule, blocks where the goal changes every k trials (comma list)",
-    )
-    p.add_argument(
-        "--trials-per-k",
-        type=int,
-        default=e1.trials_per_k,
-        help=f"trials in each such block (default {e1.trials_per_k})",
-    )
-    p.add_argument(
-        "--mid-trial-trials",
-        type=int,
-        default=e1.mid_trial_trials,
-        help=f"then trials with a mid-trial goal switch (default {e1.mid_trial_trials})",
-    )
-    p.add_argument(
-        "--fresh",
-        action="store_true",
-        help="start over: delete what an earlier exp1 run wrote in --out (refused for a "
-        "folder that is not an exp1 run)",
-    )
-    p.add_argument(
-        "--task-kwargs",
-        help="task conditions as a JSON object, or @FILE of one, e.g. "
-        "'{\"release_after\": 2.0}' (tasks/conditions.py; default: the paper's task)",
-    )
-    p.set_defaults(func=_exp1)
+
+def _add_exp1(sub) -> None:
+    from ssrl.experiments.exp1 import Exp1Config
+    from ssrl.followers.registry import FOLLOWERS
 
     p = sub.add_parser(
-        "exp2", help="Experiment 2: the Leader plans through checkpoints past cliffs"
+        "exp1",
+        help="Experiment 1: the Leader switches goal every phase",
+        description="Experiment 1: every Follower plays the same trials while the Leader pushes "
+        "the cart to one goal per phase, then (--switch-every, --mid-trial-trials) switches goal "
+        "every k trials or inside trials. A run folder resumes where it stopped.",
     )
+    fields = ("schedule", "trials_per_phase", "seed", "followers", "checkpoint_every")
+    fields += ("switch_every", "trials_per_k", "mid_trial_trials", "task_kwargs")
+    add_options(p, Exp1Config, fields, notes={"followers": f"Ours: {', '.join(FOLLOWERS)}."})
     p.add_argument(
-        "--from",
-        dest="from_dir",
-        help="a finished Exp1 run folder with the trained follower_*.npz (default: train them "
-        f"first, with an Exp1 of {e2.exp1_trials_per_phase} trials per phase, into <out>/exp1)",
+        "--follower-config", metavar="JSON", help="JSON file of FollowerConfig fields to override"
     )
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=e2.seed,
-        help=f"seeds the start poses, the Leader's planner and the Followers (default {e2.seed})",
+    _run_options(p, "exp1 run", "runs/exp1-seed<SEED>", "Followers")
+    p.set_defaults(func=_exp1)
+
+
+def _add_exp2(sub) -> None:
+    from ssrl.experiments.exp2 import ALL_FOLLOWERS, Exp2Config
+
+    p = sub.add_parser(
+        "exp2",
+        help="Experiment 2: the Leader plans through checkpoints past cliffs",
+        description="Experiment 2: the Leader learns a path through checkpoints past cliffs "
+        "with each Follower trained in an Experiment 1 (--from, or one trained first).",
     )
-    p.add_argument("--out", help="run folder (default runs/exp2-seed<SEED>)")
-    p.add_argument(
-        "--episodes",
-        type=int,
-        default=e2.episodes,
-        help=f"the Leader's learning episodes per Follower (default {e2.episodes})",
+    fields = ("seed", "episodes", "followers", "checkpoint_every", "from_dir")
+    notes = {"followers": f"Ours: {', '.join(ALL_FOLLOWERS)}."}
+    add_options(
+        p, Exp2Config, (*fields, "exp1_trials_per_phase"), flags={"from_dir": "--from"}, notes=notes
     )
-    p.add_argument(
-        "--followers",
-        default=",".join(e2.followers),
-        help=f"comma list: {', '.join(ALL_FOLLOWERS)} or package.module:factory "
-        f"(default {','.join(e2.followers)})",
-    )
-    p.add_argument("--workers", type=int, help="parallel processes (default: one per core)")
-    p.add_argument(
-        "--checkpoint-every",
-        type=int,
-        default=e2.checkpoint_every,
-        help=f"episodes per checkpoint (default {e2.checkpoint_every})",
-    )
-    p.add_argument(
-        "--fresh",
-        action="store_true",
-        help="start over: delete what an earlier exp2 run wrote in --out (refused for a "
-        "folder that is not an exp2 run)",
-    )
-    p.add_argument(
-        "--task-kwargs",
-        help="task conditions as a JSON object, or @FILE of one, e.g. "
-        "'{\"release_after\": 2.0}' (tasks/conditions.py; default: the paper's task)",
-    )
+    _run_options(p, "exp2 run", "runs/exp2-seed<SEED>", "Followers")
     p.set_defaults(func=_exp2)
 
-    p = sub.add_parser("video", help="render trials of a run folder to MP4")
-    p.add_argument("run_dir", help="a finished Experiment 1 run folder")
-    p.add_argument("--out", help="output folder (default videos/)")
-    p.add_argument(
-        "--trials",
-        help="e.g. ssrl:12,single:40 or 12,40 (default: a success and a failure "
-        "per follower and phase)",
-    )
-    p.add_argument(
-        "--camera",
-        default="top_down",
-        choices=["top_down", "overview", "chase"],
-        help="camera (default top_down)",
-    )
-    p.add_argument("--width", type=int, default=640, help="frame width in pixels (default 640)")
-    p.add_argument("--height", type=int, default=480, help="frame height in pixels (default 480)")
-    p.add_argument("--fps", type=float, help="default: real time (10 fps)")
-    p.set_defaults(func=_video)
+
+def _add_sweep(sub) -> None:
+    from ssrl.experiments.exp1 import Exp1Config
+    from ssrl.experiments.exp2 import Exp2Config
+    from ssrl.experiments.sweep import EXP1_OPTIONS, parse_seeds
 
     p = sub.add_parser(
         "sweep",
@@ -421,7 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     # No choices=: an unknown experiment gets the sweep's own message.
     p.add_argument("experiment", help="the experiment to sweep: exp1 or exp2")
-    p.add_argument("--seeds", required=True, help="e.g. 0-15, 0,3,7 or 0-3,8")
+    p.add_argument(
+        "--seeds", required=True, type=checked(parse_seeds), help="e.g. 0-15, 0,3,7 or 0-3,8"
+    )
     p.add_argument(
         "--backend",
         choices=("local", "ray"),
@@ -429,41 +380,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="local: a pool of processes; ray: Ray tasks (default local)",
     )
     p.add_argument("--address", help="a Ray cluster: auto, or HOST:PORT (with --backend ray)")
-    p.add_argument("--out", help="sweep folder (default runs/sweep-<EXPERIMENT>)")
-    p.add_argument("--workers", type=int, help="seeds at once (default: one per core)")
+    _run_options(p, "sweep", "runs/sweep-<EXPERIMENT>", "seeds")
+    e1, e2 = ",".join(Exp1Config.followers), ",".join(Exp2Config.followers)
     p.add_argument(
         "--followers",
-        help=f"comma-separated, the swept experiment's (default: its own; exp1 "
-        f"{','.join(e1.followers)}, exp2 {','.join(e2.followers)})",
+        type=list_type(str, "--followers"),
+        help=f"comma list, the swept experiment's (default: its own; exp1 {e1}, exp2 {e2})",
     )
     g = p.add_argument_group(
-        "Experiment 1 (exp1, and the per-seed Exp1 of exp2; default: Exp1Config's own, or "
+        "Experiment 1 (exp1, and the per-seed Exp1 of exp2; left out: Exp1Config's own, or "
         "with --exp1-sweep that sweep's)"
     )
-    g.add_argument(
-        "--schedule",
-        help=f"Leader goals per phase, 1-3 or {', '.join(GOAL_ORDER)} (default {schedule})",
-    )
-    g.add_argument(
-        "--trials-per-phase", type=int, help=f"trials per goal (default {e1.trials_per_phase})"
-    )
-    g.add_argument(
-        "--switch-every",
-        help="after the schedule, blocks where the goal changes every k trials (comma list)",
-    )
-    g.add_argument(
-        "--trials-per-k", type=int, help=f"trials in each such block (default {e1.trials_per_k})"
-    )
-    g.add_argument(
-        "--mid-trial-trials",
-        type=int,
-        help=f"then trials with a mid-trial goal switch (default {e1.mid_trial_trials})",
-    )
+    add_options(g, Exp1Config, EXP1_OPTIONS, defaults=False)
     g = p.add_argument_group("Experiment 2 (exp2 only)")
-    g.add_argument("--episodes", type=int, help=f"Leader episodes per seed (default {e2.episodes})")
+    add_options(g, Exp2Config, ("episodes",), defaults=False)
     g.add_argument(
         "--exp1-followers",
-        help=f"the per-seed Exp1's followers (default {','.join(e1.followers)})",
+        type=list_type(str, "--exp1-followers"),
+        help=f"the per-seed Exp1's Followers (default {e1})",
     )
     g.add_argument(
         "--exp1-sweep",
@@ -475,15 +409,34 @@ def build_parser() -> argparse.ArgumentParser:
         dest="from_dir",
         help="one finished Exp1 run folder shared by every seed (no Exp1 is trained)",
     )
-    p.add_argument(
-        "--fresh",
-        action="store_true",
-        help="start over: delete what an earlier sweep of this experiment wrote in --out "
-        "(refused for a folder that is not one; never touches --exp1-sweep or --from)",
-    )
-    p.set_defaults(func=_sweep)
+    p.set_defaults(func=_sweep, flag_aliases=_sweep_flags)
 
-    p = sub.add_parser("report", help="Markdown tables of Experiment 1 or 2 runs over seeds")
+
+def _add_video(sub) -> None:
+    from ssrl.video.scene import CAMERAS
+    from ssrl.video.trial import VideoOptions
+
+    p = sub.add_parser(
+        "video",
+        help="render trials of a run folder to MP4",
+        description="Re-simulates trials of a finished Experiment 1 run and writes one MP4 per "
+        "trial: the cart, the goals, the path, and what the Follower believes. Without "
+        "--trials, a success and a failure per Follower and phase (it says how many first).",
+    )
+    p.add_argument("run_dir", help="a finished Experiment 1 run folder")
+    p.add_argument("--out", help="output folder (default videos/)")
+    fields = ("trials", "camera", "width", "height", "fps")
+    add_options(p, VideoOptions, fields, choices={"camera": CAMERAS})
+    p.set_defaults(func=_video)
+
+
+def _add_report(sub) -> None:
+    p = sub.add_parser(
+        "report",
+        help="Markdown tables of Experiment 1 or 2 runs over seeds",
+        description="Markdown tables over finished runs of one experiment (mean, min-max over "
+        "seeds) or over sweep folders; a missing value is written '-'.",
+    )
     p.add_argument(
         "run_dirs", nargs="+", help="finished run folders of one experiment, or sweep folders"
     )
@@ -494,10 +447,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_report)
 
+
+def _add_calibrate(sub) -> None:
     p = sub.add_parser(
         "calibrate",
-        help="prediction errors behind the recognizer thresholds; `cusum`: the CUSUM's noise "
-        "model fitted from a trained run, its false-alarm bound against the measured rate",
+        help="prediction errors behind the recognizer thresholds, or the CUSUM's noise model",
+        description="recognizer: the mean squared error of each goal's predictor on each goal's "
+        "data, behind the recognizer's thresholds. cusum: the CUSUM's noise model fitted from a "
+        "trained run, its false-alarm bound against the measured rate.",
     )
     p.add_argument(
         "mode",
@@ -517,9 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--summary", help="cusum: print the table of a summary written by --json, run nothing"
     )
-    p.add_argument(
-        "--trials", type=int, default=None, help="trials per goal (default 30; cusum: 100)"
-    )
+    p.add_argument("--trials", type=positive_int, help="trials per goal (default 30; cusum: 100)")
     p.add_argument(
         "--seed",
         type=int,
@@ -528,61 +483,169 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_calibrate)
 
-    p = sub.add_parser("summarize", help="recompute summary.json and figures of a finished run")
+
+def _add_summarize(sub) -> None:
+    p = sub.add_parser(
+        "summarize",
+        help="recompute summary.json and figures of a finished run",
+        description="Recomputes summary.json and the figures of a finished Experiment 1 or 2 "
+        "run from its trial files, and prints the summary.",
+    )
     p.add_argument("run_dir", help="a finished Experiment 1 or 2 run folder")
     p.set_defaults(func=_summarize)
 
-    for name, (_, text) in PASSTHROUGH.items():
-        p = sub.add_parser(name, help=text, add_help=False)
-        p.add_argument("rest", nargs=argparse.REMAINDER, help=f"the options of `ssrl {name} -h`")
-        p.set_defaults(func=lambda args, name=name: _passthrough(name, args.rest))
 
-    p = sub.add_parser("bench", help="costs against raw physics, side by side")
+def _add_bench(sub) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="costs against raw physics, side by side",
+        description="Each benchmark row times our code against raw physics (or another bare "
+        "baseline) side by side in one process and prints the ratio.",
+    )
     p.add_argument("--only", nargs="*", help="benchmark rows to run (default: all)")
     p.add_argument("--json", help="also write the rows to this JSON file")
     p.set_defaults(func=_bench)
-    add_play_parser(sub)
+
+
+def _add_play(sub) -> None:
+    text = "lead the cart yourself in a web page; the Follower follows"
+    p = sub.add_parser(
+        "play",
+        help=text,
+        description="A person leads the cart through a web page while a Follower infers their "
+        f"goal; every finished trial is saved as it ends (needs {install_hint('play')}).",
+    )
+    p.add_argument("--follower", default="ssrl", help="a registered or 'package.module:Factory'")
+    p.add_argument("--from", dest="from_run", help="an Exp1 run folder with the trained Follower")
+    p.add_argument("--out", help="the session's new folder (default: play-sessions/<time>)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
+    p.add_argument("--port", type=int, default=8765, help="port to bind (default 8765)")
+    p.add_argument("--seed", type=int, default=0, help="start-pose seed (default 0)")
+    p.add_argument(
+        "--schedule",
+        choices=("every", "mid", "free"),
+        default="every",
+        help="how the goals change (default every)",
+    )
+    p.add_argument("-k", type=int, default=3, help="with --schedule every: trials per goal")
+    p.add_argument("--time-limit", type=float, default=20.0, help="seconds per trial")
+
+    def run(args: argparse.Namespace) -> int:
+        from ssrl.play.app import play_main
+
+        names = ("follower", "from_run", "out", "host", "port", "seed", "schedule", "k")
+        return play_main(**{n: getattr(args, n) for n in names}, time_limit=args.time_limit)
+
+    p.set_defaults(func=run)
+
+
+def _add_passthrough(sub) -> None:
+    for name, (_, text) in PASSTHROUGH.items():
+        p = sub.add_parser(name, help=text, description=text, add_help=False)
+        p.add_argument("rest", nargs=argparse.REMAINDER, help=f"the options of `ssrl {name} -h`")
+        p.set_defaults(func=lambda args, name=name: _passthrough(name, args.rest))
+
+
+# One line per sub-command: its parser. Another sub-command is one more entry.
+COMMANDS: tuple[Adder, ...] = (
+    _add_demo,
+    _add_exp1,
+    _add_exp2,
+    _add_video,
+    _add_sweep,
+    _add_report,
+    _add_calibrate,
+    _add_summarize,
+    _add_passthrough,
+    _add_bench,
+    _add_play,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ssrl", description="Situation-Sensitive Reinforcement Learning on a shared cart."
+    )
+    parser.add_argument("--version", action="version", version=f"ssrl {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in COMMANDS:
+        add(sub)
     return parser
 
 
+def _flags_of(args: argparse.Namespace | None) -> Callable[[str], str]:
+    """Rewrites a message's config field names (Exp1Config.trials_per_phase) as the flags the
+    user typed (--trials-per-phase)."""
+    if args is None:
+        return lambda message: message
+    more = {"run_exp1.workers": "--workers", "run_exp2.workers": "--workers"}
+    aliases = getattr(args, "flag_aliases", None)
+    if aliases is not None:
+        more.update(aliases(args))
+    return lambda message: name_flags(message, options_of(args), more)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Exit codes: 0 done; 2 bad input (options, config or saved files); 1 the machine failed
-    us (disk full, folder in use, a worker died); 128 + N stopped by signal N (130: Ctrl-C)."""
+    """Exit codes: 0 done; 2 bad input (options, config or saved files, a file given for a
+    folder); 1 the machine failed us (disk full, folder in use, a worker died, an optional
+    dependency not installed); 128 + N stopped by signal N (130: Ctrl-C)."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] and argv[0] in PASSTHROUGH:  # their own options, which argparse cannot forward
-        return _passthrough(argv[0], argv[1:])
-    args = build_parser().parse_args(argv)
+    args = None
+    command = argv[0] if argv else ""
+    try:
+        if command in PASSTHROUGH:  # their own options, which argparse cannot forward
+            return _run(lambda: _passthrough(command, argv[1:]), command, argv, args)
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as e:  # -h, --version or an argparse error (already printed)
+            return e.code if isinstance(e.code, int) else 2
+        return _run(lambda: args.func(args), args.command, argv, args)
+    finally:
+        sys.stdout.flush()
+
+
+def _run(call: Callable[[], int], command: str, argv: list[str], args) -> int:
+    from ssrl.engine.parallel import WorkerDied
     from ssrl.engine.runlock import RunLockedError
 
-    failures: tuple[type[BaseException], ...] = (RunLockedError, OSError)
-    if args.command in ("exp1", "exp2"):
-        from ssrl.engine.parallel import WorkerDied
-
-        failures += (WorkerDied,)
+    flags = _flags_of(args)
+    say = lambda text: print(f"ssrl {command}: error: {text}", file=sys.stderr)  # noqa: E731
     try:
-        return args.func(args)
-    except (ValueError, FileNotFoundError, FileExistsError) as e:
-        print(f"ssrl {args.command}: error: {e}", file=sys.stderr)
+        return call()
+    except ModuleNotFoundError as e:
+        hint = extra_message(e)
+        if hint is None:
+            raise
+        say(hint)
+        return 1
+    except (FileExistsError, NotADirectoryError, IsADirectoryError) as e:
+        say(folder_message(e) if e.filename else flags(str(e)))
         return 2
-    except failures as e:
-        print(f"ssrl {args.command}: error: {e}", file=sys.stderr)
+    except (ValueError, FileNotFoundError) as e:
+        say(flags(str(e)))
+        return 2
+    except (RunLockedError, OSError, WorkerDied) as e:
+        say(str(e))
         return 1
     except KeyboardInterrupt as e:
-        # RunInterrupted says what was saved and how to resume; a bare KeyboardInterrupt is a
-        # second Ctrl-C (or one outside the trial loop): every file written is still whole.
-        signum = getattr(e, "signum", signal.SIGINT)
-        if str(e):
-            print(f"ssrl {args.command}: {e}", file=sys.stderr)
-        else:
-            resumable = args.command in ("exp1", "exp2")
-            hint = "; run the same command again to resume" if resumable else ""
-            print(f"ssrl {args.command}: interrupted{hint}", file=sys.stderr)
-        if args.command in ("exp1", "exp2"):
-            given = sys.argv[1:] if argv is None else argv
-            # --fresh again would throw away what was just saved.
-            cmd = " ".join(shlex.quote(a) for a in ["ssrl", *given] if a != "--fresh")
-            print(f"to resume: {cmd}", file=sys.stderr)
-        return 128 + signum
+        return _interrupted(e, command, argv)
+
+
+def _interrupted(e: KeyboardInterrupt, command: str, argv: list[str]) -> int:
+    # RunInterrupted says what was saved and how to resume; a bare KeyboardInterrupt is a
+    # second Ctrl-C (or one outside the trial loop): every file written is still whole.
+    signum = getattr(e, "signum", signal.SIGINT)
+    resumable = command in ("exp1", "exp2")
+    if str(e):
+        print(f"ssrl {command}: {e}", file=sys.stderr)
+    else:
+        hint = "; run the same command again to resume" if resumable else ""
+        print(f"ssrl {command}: interrupted{hint}", file=sys.stderr)
+    if resumable:
+        # --fresh again would throw away what was just saved.
+        cmd = " ".join(shlex.quote(a) for a in ["ssrl", *argv] if a != "--fresh")
+        print(f"to resume: {cmd}", file=sys.stderr)
+    return 128 + signum
 
 
 if __name__ == "__main__":

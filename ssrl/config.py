@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -79,6 +80,50 @@ def check_task_kwargs(owner: str, value: Any) -> dict[str, Any]:
     except ValueError as e:
         raise ConfigError(f"{owner}.task_kwargs: {e}") from None
     return dict(value)
+
+
+_RANGE = re.compile(r"(\d+)\s*-\s*(\d+)", flags=re.ASCII)
+
+
+def parse_list(
+    text: str, kind: type = str, *, ranges: bool = False, limit: int | None = None
+) -> tuple:
+    """A comma list: ``'ssrl, single'`` -> ``('ssrl', 'single')``; with `kind` int
+    ``'1,3'`` -> ``(1, 3)``, and with `ranges` ``'0-3,8'`` -> ``(0, 1, 2, 3, 8)``.
+
+    Blanks around items are dropped, as are empty items. Raises ConfigError naming the text
+    and the bad item: an empty list, an item that is no `kind`, a backwards range, or more
+    than `limit` items (checked before a range is expanded).
+    """
+    if not isinstance(text, str):
+        raise ConfigError(f"expected a comma list, got {text!r}")
+    items: list = []
+    for raw in text.split(","):
+        item = raw.strip()
+        if not item:
+            continue
+        if kind is str:
+            items.append(item)
+            continue
+        m = _RANGE.fullmatch(item) if ranges else None
+        if m is not None:
+            lo, hi = int(m[1]), int(m[2])
+            if hi < lo:
+                raise ConfigError(f"range {item!r} in {text!r} runs backwards; write {hi}-{lo}")
+            if limit is not None and len(items) + hi - lo + 1 > limit:
+                raise ConfigError(f"{text!r} names more than {limit} items")
+            items.extend(range(lo, hi + 1))
+            continue
+        try:
+            items.append(kind(item))
+        except ValueError:
+            what = "integers" + (" and ranges like 0-3" if ranges else "")
+            raise ConfigError(f"bad item {item!r} in {text!r}; expected {what}") from None
+    if not items:
+        raise ConfigError(f"empty list {text!r}")
+    if limit is not None and len(items) > limit:
+        raise ConfigError(f"{text!r} names more than {limit} items")
+    return tuple(items)
 
 
 def to_dict(config: Any) -> dict[str, Any]:

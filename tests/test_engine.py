@@ -444,5 +444,5 @@ def test_every_cli_option_has_help_and_the_config_defaults():
     assert (e2.episodes, e2.checkpoint_every, e2.followers) == (
         Exp2Config.episodes,
         Exp2Config.checkpoint_every,
-        ",".join(Exp2Config.followers),
+        Exp2Config.followers,
     )

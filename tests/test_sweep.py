@@ -43,15 +43,15 @@ def test_parse_seeds():
     assert compact_seeds([8, 0, 1, 2, 3, 5]) == "0-3,5,8" and compact_seeds([]) == "none"
     for bad, message in [
         ("", "no seeds"),
-        ("0-", "bad seed item '0-'"),
-        ("a", "bad seed item 'a'"),
-        ("-1", "bad seed item '-1'"),
-        ("1.5", "bad seed item '1.5'"),
-        ("0-3-5", "bad seed item"),
-        ("5-3", "runs backwards; write it as '3-5'"),
+        ("0-", "bad item '0-'"),
+        ("a", "bad item 'a'"),
+        ("-1", "seed -1 in '-1' is outside 0..4294967295"),
+        ("1.5", "bad item '1.5'"),
+        ("0-3-5", "bad item"),
+        ("5-3", "runs backwards; write 3-5"),
         ("0-3,2", "seed 2 appears twice"),
-        (f"{2**32}", "above the largest seed"),
-        ("0-100000", "more than 100000 seeds"),
+        (f"{2**32}", "outside 0..4294967295"),
+        ("0-100000", "more than 100000 items"),
     ]:
         with pytest.raises(SweepError, match=message):
             parse_seeds(bad)
@@ -277,7 +277,7 @@ def test_the_cli_refuses_bad_sweeps(capsys, tmp_path):
     assert "a sweep of exp1 does not take episodes" in capsys.readouterr().err
     argv = ["sweep", "exp2", "--seeds", "0", "--switch-every", "1,x", "--out", str(tmp_path)]
     assert main(argv) == 2
-    assert "--switch-every takes a comma list of integers" in capsys.readouterr().err
+    assert "argument --switch-every: bad item 'x' in '1,x'" in capsys.readouterr().err
     assert main(["sweep", "exp1", "--seeds", "3-1", "--out", str(tmp_path)]) == 2
     assert "runs backwards" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []

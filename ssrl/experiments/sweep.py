@@ -38,7 +38,6 @@ import io
 import json
 import math
 import os
-import re
 import signal
 import socket
 import time
@@ -49,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from ssrl.config import ConfigError, from_dict, to_dict
+from ssrl.config import ConfigError, from_dict, parse_list, to_dict
 from ssrl.engine import runs
 from ssrl.engine.parallel import Event, LocalBackend, default_workers, sigterm_interrupts
 from ssrl.engine.progress import SeedProgress, compact_seeds
@@ -98,29 +97,19 @@ def parse_seeds(text: str | Sequence[int]) -> tuple[int, ...]:
         text = ",".join(str(int(s)) for s in items)
     if not text.strip():
         raise SweepError("no seeds given; use e.g. '0-15', '0,3,7' or '0-3,8'")
+    try:
+        items = parse_list(text, int, ranges=True, limit=MAX_SEEDS)
+    except ConfigError as e:
+        raise SweepError(f"bad seeds: {e}; use e.g. '0-15', '0,3,7' or '0-3,8'") from None
     seeds: list[int] = []
     seen: set[int] = set()
-    for part in text.split(","):
-        item = part.strip()
-        m = re.fullmatch(r"(\d+)(?:\s*-\s*(\d+))?", item, flags=re.ASCII)
-        if m is None:
-            raise SweepError(
-                f"bad seed item {item!r} in {text!r}; use non-negative integers and ranges "
-                "like '0-15', '0,3,7' or '0-3,8'"
-            )
-        lo = int(m[1])
-        hi = lo if m[2] is None else int(m[2])
-        if hi < lo:
-            raise SweepError(f"seed range {item!r} runs backwards; write it as '{hi}-{lo}'")
-        if hi > SEED_MAX:
-            raise SweepError(f"seed {hi} in {item!r} is above the largest seed {SEED_MAX}")
-        if len(seeds) + hi - lo + 1 > MAX_SEEDS:
-            raise SweepError(f"{text!r} names more than {MAX_SEEDS} seeds")
-        for s in range(lo, hi + 1):
-            if s in seen:
-                raise SweepError(f"seed {s} appears twice in {text!r}")
-            seen.add(s)
-            seeds.append(s)
+    for s in items:
+        if not 0 <= s <= SEED_MAX:
+            raise SweepError(f"seed {s} in {text!r} is outside 0..{SEED_MAX}")
+        if s in seen:
+            raise SweepError(f"seed {s} appears twice in {text!r}")
+        seen.add(s)
+        seeds.append(s)
     return tuple(seeds)
 
 

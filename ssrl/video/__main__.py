@@ -2,6 +2,6 @@
 
 import sys
 
-from ssrl.video.trial import main
+from ssrl.cli import main
 
-sys.exit(main())
+sys.exit(main(["video", *sys.argv[1:]]))

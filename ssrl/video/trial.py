@@ -18,7 +18,7 @@ import numpy as np
 from ssrl.video.encode import VideoFile, check_fps
 from ssrl.video.gl import RenderingUnavailable, import_mujoco, unavailable
 from ssrl.video.overlay import Caption
-from ssrl.video.scene import CAMERAS, FrameRenderer, check_camera, check_size
+from ssrl.video.scene import FrameRenderer, check_camera, check_size
 
 if TYPE_CHECKING:
     from ssrl.engine.replay import Replay, RunData
@@ -337,50 +337,84 @@ def render_run(
     return paths
 
 
+# Frames per second of the whole pipeline at 640x480 on two CPU cores (BENCHMARKS.md's video
+# row: about 20), for the estimate a default job announces; the cost grows with the pixels.
+FRAMES_PER_SECOND_640x480 = 20.0
+
+
+@dataclass(frozen=True)
+class VideoOptions:
+    """What `ssrl video` renders and how: the options of `video_main`."""
+
+    trials: str | None = None
+    """Which trials: FOLLOWER:TRIAL or TRIAL (every Follower) items, e.g. ssrl:12,single:40 or
+    12,40; none given: a success and a failure per Follower and phase."""
+    camera: str = "top_down"
+    """The camera: top_down, overview or chase."""
+    width: int = 640
+    """Frame width in pixels, even, at most MAX_WIDTH (1280)."""
+    height: int = 480
+    """Frame height in pixels, even, at most MAX_HEIGHT (720)."""
+    fps: float | None = None
+    """Frames per second of the MP4, > 0; none given: real time (10 fps, a frame per decision)."""
+
+
+def estimate_seconds(run: RunData, pairs: Sequence[tuple[str, int]], width: int, height: int):
+    """Rough rendering time of `pairs`: their frames at the pipeline's measured rate."""
+    frames = sum(int(run.row(f, t)["steps"]) + 1 + 10 for f, t in pairs)  # + the held second
+    return frames / FRAMES_PER_SECOND_640x480 * (width * height) / (640 * 480)
+
+
+def announce(run: RunData, pairs: Sequence[tuple[str, int]], out: str, width: int, height: int):
+    """Says on stderr what a default job renders and about how long it takes."""
+    seconds = estimate_seconds(run, pairs, width, height)
+    took = f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
+    print(
+        f"ssrl video: rendering {len(pairs)} trials ({len(run.rows)} Followers, a success and a "
+        f"failure per phase) at {width}x{height} into {out}/, about {took}; --trials picks "
+        "others",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
 def video_main(
     run_dir: str,
     out: str | None,
     trials: str | None,
-    camera: str,
-    width: int,
-    height: int,
-    fps: float | None,
+    camera: str = VideoOptions.camera,
+    width: int = VideoOptions.width,
+    height: int = VideoOptions.height,
+    fps: float | None = VideoOptions.fps,
 ) -> int:
     """`ssrl video`: renders trials of a run; prints the files written. Returns the exit code
     (0 done, 2 bad arguments or run folder, 3 no off-screen rendering)."""
+    out = out or "videos"
     try:
         check_size(width, height)
         check_fps(fps)
         check_camera(camera)
-        pairs = None
-        if trials is not None:
-            replay = _import_replay()
-            rd = Path(run_dir)
-            if not (rd / "trials.csv").exists() and (rd / "config.json").exists():
-                raise FileNotFoundError(f"{rd}: the run has not finished (no trials.csv)")
-            pairs = parse_trials(trials, replay.RunData(rd))
-        paths = render_run(run_dir, out or "videos", pairs, camera, width, height, fps)
+        if Path(out).exists() and not Path(out).is_dir():
+            raise NotADirectoryError(f"--out {out}: is a file, not a folder")
+        replay = _import_replay()
+        rd = Path(run_dir)
+        if rd.exists() and not rd.is_dir():
+            raise NotADirectoryError(f"{rd}: is a file, not a run folder")
+        if not (rd / "trials.csv").exists() and (rd / "config.json").exists():
+            raise FileNotFoundError(f"{rd}: the run has not finished (no trials.csv)")
+        run = replay.RunData(rd)
+        if trials is None:
+            pairs = check_trials(run, default_trials(run))
+            announce(run, pairs, out, width, height)
+        else:
+            pairs = parse_trials(trials, run)
+        paths = render_run(run_dir, out, pairs, camera, width, height, fps)
     except RenderingUnavailable as e:
         print(f"ssrl video: error: {e}", file=sys.stderr)
         return 3
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, NotADirectoryError) as e:
         print(f"ssrl video: error: {e}", file=sys.stderr)
         return 2
     for p in paths:
         print(p)
     return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - manual use
-    import argparse
-
-    p = argparse.ArgumentParser(prog="python -m ssrl.video", description="render trials")
-    p.add_argument("run_dir")
-    p.add_argument("--out")
-    p.add_argument("--trials")
-    p.add_argument("--camera", default="top_down", choices=CAMERAS)
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
-    p.add_argument("--fps", type=float)
-    a = p.parse_args(argv)
-    return video_main(a.run_dir, a.out, a.trials, a.camera, a.width, a.height, a.fps)
