@@ -165,8 +165,12 @@ class ConfigOptions:
         return out
 
     def build(self, args: argparse.Namespace, **fixed: Any) -> Any:
-        """The config from the given options, `fixed` fields on top, the rest its defaults."""
-        return self.cls(**{**self.given(args), **fixed})
+        """The config from the given options, `fixed` fields on top, the rest its defaults.
+        A bad value's error names its flag."""
+        try:
+            return self.cls(**{**self.given(args), **fixed})
+        except ValueError as e:
+            raise type(e)(name_flags(str(e), [self])) from None
 
 
 def add_options(

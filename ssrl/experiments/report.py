@@ -25,23 +25,26 @@ IDENT_KEYS = (
     "excess_delay_median",
     "excess_delay_p90",
 )
+UND = "undetected"  # a detection delay's None: the switch was not detected
 IDENT_HEAD = " identifiable median | identifiable p90 | excess median | excess p90 |"
 
 
-def _cell(values: Sequence, digits: int = 2) -> str:
-    """Mean (min-max); None counts as "never" (e.g. no recovery), a missing key as "-"."""
-    values = [v for v in values if v is not ...]
+def _cell(values: Sequence, digits: int = 2, null: str = "") -> str:
+    """Mean (min-max) over the seeds with a value. A missing key (...) or a None is no value,
+    "-", unless `null` names what None means (a recovery that never came: "never"); then the
+    seeds with None are counted under that name."""
+    values = [v for v in values if v is not ... and (null or v is not None)]
     if not values:
         return "-"
     vals = [v for v in values if v is not None]
     missing = len(values) - len(vals)
     if not vals:
-        return "never" if missing else "-"
+        return null
     lo, hi, mean = min(vals), max(vals), float(np.mean(vals))
     text = (
         f"{mean:.{digits}f}" if lo == hi else f"{mean:.{digits}f} ({lo:.{digits}f}-{hi:.{digits}f})"
     )
-    return text + (f", {missing} never" if missing else "")
+    return text + (f", {missing} {null}" if missing else "")
 
 
 def _applicable(entry: dict, key: str):
@@ -57,7 +60,8 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     summaries = [read_json(Path(d) / "summary.json") for d in run_dirs]
     seeds = [s["seed"] for s in summaries]
     followers = list(summaries[0]["followers"])
-    lines = [f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds).", ""]
+    head = f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds)."
+    lines = [head if len(seeds) > 1 else f"Seed {seeds[0]}: one run.", ""]
     lines.append(
         "| follower | phase | Leader goal | success_last100 | recovery_trials | goal_match | "
         "situation_purity | situations | situations used |"
@@ -69,7 +73,7 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
             lines.append(
                 f"| {name} | {p + 1} | {phase['leader_goal']} "
                 f"| {_cell([g['success_last100'] for g in got])} "
-                f"| {_cell([g['recovery_trials'] for g in got], 0)} "
+                f"| {_cell([g['recovery_trials'] for g in got], 0, 'never')} "
                 f"| {_cell([g['goal_match'] for g in got])} "
                 f"| {_cell([g.get('situation_purity', ...) for g in got], 3)} "
                 f"| {_cell([g.get('n_situations', ...) for g in got], 0)} "
@@ -103,12 +107,16 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
                 f"| {_cell([g['goal_match'] for g in got])} "
                 f"| {_cell([_applicable(g, 'situation_purity') for g in got], 3)} "
                 f"| {_cell([_applicable(g, 'situation_nmi') for g in got], 3)} "
-                f"| {_cell([_applicable(g, 'detection_delay_median') for g in got], 0)} "
-                f"| {_cell([_applicable(g, 'detection_delay_p90') for g in got], 0)} |"
+                f"| {_cell([_applicable(g, 'detection_delay_median') for g in got], 0, UND)} "
+                f"| {_cell([_applicable(g, 'detection_delay_p90') for g in got], 0, UND)} |"
                 + (
-                    "".join(f" {_cell([g.get(k, ...) for g in got], 0)} |" for k in IDENT_KEYS[:2])
+                    "".join(
+                        f" {_cell([g.get(k, ...) for g in got], 0, 'unidentifiable')} |"
+                        for k in IDENT_KEYS[:2]
+                    )
                     + "".join(
-                        f" {_cell([_applicable(g, k) for g in got], 0)} |" for k in IDENT_KEYS[2:]
+                        f" {_cell([_applicable(g, k) for g in got], 0, UND)} |"
+                        for k in IDENT_KEYS[2:]
                     )
                     if ident
                     else ""

@@ -1,11 +1,11 @@
 """A deep-RL Follower: RecurrentPPO (sb3-contrib, LSTM) trained on the Follower's seat.
 
 The comparison of issue 14: a generic recurrent policy, which has to infer the Leader's goal from
-its own history, against SSRL's situation recognition. ``pip install '.[sb3]'``.
+its own history, against SSRL's situation recognition. ``pip install 'ssrl[sb3]'``.
 
-    python -m ssrl.studies.deeprl train --k 10 --steps 1000000 --seed 0 --out runs/rppo-k10
-    python -m ssrl.studies.deeprl evaluate --policy runs/rppo-k10 --seed 0 --out runs/ev-k10
-    python -m ssrl.studies.deeprl figure --run runs/rppo-k10 --out docs/figures/deeprl.png
+    ssrl deeprl train --k 10 --steps 1000000 --seed 0 --out runs/rppo-k10
+    ssrl deeprl evaluate --policy runs/rppo-k10 --seed 0 --out runs/ev-k10
+    ssrl deeprl figure --run runs/rppo-k10 --out docs/figures/deeprl.png
 
 `train` runs RecurrentPPO on ``ssrl/TruckFollower-v0`` (the PD Leader inside, actions in
 [-1, 1]) with the Leader's goal changing as in Experiment 1's switching blocks: every k
@@ -820,39 +820,57 @@ def draw_curves(
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m ssrl.studies.deeprl", description=__doc__.split("\n")[0]
+    from ssrl.experiments.exp1 import Exp1Config
+    from ssrl.options import add_options, list_type, positive_int
+
+    p = argparse.ArgumentParser(prog="ssrl deeprl", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    t = sub.add_parser(
+        "train",
+        help="train (or resume) RecurrentPPO on the Follower's seat",
+        description="Trains RecurrentPPO on the Follower's seat with the Leader's goal changing "
+        "every --k episodes; a folder with a checkpoint is resumed.",
     )
-    sub = p.add_subparsers(dest="command", required=True)
-    t = sub.add_parser("train", help="train (or resume) RecurrentPPO on the Follower's seat")
-    t.add_argument("--k", type=int, required=True, help="a new Leader goal every k episodes")
-    t.add_argument("--steps", type=int, required=True, help="total env steps to reach")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--steps", type=positive_int, required=True, help="total env steps to reach")
     t.add_argument("--out", required=True, help="run folder (resumed if it holds a checkpoint)")
-    t.add_argument("--n-envs", type=int, default=TrainConfig.n_envs)
-    t.add_argument("--vec-env", choices=("dummy", "subproc"), default=TrainConfig.vec_env)
-    t.add_argument("--checkpoint-every", type=int, default=TrainConfig.checkpoint_every)
-    e = sub.add_parser("evaluate", help="a saved policy on Experiment 1's evaluation trials")
+    fields = ("k", "seed", "n_envs", "vec_env", "checkpoint_every")
+    add_options(t, TrainConfig, fields, choices={"vec_env": ("dummy", "subproc")})
+    e = sub.add_parser(
+        "evaluate",
+        help="a saved policy on Experiment 1's evaluation trials",
+        description="Runs a saved policy as a Follower on the switching-block and mid-trial "
+        "trials `ssrl exp1` gives every Follower with the same options.",
+    )
     e.add_argument("--policy", required=True, help="training run folder or policy_<N>.npz")
-    e.add_argument("--out", required=True)
-    e.add_argument("--label", default="rppo")
-    e.add_argument("--blocks", default=None, help="e.g. k=1,k=10 (default: every block)")
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--schedule", default="1,2,3")
-    e.add_argument("--trials-per-phase", type=int, default=1000)
-    e.add_argument("--switch-every", default="", help="as ssrl exp1's, e.g. 1,3,10,30,100")
-    e.add_argument("--trials-per-k", type=int, default=300)
-    e.add_argument("--mid-trial-trials", type=int, default=0)
-    s = sub.add_parser("summarize", help="the comparison JSON from Exp1 runs and policy evals")
+    e.add_argument("--out", required=True, help="folder for trials.csv and delay.json")
+    e.add_argument("--label", default="rppo", help="the Follower's name in trials.csv (rppo)")
+    e.add_argument(
+        "--blocks",
+        type=list_type(str, "--blocks"),
+        help="e.g. k=1,k=10 (default: every block)",
+    )
+    fields = ("seed", "schedule", "trials_per_phase", "switch_every", "trials_per_k")
+    add_options(e, Exp1Config, (*fields, "mid_trial_trials"))
+    text = "the comparison JSON from Exp1 runs and policy evals"
+    s = sub.add_parser("summarize", help=text, description=text)
     s.add_argument("--exp1", nargs="*", default=[], help="Exp1 run folders (one per seed)")
     s.add_argument("--eval", nargs="*", default=[], help="k=FOLDER of `evaluate` outputs")
     s.add_argument("--curve", nargs="*", default=[], help="k=FOLDER of training runs")
     s.add_argument("--out", required=True, help="e.g. docs/results/deeprl.json")
-    t = sub.add_parser("table", help="print the README's comparison table")
-    t.add_argument("--summary", default="docs/results/deeprl.json")
-    f = sub.add_parser("figure", help="draw the learning curves")
+    text = "print the README's comparison table"
+    t = sub.add_parser("table", help=text, description=text)
+    t.add_argument(
+        "--summary",
+        default="docs/results/deeprl.json",
+        help="the summarize output (default docs/results/deeprl.json)",
+    )
+    f = sub.add_parser("figure", help="draw the learning curves", description="draw the curves")
     f.add_argument("--run", nargs="+", required=True, help="LABEL=FOLDER of training runs")
-    f.add_argument("--out", default="docs/figures/deeprl_curve.png")
+    f.add_argument(
+        "--out",
+        default="docs/figures/deeprl_curve.png",
+        help="the PNG (default docs/figures/deeprl_curve.png)",
+    )
     f.add_argument(
         "--exp1",
         nargs="*",
@@ -883,30 +901,18 @@ def _ints(pairs: Mapping[str, str], what: str) -> dict[int, str]:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "train":
-        config = TrainConfig(
-            k=args.k,
-            seed=args.seed,
-            n_envs=args.n_envs,
-            vec_env=args.vec_env,
-            checkpoint_every=args.checkpoint_every,
-        )
+        from ssrl.options import options_of
+
+        (options,) = options_of(args)
+        config = options.build(args)
         n = train(config, args.steps, args.out, log=lambda m: print(m, flush=True))
         print(f"trained to {n} env steps in {args.out}")
     elif args.command == "evaluate":
-        from ssrl.experiments.exp1 import Exp1Config
+        from ssrl.options import options_of
 
-        switch = tuple(int(x) for x in args.switch_every.split(",") if x.strip())
-        config = Exp1Config(
-            schedule=args.schedule,
-            trials_per_phase=args.trials_per_phase,
-            seed=args.seed,
-            followers=("ssrl",),
-            switch_every=switch,
-            trials_per_k=args.trials_per_k,
-            mid_trial_trials=args.mid_trial_trials,
-        )
-        blocks = None if args.blocks is None else [b.strip() for b in args.blocks.split(",")]
-        summary = evaluate(args.policy, config, args.out, blocks, args.label)
+        (options,) = options_of(args)
+        config = options.build(args, followers=("ssrl",))
+        summary = evaluate(args.policy, config, args.out, args.blocks, args.label)
         print(json.dumps(summary["blocks"], indent=1))
     elif args.command == "summarize":
         summary = summarize(

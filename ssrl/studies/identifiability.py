@@ -257,6 +257,8 @@ def summary_table(results: Sequence[dict]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
+    from ssrl.options import list_type
+
     parser = argparse.ArgumentParser(
         prog="ssrl identifiability",
         description="identifiability delays of the Leader's switches at tol/10, tol, 10 tol",
@@ -268,7 +270,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="instead: blocks of a new goal every k trials with the trained SSRL of "
         "EXP1_DIR's Q-tables, oracle against ideal-observer (and that SSRL)",
     )
-    parser.add_argument("--k", default="1", help="--compare's k, a comma list (default 1)")
+    parser.add_argument(
+        "--k",
+        default=(1,),
+        type=list_type(int, "--k"),
+        metavar="K[,K...]",
+        help="--compare's k, a comma list (default 1)",
+    )
     parser.add_argument("--json", metavar="FILE", help="--compare: write the numbers here")
     parser.add_argument(
         "--summary",
@@ -303,8 +311,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(summary_table([read_json(p) for p in args.summary]))
         return 0
     if args.compare:
-        ks = [int(x) for x in args.k.split(",") if x.strip()]
-        r = compare_blocks(args.compare, ks, args.trials, args.seed)
+        r = compare_blocks(args.compare, list(args.k), args.trials, args.seed)
         if args.json:
             from ssrl.storage import atomic_write_json
 

@@ -12,8 +12,8 @@ round by round with `OLD`, medians) and each fidelity test's measured error, wit
 inputs and the same tolerances as the tests in tests/test_truck_physics.py,
 tests/test_truck_task.py and tests/test_checkpoints_task.py:
 
-    python -m ssrl.studies.physics            # the whole study (~5-10 min, 2 cores)
-    python -m ssrl.studies.physics --quick    # 2,000 instead of 100,000 random steps
+    ssrl physics-study            # the whole study (~5-10 min, 2 cores)
+    ssrl physics-study --quick    # 2,000 instead of 100,000 random steps
 
 The control interval is fixed at `truck.CONTROL_TIMESTEP` (0.1 s) throughout. `CHOSEN` is the
 set-up `models/truck.xml` now has (a test checks that they compile to the same model), and
@@ -663,9 +663,7 @@ def bench_physics_per_second(seconds: float = 20.0, rounds: int = 9):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m ssrl.studies.physics", description=__doc__.split("\n")[0]
-    )
+    parser = argparse.ArgumentParser(prog="ssrl physics-study", description=__doc__.split("\n")[0])
     parser.add_argument(
         "--quick", action="store_true", help="2,000 random control steps instead of 100,000"
     )

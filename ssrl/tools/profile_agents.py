@@ -211,16 +211,23 @@ def replayer(name: str, n_trials: int, n_steps: int) -> tuple[Callable[[], None]
 
 
 def main(argv: Sequence[str] | None = None) -> None:
+    from ssrl.options import list_type, positive_int
+
     parser = argparse.ArgumentParser(
         prog="python -m ssrl.tools.profile_agents", description=__doc__
     )
     parser.add_argument("--against", help="another checkout to time side by side with this one")
-    parser.add_argument("--followers", default=",".join(ALL_FOLLOWERS))
-    parser.add_argument("--rounds", type=int, default=9)
+    parser.add_argument(
+        "--followers",
+        type=list_type(str, "--followers"),
+        default=ALL_FOLLOWERS,
+        help=f"comma list (default {','.join(ALL_FOLLOWERS)})",
+    )
+    parser.add_argument("--rounds", type=positive_int, default=9, help="rounds (default 9)")
     args = parser.parse_args(argv)
     here = Path(__file__).resolve().parents[1]
     roots = [here] + ([Path(args.against)] if args.against else [])
-    names = args.followers.split(",")
+    names = list(args.followers)
     costs = decision_costs(roots, names, args.rounds)
     keys = [*names, "leader"]
     header = "| checkout | " + " | ".join(keys) + " | mean of ssrl, single, oracle |"
