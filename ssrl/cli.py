@@ -612,6 +612,11 @@ def _run(call: Callable[[], int], command: str, argv: list[str], args) -> int:
     say = lambda text: print(f"ssrl {command}: error: {text}", file=sys.stderr)  # noqa: E731
     try:
         return call()
+    except SystemExit as e:  # a passthrough's argparse (-h, an error) or its own exit
+        if isinstance(e.code, str):
+            say(e.code)
+            return 2
+        return 0 if e.code is None else e.code
     except ModuleNotFoundError as e:
         hint = extra_message(e)
         if hint is None:

@@ -1,6 +1,6 @@
 """The play page in a real browser: Debian's headless Chromium, driven by Playwright.
 
-Run with ``pytest -m browser`` (needs ``pip install '.[play]' playwright`` and
+Run with ``pytest -m browser`` (needs ``pip install 'ssrl[play]' playwright`` and
 ``apt-get install chromium``). With SSRL_PLAY_SCREENSHOT=<file> the page-load test saves its
 screenshot there (docs/figures/play.png is one)."""
 

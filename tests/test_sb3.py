@@ -1,4 +1,4 @@
-"""Stable-Baselines3 as a client of the Gymnasium envs (``pip install '.[sb3]'``; ``-m sb3``).
+"""Stable-Baselines3 as a client of the Gymnasium envs (``pip install 'ssrl[sb3]'``; ``-m sb3``).
 
 All in the default headless set-up, nothing set by hand: no MUJOCO_GL, no display.
 """

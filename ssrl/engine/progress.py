@@ -15,7 +15,8 @@ class Progress:
     done, and the live 50-trial success rate.
 
     On a terminal the line is redrawn in place and never wider than the terminal: it drops the
-    bars, then the counts, then shows totals only, and cuts what is still too long. In a log
+    bars, then the counts, then the rates, then shows totals only, and cuts what is still too
+    long. In a log
     (not a tty) a plain line is printed at most every 15 s and when a Follower finishes.
     """
 
@@ -48,7 +49,7 @@ class Progress:
     def line(self, width: int | None, now: float | None = None, detail: int = 0) -> str:
         """The status line at `detail` 0 (bars) or more, the first that fits in `width`."""
         elapsed = f"{(now or time.time()) - self.t0:5.0f}s "
-        for level in range(detail, 3):
+        for level in range(detail, 4):
             text = elapsed + "  ".join(self._part(n, s, level) for n, s in self.state.items())
             if width is None or len(text) <= width:
                 return text
@@ -58,6 +59,8 @@ class Progress:
     def _part(self, name: str, state: tuple[int, int, float] | None, level: int) -> str:
         if state is None:
             return f"{name} waiting" if level < 2 else f"{name} -"
+        if level == 3:
+            return f"{name} {100 * state[0] // state[1]}%"
         done, total, rate = state
         if level == 0:
             bar = "#" * int(self.BAR * done / total)
