@@ -424,14 +424,14 @@ def test_exp1_config_range_messages():
     [
         (["--schedule", "1,left"], "unknown goal 'left'"),
         (["--schedule", "1,4"], "unknown goal '4'"),
-        (["--trials-per-phase", "0"], "Exp1Config.trials_per_phase = 0 is outside"),
-        (["--checkpoint-every", "0"], "Exp1Config.checkpoint_every = 0 is outside"),
-        (["--seed", "-1"], "Exp1Config.seed = -1 is outside"),
-        (["--followers", ""], "Exp1Config.followers is empty"),
-        (["--followers", "ssrl,mm rl"], "unknown follower 'mm rl'"),
-        (["--switch-every", "0"], "Exp1Config.switch_every = 0 is outside"),
-        (["--switch-every", "a"], "--switch-every takes a comma list of integers"),
-        (["--workers", "0"], "run_exp1.workers = 0 is outside"),
+        (["--trials-per-phase", "0"], "--trials-per-phase = 0 is outside"),
+        (["--checkpoint-every", "0"], "--checkpoint-every = 0 is outside"),
+        (["--seed", "-1"], "--seed = -1 is outside"),
+        (["--followers", ""], "argument --followers: empty list ''"),
+        (["--followers", "ssrl,mm rl"], "--followers: unknown follower 'mm rl'"),
+        (["--switch-every", "0"], "--switch-every = 0 is outside"),
+        (["--switch-every", "a"], "argument --switch-every: bad item 'a' in 'a'"),
+        (["--workers", "0"], "argument --workers: expected an integer >= 1, got 0"),
     ],
 )
 def test_cli_reports_each_bad_option(argv, message, tmp_path, capsys):

@@ -52,6 +52,7 @@ from ssrl.config import (
     check_range,
     check_task_kwargs,
     from_dict,
+    parse_list,
     to_dict,
 )
 from ssrl.engine import records, runs
@@ -991,7 +992,7 @@ def exp2_main(
     task_kwargs: dict | None = None,
 ) -> int:
     """`ssrl exp2`: runs Experiment 2 and prints its summary; returns the exit status."""
-    names = tuple(f.strip() for f in followers.split(",") if f.strip())
+    names = parse_list(followers)
     config = Exp2Config(
         seed=seed,
         episodes=episodes,

@@ -1107,21 +1107,18 @@ def format_sweep(sweep: Mapping) -> str:
 
 
 def _names(text: str | None, flag: str) -> tuple[str, ...] | None:
-    if text is None:
-        return None
-    names = tuple(f.strip() for f in text.split(",") if f.strip())
-    if not names:
-        raise SweepError(f"no followers in {flag} {text!r}")
-    return names
+    return None if text is None else _listed(text, str, flag)
 
 
 def _ints(text: str | None, flag: str) -> tuple[int, ...] | None:
-    if text is None:
-        return None
+    return None if text is None else _listed(text, int, flag)
+
+
+def _listed(text: str, kind: type, flag: str) -> tuple:
     try:
-        return tuple(int(k) for k in text.split(",") if k.strip())
-    except ValueError:
-        raise SweepError(f"{flag} takes a comma list of integers, got {text!r}") from None
+        return parse_list(text, kind)
+    except ConfigError as e:
+        raise SweepError(f"{flag}: {e}") from None
 
 
 def sweep_main(
