@@ -56,10 +56,14 @@ PASSTHROUGH = {
 
 
 def out_folder(out: str | None, default: str, flag: str = "--out") -> str:
-    """The output folder: `out` or `default`, refused when it names a file."""
+    """The output folder: `out` or `default`, refused when it or a folder above it is a file."""
     folder = out or default
-    if Path(folder).exists() and not Path(folder).is_dir():
-        raise NotADirectoryError(f"{flag} {folder}: is a file, not a folder")
+    for part in [Path(folder), *Path(folder).parents]:
+        if part.exists():
+            if not part.is_dir():
+                where = "" if part == Path(folder) else f" ({part})"
+                raise NotADirectoryError(f"{flag} {folder}: is a file, not a folder{where}")
+            break
     return folder
 
 

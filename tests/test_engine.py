@@ -275,7 +275,7 @@ def test_an_unwritable_exp2_folder_is_refused_before_any_work(tmp_path, capsys):
     with pytest.raises(ValueError, match=f"run folder {out} is not writable"):
         run_exp2(Exp2Config(episodes=1, followers=("single",)), out, workers=1, quiet=True)
     assert main(["exp2", "--followers", "single", "--out", str(out)]) == 2
-    assert "is not writable" in capsys.readouterr().err
+    assert f"is a file, not a folder ({blocker})" in capsys.readouterr().err
 
 
 def test_exp2_ctrl_c_stops_at_an_episode_boundary_with_exit_130_and_resumes(

@@ -774,7 +774,7 @@ def test_an_unwritable_run_folder_is_refused_at_start(tmp_path, capsys, monkeypa
     with pytest.raises(ValueError, match=f"run folder {blocker / 'run'} is not writable"):
         run_exp1(TINY, blocker / "run", workers=1, quiet=True)
     assert main(["exp1", "--followers", "ssrl", "--out", str(blocker / "run")]) == 2
-    assert "is not writable" in capsys.readouterr().err
+    assert f"is a file, not a folder ({blocker})" in capsys.readouterr().err
     # A folder that exists but refuses writes (root ignores chmod, so the write is patched).
     real = Path.write_text
 
