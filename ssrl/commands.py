@@ -361,7 +361,7 @@ def _add_sweep(sub) -> None:
     e1, e2 = ",".join(Exp1Config.followers), ",".join(Exp2Config.followers)
     p.add_argument(
         "--followers",
-        type=list_type(str, "--followers"),
+        type=list_type(str),
         help=f"comma list, the swept experiment's (default: its own; exp1 {e1}, exp2 {e2})",
     )
     g = p.add_argument_group(
@@ -373,7 +373,7 @@ def _add_sweep(sub) -> None:
     add_options(g, Exp2Config, ("episodes",), defaults=False)
     g.add_argument(
         "--exp1-followers",
-        type=list_type(str, "--exp1-followers"),
+        type=list_type(str),
         help=f"the per-seed Exp1's Followers (default {e1})",
     )
     g.add_argument(

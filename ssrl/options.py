@@ -56,7 +56,7 @@ def flag_of(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def list_type(kind: type, flag: str, ranges: bool = False) -> Callable[[str], tuple]:
+def list_type(kind: type = str, ranges: bool = False) -> Callable[[str], tuple]:
     """An argparse type for a comma list of `kind` (ranges ``0-3`` too, with `ranges`)."""
 
     def convert(text: str) -> tuple:
@@ -143,7 +143,7 @@ def _argparse_kwargs(hint: Any, flag: str) -> dict[str, Any]:
     ):
         kind = args[0]
         metavar = "K[,K...]" if kind is int else "NAME[,NAME...]"
-        return {"type": list_type(kind, flag, ranges=kind is int), "metavar": metavar}
+        return {"type": list_type(kind, ranges=kind is int), "metavar": metavar}
     raise TypeError(f"{flag}: no command-line form for a field of type {hint!r}")
 
 

@@ -846,7 +846,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--label", default="rppo", help="the Follower's name in trials.csv (rppo)")
     e.add_argument(
         "--blocks",
-        type=list_type(str, "--blocks"),
+        type=list_type(str),
         help="e.g. k=1,k=10 (default: every block)",
     )
     fields = ("seed", "schedule", "trials_per_phase", "switch_every", "trials_per_k")

@@ -273,7 +273,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--k",
         default=(1,),
-        type=list_type(int, "--k"),
+        type=list_type(int),
         metavar="K[,K...]",
         help="--compare's k, a comma list (default 1)",
     )

@@ -219,7 +219,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--against", help="another checkout to time side by side with this one")
     parser.add_argument(
         "--followers",
-        type=list_type(str, "--followers"),
+        type=list_type(str),
         default=ALL_FOLLOWERS,
         help=f"comma list (default {','.join(ALL_FOLLOWERS)})",
     )
