@@ -149,6 +149,8 @@ def _sweep(args: argparse.Namespace) -> int:
         followers=args.followers,
         fresh=args.fresh,
         exp1_followers=args.exp1_followers,
+        exp1_sweep=args.exp1_sweep,
+        from_dir=args.from_dir,
         **options,
     )
     print(f"sweep folder: {out}")

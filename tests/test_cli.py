@@ -312,3 +312,38 @@ def test_a_default_video_job_says_what_it_renders_and_how_long(capsys):
     announce(Run(), pairs, "videos", 640, 480)
     err = capsys.readouterr().err
     assert "rendering 4 trials (2 Followers" in err and "about 34 s" in err
+
+
+def test_every_sweep_option_reaches_the_sweep(monkeypatch, tmp_path, capsys):
+    from ssrl.experiments import sweep
+
+    got = {}
+
+    def run_sweep(experiment, seeds, out, **kwargs):
+        got.update(kwargs, experiment=experiment, seeds=seeds, out=out)
+        return {}
+
+    monkeypatch.setattr(sweep, "run_sweep", run_sweep)
+    monkeypatch.setattr(sweep, "format_sweep", lambda s: "")
+    monkeypatch.setattr(sweep, "exit_code", lambda s: 0)
+    argv = ["sweep", "exp2", "--seeds", "0-2", "--out", str(tmp_path / "s"), "--workers", "2"]
+    argv += ["--exp1-sweep", "E1", "--from", "F", "--episodes", "3", "--followers", "ssrl"]
+    argv += ["--exp1-followers", "ssrl,single", "--trials-per-phase", "5", "--switch-every", "1,3"]
+    argv += ["--backend", "local", "--fresh"]
+    assert main(argv) == 0
+    assert got == {
+        "experiment": "exp2",
+        "seeds": (0, 1, 2),
+        "out": str(tmp_path / "s"),
+        "backend": "local",
+        "address": None,
+        "workers": 2,
+        "followers": ("ssrl",),
+        "fresh": True,
+        "exp1_followers": ("ssrl", "single"),
+        "exp1_sweep": "E1",
+        "from_dir": "F",
+        "episodes": 3,
+        "trials_per_phase": 5,
+        "switch_every": (1, 3),
+    }
