@@ -248,8 +248,7 @@ def test_cli_crossed_summary_and_missing_run(tmp_path, capsys):
     assert printed == ds.crossed_table(
         [json.loads((tmp_path / i / "detect_sweep.json").read_text()) for i in "01"]
     )
-    with pytest.raises(SystemExit):
-        main(["detect-sweep", "--out", str(tmp_path)])
+    assert main(["detect-sweep", "--out", str(tmp_path)]) == 2  # argparse's code, returned
     assert "--from RUN and --out DIR are required" in capsys.readouterr().err
 
 
