@@ -18,6 +18,8 @@ markdown_extensions:
   - pymdownx.superfences
 nav:
   - Home: index.md
+  - A first experiment: first-experiment.md
+  - Does the task need intention?: compliance.md
   - The task and its physics: task.md
   - The Follower: follower.md
   - Experiment 1: experiment1.md
@@ -29,6 +31,7 @@ nav:
   - Gymnasium, PettingZoo, SB3: adapters.md
   - A deep-RL Follower: deeprl.md
   - Bring your own Follower: your-follower.md
+  - Play, a person leads: play.md
   - Reliability: reliability.md
   - Glossary: glossary.md
 validation:

@@ -40,6 +40,10 @@ PASSTHROUGH = {
         "ssrl.studies.detect_sweep",
         "median detection delay against false switches per knob of each detector (a replay)",
     ),
+    "noise-floor": (
+        "ssrl.studies.noise_floor",
+        "the earliest detection open to the Follower's noisy yaw-rate sensor with true models",
+    ),
     "identifiability": (
         "ssrl.studies.identifiability",
         "identifiability delays of the Leader's switches at tol/10, tol, 10 tol, and their cost",
@@ -518,6 +522,15 @@ def _add_play(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _add_compliance(sub) -> None:
+    from ssrl.studies import compliance
+
+    text = compliance.__doc__.split("\n")[0]
+    p = sub.add_parser("compliance", help=text, description=text)
+    compliance.add_arguments(p)
+    p.set_defaults(func=compliance.run_from_args)
+
+
 def _add_passthrough(sub) -> None:
     for name, (_, text) in PASSTHROUGH.items():
         p = sub.add_parser(name, help=text, description=text, add_help=False)
@@ -538,4 +551,5 @@ COMMANDS: tuple[Adder, ...] = (
     _add_passthrough,
     _add_bench,
     _add_play,
+    _add_compliance,
 )

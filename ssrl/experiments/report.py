@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.provenance import commits_behind
 from ssrl.storage import read_json
 
 IDENT_KEYS = (
@@ -60,8 +61,13 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     summaries = [read_json(Path(d) / "summary.json") for d in run_dirs]
     seeds = [s["seed"] for s in summaries]
     followers = list(summaries[0]["followers"])
-    head = f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds)."
-    lines = [head if len(seeds) > 1 else f"Seed {seeds[0]}: one run.", ""]
+    head = (
+        f"One run, seed {seeds[0]}."
+        if len(seeds) == 1
+        else f"Seeds {', '.join(map(str, seeds))}: mean (min-max over seeds)."
+    )
+    code = code_line(summaries)
+    lines = [head + (f" {code}" if code else ""), ""]
     lines.append(
         "| follower | phase | Leader goal | success_last100 | recovery_trials | goal_match | "
         "situation_purity | situations | situations used |"
@@ -163,8 +169,11 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     followers = list(summaries[0]["followers"])
     episodes = sorted({s["episodes"] for s in summaries})
     lines = [
-        f"Seeds {', '.join(map(str, seeds))}, {'/'.join(map(str, episodes))} Leader episodes "
-        "each: mean ± sample standard deviation [95 % t-interval] (per-seed values).",
+        (
+            f"Seeds {', '.join(map(str, seeds))}, {'/'.join(map(str, episodes))} Leader episodes "
+            "each: mean ± sample standard deviation [95 % t-interval] (per-seed values). "
+            + code_line(summaries)
+        ).rstrip(),
         "",
         "| follower | success_last100 | success, all episodes | detection delay median "
         "| delay p90 | false switches / 100 steps | situation purity with the move "
@@ -264,6 +273,23 @@ def _ident_cells(e: Mapping, n: int, excess: bool = True) -> str:
     return "".join(f" {c} |" for c in cells)
 
 
+def code_line(results: Sequence[Mapping]) -> str:
+    """The commit(s) behind a table of these result files (summaries or a sweep.json), marked
+    MIXED where they name more than one; empty for files made before commits were recorded
+    (their own `provenance.legacy` says what made them), so their tables read as before."""
+    commits: list[str] = []
+    for r in results:
+        for c in commits_behind(r):
+            if c not in commits:
+                commits.append(c)
+    short = [c[:7] + ("+dirty" if c.endswith("+dirty") else "") for c in commits]
+    if not commits:
+        return ""
+    if len(commits) == 1:
+        return f"Code: commit {short[0]}."
+    return f"Code: MIXED commits {', '.join(short)}."
+
+
 def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
     from ssrl.engine.progress import compact_seeds
 
@@ -271,7 +297,8 @@ def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
     text = f"{what}, {len(done)} seeds ({compact_seeds(done)}): {how}"
     if sweep.get("failed_seeds"):
         text += f"; failed seeds left out: {', '.join(sweep['failed_seeds'])}"
-    return text + "."
+    code = code_line([sweep])
+    return text + "." + (f" {code}" if code else "")
 
 
 def exp1_sweep_tables(sweep: Mapping) -> str:
@@ -572,7 +599,44 @@ def report(run_dirs: Sequence[str | os.PathLike]) -> str:
     kinds = {read_json(Path(d) / "summary.json").get("experiment", "exp1") for d in run_dirs}
     if len(kinds) > 1:
         raise ValueError(f"ssrl report takes runs of one experiment, got {sorted(kinds)}")
+    if kinds == {"play"}:
+        return play_report(run_dirs)
     return exp2_report(run_dirs) if kinds == {"exp2"} else exp1_report(run_dirs)
+
+
+def play_report(session_dirs: Sequence[str | os.PathLike]) -> str:
+    """`ssrl play` sessions (a person as the Leader), one row each: success and the fluency
+    measures of their summary.json."""
+    lines = [
+        "Play sessions: a person leads; the push shares are of the session's time.",
+        "",
+        "| session | Follower | trials | success | disagreement (rad) | Leader alone "
+        "| Follower alone | both push | neither | detection delay median (steps) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for d in session_dirs:
+        s = read_json(Path(d) / "summary.json")
+        config = read_json(Path(d) / "config.json") if (Path(d) / "config.json").exists() else {}
+        share = s.get("push_share", {})
+        delay = (s.get("detection_delay") or {}).get("median")
+        cells = [
+            Path(d).name,
+            str(config.get("config", config).get("follower", "-")),
+            str(s["trials"]),
+            _formatted(s.get("success_rate"), "{:.2f}"),
+            _formatted(s.get("disagreement"), "{:.3f}"),
+            *(_formatted(share.get(k), "{:.2f}") for k in _PUSH_SHARES),
+            _formatted(delay, "{:.0f}"),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+_PUSH_SHARES = ("leader_push", "follower_push", "both_push", "neither_push")
+
+
+def _formatted(value, fmt: str) -> str:
+    return "-" if value is None else fmt.format(value)
 
 
 def per_seed_report(sweep_dirs: Sequence[str | os.PathLike]) -> str:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import zlib
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -85,29 +86,30 @@ def _block_seed(seed: int, k: int) -> list[int]:
     return [seed, zlib.crc32(b"ident-k1")] if k == 1 else [seed, zlib.crc32(b"ident-k"), k]
 
 
-def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dict:
+def compare_block(
+    exp1_dir, k: int = 1, trials: int = 100, seed: int = 0, paired: bool = True
+) -> dict:
     """A block of `trials` trials in which the Leader picks a new random goal every k trials
     (learning on), played by `oracle` and `ideal-observer`, both acting with copies of the
     trained SSRL's Q-tables of `exp1_dir` (as in Exp2), and by a copy of that SSRL itself.
 
-    Per Follower: success, goal delay (median, p90: from each switch to the first step whose
-    belief is the Leader's new goal, until the next switch: ssrl's belief is the goal its
-    selected situation stands for, the others' their selected goal), identifiability and
-    excess delays, false switches per 100 steps: as the runs' switching summaries count them
-    (`metrics`). Trial 0 only sets the goal before the block; the Followers play 1..trials."""
+    `paired`: the three draw their actions from one random stream (common random numbers,
+    seeded by (seed, k)), so that where two hold the same goal and Q-values they act alike and
+    a difference in success is the goal's, not the dice's; unpaired, each has its own stream
+    (seeded by its name), as before.
+
+    Per Follower: success, goal delay (median, p90) and false switches per 100 steps by the one
+    rule of every table (`experiments.detection`: the belief is the goal pursued),
+    identifiability and excess delays. Trial 0 only sets the goal before the block; the
+    Followers play 1..trials."""
     from pathlib import Path
 
     from ssrl.engine.rollout import play_trial, record_columns
     from ssrl.engine.stepper import StepBuffer, Stepper
+    from ssrl.experiments.detection import detect
     from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env, trial_seed
     from ssrl.experiments.exp2 import load_exp2_follower, told_oracle_from
-    from ssrl.experiments.metrics import (
-        delay_stats,
-        delays_until_correct,
-        false_switches,
-        goal_of_situation,
-        identifiability_entry,
-    )
+    from ssrl.experiments.metrics import delay_stats, identifiability_entry
     from ssrl.followers.ideal import IdealObserverFollower
     from ssrl.leader import GoalSchedule
 
@@ -127,7 +129,8 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
             attach_physics(follower, env)
         else:
             follower = load_exp2_follower(Path(exp1_dir) / "follower_ssrl.npz")
-        follower.rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+        stream = zlib.crc32(b"ident-actions") if paired else zlib.crc32(name.encode())
+        follower.rng = np.random.default_rng([seed, stream] + ([k] if paired else []))
         capacity = round(config.time_limit / env.control_timestep()) + 1
         buffer = StepBuffer(**record_columns(config.follower.max_predictors + 1), capacity=capacity)
         stepper = Stepper(
@@ -157,14 +160,9 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
         lg = st["leader_goal"].astype(np.int64)
         before = np.concatenate([[goal_index[schedule[0]]], lg[:-1]])
         switch_steps = np.flatnonzero(lg != before).tolist()
-        if name == "ssrl":  # its belief: the goal its selected situation stands for
-            belief = st["situation"]
-            means = goal_of_situation(st["situation"], st["goal"])
-            correct = np.array([means.get(int(x), -2) for x in belief]) == lg
-        else:
-            belief = st["goal"]
-            correct = st["goal"].astype(np.int64) == lg
-        delays = delays_until_correct(correct, step_trial, switch_steps)
+        # The one rule of every table (`detection`): the belief is the goal pursued.
+        found = detect(st["goal"].astype(np.int64), lg, switch_steps)
+        delays = found.delays
         d = delay_stats(delays)
         ident = identifiability_entry(st["identified"], step_trial, switch_steps, False, delays)
         out[name] = {
@@ -175,7 +173,7 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
             "identifiability_delay_p90": ident["identifiability_delay_p90"],
             "excess_delay_median": ident["excess_delay_median"],
             "excess_delay_p90": ident["excess_delay_p90"],
-            "false_switch_rate": 100.0 * false_switches(belief, switch_steps, delays) / len(lg),
+            "false_switch_rate": found.false_switch_rate,
             "n_switches": d["n_switches"],
             "undetected_switches": d["undetected"],
             "unidentifiable_switches": ident["unidentifiable_switches"],
@@ -184,14 +182,17 @@ def compare_block(exp1_dir, k: int = 1, trials: int = 100, seed: int = 0) -> dic
     return out
 
 
-def compare_blocks(exp1_dir, ks: Sequence[int] = (1,), trials: int = 100, seed: int = 0) -> dict:
+def compare_blocks(
+    exp1_dir, ks: Sequence[int] = (1,), trials: int = 100, seed: int = 0, paired: bool = True
+) -> dict:
     """`compare_block` for each k: the JSON that `--json` writes."""
     return {
         "exp1_dir": str(exp1_dir),
         "seed": seed,
         "trials": trials,
+        "paired": paired,
         "followers": list(COMPARED),
-        "blocks": {str(k): compare_block(exp1_dir, k, trials, seed) for k in ks},
+        "blocks": {str(k): compare_block(exp1_dir, k, trials, seed, paired) for k in ks},
     }
 
 
@@ -277,7 +278,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="K[,K...]",
         help="--compare's k, a comma list (default 1)",
     )
-    parser.add_argument("--json", metavar="FILE", help="--compare: write the numbers here")
+    parser.add_argument(
+        "--json", metavar="FILE", help="write the numbers here (--compare, or the tolerance study)"
+    )
+    parser.add_argument(
+        "--tolerance-summary",
+        metavar="FILE",
+        help="instead: the tolerance study's table from the JSON its --json wrote",
+    )
     parser.add_argument(
         "--summary",
         nargs="+",
@@ -295,6 +303,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--trials", type=int, default=100, help="trials of --compare's block")
     parser.add_argument("--seed", type=int, default=0, help="--compare's seed (default 0)")
+    parser.add_argument(
+        "--unpaired",
+        action="store_true",
+        help="--compare: each Follower its own random stream (default: common random numbers)",
+    )
     args = parser.parse_args(argv)
     if args.replay:
         import time
@@ -311,31 +324,40 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(summary_table([read_json(p) for p in args.summary]))
         return 0
     if args.compare:
-        r = compare_blocks(args.compare, list(args.k), args.trials, args.seed)
+        r = compare_blocks(args.compare, list(args.k), args.trials, args.seed, not args.unpaired)
         if args.json:
+            from ssrl.provenance import stamp
             from ssrl.storage import atomic_write_json
 
-            atomic_write_json(args.json, r)
+            atomic_write_json(args.json, stamp(r, Path(args.json).parent, paths=("exp1_dir",)))
         print(format_compare(r))
         return 0
+    if args.tolerance_summary:
+        from ssrl.storage import read_json
+
+        print(format_tolerance(read_json(args.tolerance_summary)))
+        return 0
     r = tolerance_study(range(args.seeds))
+    if args.json:
+        import sys
+
+        from ssrl.play.session import source_commit
+        from ssrl.storage import atomic_write_json
+
+        record = {k: v for k, v in r.items() if not k.startswith("seconds_")}
+        record["delays"] = {f"{scale:g}": d for scale, d in r["delays"].items()}
+        record["seeds"] = args.seeds
+        record["commit"] = source_commit()
+        record["dirty"] = _source_dirty()
+        record["command"] = "ssrl identifiability " + " ".join(
+            sys.argv[1:] if argv is None else argv
+        )
+        atomic_write_json(args.json, record)
     print(
         f"tolerance {dict(zip(SENSED, TOLERANCE.tolist(), strict=True))}; {r['cases']} switches "
         "(every ordered goal pair, at a trial's start and at step 40, copying and straight partner)"
     )
-    from ssrl.experiments.metrics import delay_stats
-
-    print("scale  median  p90  max  never  same delay as at tol")
-    base = r["delays"][1.0]
-    for scale, d in r["delays"].items():
-        vals = [np.inf if x is None else float(x) for x in d]
-        st = delay_stats(vals)
-        fin = [v for v in vals if np.isfinite(v)]
-        same = sum(x == y for x, y in zip(d, base, strict=True))
-        print(
-            f"{scale:>5g}  {st['median']}  {st['p90']}  {max(fin) if fin else None}  "
-            f"{st['undetected']:5d}  {same}/{len(d)}"
-        )
+    print(format_tolerance(r))
     a, b = r["seconds_without_probe"], r["seconds_with_probe"]
     n = 3 * r["cases"]
     print(
@@ -343,3 +365,48 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"(+{100 * (b - a) / a:.1f} %; {r['forks'] / n:.1f} forked control steps per switch)"
     )
     return 0
+
+
+CODE_PATHS = ("ssrl", "tasks", "models", "pyproject.toml")
+
+
+def _source_dirty() -> bool | None:
+    """Whether the code (ssrl/, tasks/, models/, pyproject.toml) has uncommitted changes; None
+    outside a git checkout. Edits to docs or tests do not change what the study computes."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--", *CODE_PATHS],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return bool(out.stdout.strip()) if out.returncode == 0 else None
+
+
+def format_tolerance(r: dict) -> str:
+    """The tolerance study's table: per tolerance scale, the delays' median, p90 and max, the
+    switches never identified, and how many have the same delay as at the tolerance itself.
+    `r` is `tolerance_study`'s result or the JSON that `--json` wrote from it."""
+    from ssrl.experiments.metrics import delay_stats
+
+    delays = {float(scale): d for scale, d in r["delays"].items()}
+    if 1.0 not in delays:
+        raise ValueError(f"the tolerance study has no scale 1 to compare with: {sorted(delays)}")
+    base = delays[1.0]
+    lines = ["scale  median  p90  max  never  same delay as at tol"]
+    for scale, d in delays.items():
+        vals = [np.inf if x is None else float(x) for x in d]
+        st = delay_stats(vals)
+        fin = [v for v in vals if np.isfinite(v)]
+        same = sum(x == y for x, y in zip(d, base, strict=True))
+        lines.append(
+            f"{scale:>5g}  {st['median']}  {st['p90']}  {max(fin) if fin else None}  "
+            f"{st['undetected']:5d}  {same}/{len(d)}"
+        )
+    return "\n".join(lines)
