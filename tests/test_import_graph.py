@@ -107,7 +107,8 @@ LAYERS = (
     ("video", ("ssrl.video", "ssrl.play")),
     ("studies", ("ssrl.studies",)),
     ("tools", ("ssrl.tools",)),
-    ("cli", ("ssrl.cli", "ssrl.__main__")),
+    # The face: the command, its sub-commands, and the entry points that run it.
+    ("cli", ("ssrl.cli", "ssrl.commands", "ssrl.__main__", "ssrl.video.__main__")),
 )
 
 # Private names (_x) shared across modules, each with the reason it stays.
@@ -129,6 +130,7 @@ LAZY_MODULES = {
     # A sub-command's module is imported when that sub-command runs, so `ssrl --help` and the
     # light commands start without MuJoCo, dm_control or the optional extras.
     "ssrl.cli": "one import per sub-command, when it runs",
+    "ssrl.commands": "one import per sub-command, when it runs",
 }
 
 

@@ -424,14 +424,14 @@ def test_exp1_config_range_messages():
     [
         (["--schedule", "1,left"], "unknown goal 'left'"),
         (["--schedule", "1,4"], "unknown goal '4'"),
-        (["--trials-per-phase", "0"], "Exp1Config.trials_per_phase = 0 is outside"),
-        (["--checkpoint-every", "0"], "Exp1Config.checkpoint_every = 0 is outside"),
-        (["--seed", "-1"], "Exp1Config.seed = -1 is outside"),
-        (["--followers", ""], "Exp1Config.followers is empty"),
-        (["--followers", "ssrl,mm rl"], "unknown follower 'mm rl'"),
-        (["--switch-every", "0"], "Exp1Config.switch_every = 0 is outside"),
-        (["--switch-every", "a"], "--switch-every takes a comma list of integers"),
-        (["--workers", "0"], "run_exp1.workers = 0 is outside"),
+        (["--trials-per-phase", "0"], "--trials-per-phase = 0 is outside"),
+        (["--checkpoint-every", "0"], "--checkpoint-every = 0 is outside"),
+        (["--seed", "-1"], "--seed = -1 is outside"),
+        (["--followers", ""], "argument --followers: empty list ''"),
+        (["--followers", "ssrl,mm rl"], "--followers: unknown follower 'mm rl'"),
+        (["--switch-every", "0"], "--switch-every = 0 is outside"),
+        (["--switch-every", "a"], "argument --switch-every: bad item 'a' in 'a'"),
+        (["--workers", "0"], "argument --workers: expected an integer >= 1, got 0"),
     ],
 )
 def test_cli_reports_each_bad_option(argv, message, tmp_path, capsys):
@@ -774,7 +774,7 @@ def test_an_unwritable_run_folder_is_refused_at_start(tmp_path, capsys, monkeypa
     with pytest.raises(ValueError, match=f"run folder {blocker / 'run'} is not writable"):
         run_exp1(TINY, blocker / "run", workers=1, quiet=True)
     assert main(["exp1", "--followers", "ssrl", "--out", str(blocker / "run")]) == 2
-    assert "is not writable" in capsys.readouterr().err
+    assert f"is a file, not a folder ({blocker})" in capsys.readouterr().err
     # A folder that exists but refuses writes (root ignores chmod, so the write is patched).
     real = Path.write_text
 

@@ -38,7 +38,6 @@ import io
 import json
 import math
 import os
-import re
 import signal
 import socket
 import time
@@ -49,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from ssrl.config import ConfigError, from_dict, to_dict
+from ssrl.config import ConfigError, from_dict, parse_list, to_dict
 from ssrl.engine import runs
 from ssrl.engine.parallel import (
     LocalBackend,
@@ -116,29 +115,19 @@ def parse_seeds(text: str | Sequence[int]) -> tuple[int, ...]:
         text = ",".join(str(int(s)) for s in items)
     if not text.strip():
         raise SweepError("no seeds given; use e.g. '0-15', '0,3,7' or '0-3,8'")
+    try:
+        items = parse_list(text, int, ranges=True, limit=MAX_SEEDS)
+    except ConfigError as e:
+        raise SweepError(f"bad seeds: {e}; use e.g. '0-15', '0,3,7' or '0-3,8'") from None
     seeds: list[int] = []
     seen: set[int] = set()
-    for part in text.split(","):
-        item = part.strip()
-        m = re.fullmatch(r"(\d+)(?:\s*-\s*(\d+))?", item, flags=re.ASCII)
-        if m is None:
-            raise SweepError(
-                f"bad seed item {item!r} in {text!r}; use non-negative integers and ranges "
-                "like '0-15', '0,3,7' or '0-3,8'"
-            )
-        lo = int(m[1])
-        hi = lo if m[2] is None else int(m[2])
-        if hi < lo:
-            raise SweepError(f"seed range {item!r} runs backwards; write it as '{hi}-{lo}'")
-        if hi > SEED_MAX:
-            raise SweepError(f"seed {hi} in {item!r} is above the largest seed {SEED_MAX}")
-        if len(seeds) + hi - lo + 1 > MAX_SEEDS:
-            raise SweepError(f"{text!r} names more than {MAX_SEEDS} seeds")
-        for s in range(lo, hi + 1):
-            if s in seen:
-                raise SweepError(f"seed {s} appears twice in {text!r}")
-            seen.add(s)
-            seeds.append(s)
+    for s in items:
+        if not 0 <= s <= SEED_MAX:
+            raise SweepError(f"seed {s} in {text!r} is outside 0..{SEED_MAX}")
+        if s in seen:
+            raise SweepError(f"seed {s} appears twice in {text!r}")
+        seen.add(s)
+        seeds.append(s)
     return tuple(seeds)
 
 
@@ -1056,21 +1045,18 @@ def format_sweep(sweep: Mapping) -> str:
 
 
 def _names(text: str | None, flag: str) -> tuple[str, ...] | None:
-    if text is None:
-        return None
-    names = tuple(f.strip() for f in text.split(",") if f.strip())
-    if not names:
-        raise SweepError(f"no followers in {flag} {text!r}")
-    return names
+    return None if text is None else _listed(text, str, flag)
 
 
 def _ints(text: str | None, flag: str) -> tuple[int, ...] | None:
-    if text is None:
-        return None
+    return None if text is None else _listed(text, int, flag)
+
+
+def _listed(text: str, kind: type, flag: str) -> tuple:
     try:
-        return tuple(int(k) for k in text.split(",") if k.strip())
-    except ValueError:
-        raise SweepError(f"{flag} takes a comma list of integers, got {text!r}") from None
+        return parse_list(text, kind)
+    except ConfigError as e:
+        raise SweepError(f"{flag}: {e}") from None
 
 
 def sweep_main(

@@ -31,6 +31,7 @@ from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.registry import load_follower
 from ssrl.followers.scripted import ConstantFollower, CopyFollower
 from ssrl.leader import GoalSchedule, PDLeader
+from ssrl.options import list_type
 from ssrl.play.session import source_commit
 from ssrl.provenance import stamp
 from ssrl.storage import atomic_write_json, read_json
@@ -275,7 +276,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="instead: blocks of a new goal every k trials with the trained SSRL of "
         "EXP1_DIR's Q-tables, oracle against ideal-observer (and that SSRL)",
     )
-    parser.add_argument("--k", default="1", help="--compare's k, a comma list (default 1)")
+    parser.add_argument(
+        "--k",
+        default=(1,),
+        type=list_type(int),
+        metavar="K[,K...]",
+        help="--compare's k, a comma list (default 1)",
+    )
     parser.add_argument(
         "--json", metavar="FILE", help="write the numbers here (--compare, or the tolerance study)"
     )
@@ -318,8 +325,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(summary_table([read_json(p) for p in args.summary]))
         return 0
     if args.compare:
-        ks = [int(x) for x in args.k.split(",") if x.strip()]
-        r = compare_blocks(args.compare, ks, args.trials, args.seed, not args.unpaired)
+        r = compare_blocks(args.compare, list(args.k), args.trials, args.seed, not args.unpaired)
         if args.json:
             atomic_write_json(args.json, stamp(r, Path(args.json).parent, paths=("exp1_dir",)))
         print(format_compare(r))

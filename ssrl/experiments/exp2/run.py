@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrl.config import parse_list
 from ssrl.engine import runs
 from ssrl.engine.experiment import Experiment, trial_seed
 from ssrl.engine.identifiability import SwitchProbe, attach_physics
@@ -273,7 +274,7 @@ def exp2_main(
     task_kwargs: dict | None = None,
 ) -> int:
     """`ssrl exp2`: runs Experiment 2 and prints its summary; returns the exit status."""
-    names = tuple(f.strip() for f in followers.split(",") if f.strip())
+    names = parse_list(followers)
     config = Exp2Config(
         seed=seed,
         episodes=episodes,
