@@ -66,7 +66,7 @@ def check_task_kwargs(owner: str, value: Any) -> dict[str, Any]:
     """The task conditions an experiment passes to its task (`tasks.conditions`), checked: a
     mapping of condition names to valid values, returned as a plain dict. The experiment
     sets the task's seed, goals and time limits itself, so only conditions are accepted."""
-    from tasks.conditions import NAMES, Conditions
+    from ssrl.tasks.conditions import NAMES, Conditions
 
     if not isinstance(value, Mapping):
         raise ConfigError(f"{owner}.task_kwargs must be a mapping, got {value!r}")

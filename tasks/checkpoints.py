@@ -41,10 +41,10 @@ from dm_control.rl import control
 from dm_control.suite import base
 from dm_control.utils import containers
 
-from models import model_path
-from tasks import truck
-from tasks.conditions import NAMES as CONDITIONS
-from tasks.conditions import Conditions, ConditionState, edit_model
+from ssrl.models import model_path
+from ssrl.tasks import truck
+from ssrl.tasks.conditions import NAMES as CONDITIONS
+from ssrl.tasks.conditions import Conditions, ConditionState, edit_model
 
 MOVES: dict[str, tuple[float, float]] = dict(truck.DEFAULT_GOALS)  # name -> (dx, dy), m
 MOVE_NAMES = tuple(MOVES)  # ("up", "upper_right", "right")

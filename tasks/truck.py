@@ -3,7 +3,7 @@
 In the style of dm_control's suite: a `Physics` with named accessors, a `base.Task`, a
 `SUITE` of tagged task constructors and a `load()`::
 
-    from tasks import truck
+    from ssrl.tasks import truck
     env = truck.load("push")                       # the paper's three goals
     env = truck.load("push", task_kwargs={"goal": "right", "random": 0})
 
@@ -46,9 +46,9 @@ from dm_control.suite import base
 from dm_control.utils import containers
 from dm_env import specs
 
-from models import model_path
-from tasks.conditions import NAMES as CONDITIONS
-from tasks.conditions import Conditions, ConditionState, edit_model
+from ssrl.models import model_path
+from ssrl.tasks.conditions import NAMES as CONDITIONS
+from ssrl.tasks.conditions import Conditions, ConditionState, edit_model
 
 CONTROL_TIMESTEP = 0.1  # s, one decision of either agent.
 DEFAULT_TIME_LIMIT = 16.0  # s: 160 decisions; an agent alone (half speed) covers 3.6 m.

@@ -13,7 +13,7 @@ import ssrl.experiments.exp1  # noqa: F401
 from ssrl.engine.rollout import run_trial
 from ssrl.followers.scripted import ConstantFollower
 from ssrl.leader import PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "README.md"

@@ -26,7 +26,7 @@ from ssrl.followers.modular import (
 )
 from ssrl.followers.registry import FOLLOWERS as REGISTRY
 from ssrl.leader import PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 GOALS = {"up": (0.0, 8.0), "upper_right": (6.0, 6.0), "right": (8.0, 0.0)}
 NAMES = ("single-given", "single-told")
@@ -209,7 +209,7 @@ def exp2_run(exp1_run, tmp_path_factory):
 
 
 def test_exp2_from_their_own_exp1_files(exp2_run):
-    from tasks.checkpoints import MOVE_NAMES
+    from ssrl.tasks.checkpoints import MOVE_NAMES
 
     given = records.read_steps(exp2_run, "single-given")
     assert set(given["goal"].tolist()) == {MOVE_NAMES.index("right")}  # kept from Exp1

@@ -12,7 +12,7 @@ from ssrl.config import FollowerConfig
 from ssrl.followers.cusum import CusumConfig, CusumSSRLFollower
 from ssrl.followers.modular import SSRLFollower
 from ssrl.studies import calibrate_cusum as cc
-from tasks import checkpoints as cp
+from ssrl.tasks import checkpoints as cp
 
 # -- the fit ------------------------------------------------------------------------------------
 

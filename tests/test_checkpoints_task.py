@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from ssrl.studies.physics import drive_path
-from tasks import checkpoints as cp
-from tasks import truck
+from ssrl.tasks import checkpoints as cp
+from ssrl.tasks import truck
 
 
 @pytest.fixture(scope="module")

@@ -215,7 +215,7 @@ def test_ideal_copy_steers_as_the_leader_toward_its_belief():
 
     from ssrl.followers.base import FollowerObservation
     from ssrl.leader import PDLeader
-    from tasks import truck
+    from ssrl.tasks import truck
 
     goals = truck.DEFAULT_GOALS
     f = compliance.ideal_copy(goals, None, 0)

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from tasks import checkpoints, conditions, truck
-from tasks.conditions import Conditions
+from ssrl.tasks import checkpoints, conditions, truck
+from ssrl.tasks.conditions import Conditions
 
 STEERS = (-math.pi / 4, 0.0, math.pi / 8, math.pi / 4)
 

@@ -11,7 +11,7 @@ import pytest
 from ssrl.config import FollowerConfig
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
 from ssrl.followers.base import Follower, FollowerObservation
-from tasks import truck
+from ssrl.tasks import truck
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = "examples.custom_follower:make"

@@ -24,7 +24,7 @@ from ssrl.experiments.exp1 import EXP1, Exp1Config, run_exp1
 from ssrl.experiments.exp2 import Exp2Config, run_exp2
 from ssrl.followers.registry import build_follower
 from ssrl.storage import atomic_savez, load_npz, read_json
-from tasks import checkpoints as cp
+from ssrl.tasks import checkpoints as cp
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY1 = Exp1Config(

@@ -20,7 +20,7 @@ from ssrl.followers.registry import build_follower, load_follower
 from ssrl.learners.predictors import LinearPredictor
 from ssrl.planner import PlannerConfig, QPlanner, simulate_perfect
 from ssrl.storage import atomic_savez, read_json
-from tasks import checkpoints as cp
+from ssrl.tasks import checkpoints as cp
 
 GOALS = dict(cp.MOVES)
 

@@ -18,7 +18,7 @@ from ssrl.followers import Follower
 from ssrl.followers.base import FollowerObservation, TrialOutcome
 from ssrl.followers.registry import FOLLOWERS, build_follower
 from ssrl.leader import PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 ALL_FOLLOWERS = sorted(FOLLOWERS)
 SCHEDULE = ("up", "right", "upper_right")  # one short trial toward each goal

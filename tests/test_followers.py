@@ -19,7 +19,7 @@ from ssrl.followers.modular import (
     save_follower,
 )
 from ssrl.leader import PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 
 @pytest.fixture(scope="module")

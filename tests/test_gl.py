@@ -41,7 +41,7 @@ _IMPORT_BUILD_STEP_TRAIN = textwrap.dedent(
     """
     import numpy as np
     import ssrl, tasks
-    from tasks import checkpoints, truck
+    from ssrl.tasks import checkpoints, truck
     import ssrl.cli, ssrl.tools.bench, ssrl.video
     import ssrl.experiments.exp1, ssrl.experiments.exp2, ssrl.experiments.sweep
     import ssrl.engine.replay, ssrl.experiments.demo, ssrl.experiments.exp1.figures
@@ -135,7 +135,7 @@ def test_a_users_mujoco_gl_wins(tmp_path):
     """MUJOCO_GL=egl set by the user: MuJoCo and dm_control take it at import, and so does
     rendering; MUJOCO_GL=disable turns rendering off with a clear error."""
     report = _run(
-        "from tasks import truck\nfrom ssrl import video\n"
+        "from ssrl.tasks import truck\nfrom ssrl import video\n"
         "report['dm_control'] = __import__('dm_control._render')._render.BACKEND\n"
         "report['backend'] = video.backend()\n"
         "report['mapped'] = gl_libraries()\n",
@@ -145,7 +145,7 @@ def test_a_users_mujoco_gl_wins(tmp_path):
     assert report["dm_control"] == "egl" and report["backend"] == "egl"
     assert any(n.startswith("libEGL") for n in report["mapped"])
     report = _run(
-        "from tasks import truck\nfrom ssrl import video\n"
+        "from ssrl.tasks import truck\nfrom ssrl import video\n"
         "env = truck.load('push')\n"
         "try:\n"
         "    video.OffscreenRenderer(env.physics.model, 64, 48)\n"

@@ -12,7 +12,7 @@ from ssrl.engine.rollout import run_trial
 from ssrl.followers.ideal import GoalFilter, IdealObserverFollower
 from ssrl.followers.registry import FOLLOWERS, build_follower
 from ssrl.leader import PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 
 def test_filter_is_the_forward_recursion():

@@ -14,7 +14,7 @@ from ssrl.engine.identifiability import (
 from ssrl.engine.rollout import run_trial
 from ssrl.followers.scripted import ConstantFollower
 from ssrl.leader import PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 # "right" and "far_right" both lie more than 45 deg right of the start heading ("up"): the
 # Leader's PD law saturates at -pi/4 toward either until the heading has turned.

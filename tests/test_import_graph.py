@@ -14,11 +14,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+# The repository's top-level folders installed under ssrl (pyproject's package-dir).
+MAPPED = {"ssrl.tasks": ROOT / "tasks", "ssrl.models": ROOT / "models"}
+
+
 def _modules() -> dict[str, Path]:
     mods = {}
     for p in sorted((ROOT / "ssrl").rglob("*.py")):
         name = ".".join(p.relative_to(ROOT).with_suffix("").parts)
         mods[name.removesuffix(".__init__")] = p
+    for package, folder in MAPPED.items():
+        for p in sorted(folder.rglob("*.py")):
+            name = ".".join((package, *p.relative_to(folder).with_suffix("").parts))
+            mods[name.removesuffix(".__init__")] = p
     assert {"ssrl", "ssrl.cli", "ssrl.experiments.exp1"} <= set(mods), f"no ssrl under {ROOT}"
     return mods
 
@@ -98,6 +106,8 @@ def _circles(edges: dict[str, set[str]]) -> list[list[str]]:
 
 # The rooms, bottom first: a module imports only from its own layer and those below it.
 LAYERS = (
+    # The dm_control task other people import: it knows nothing of the rest.
+    ("tasks", ("ssrl.tasks", "ssrl.models")),
     ("base", ("ssrl", "ssrl.storage", "ssrl.config")),
     ("learners", ("ssrl.learners",)),
     ("followers", ("ssrl.followers", "ssrl.leader", "ssrl.planner")),
@@ -203,8 +213,16 @@ def _function_level_imports(path: Path) -> list[tuple[int, str]]:
                 targets = [a.name for a in sub.names]
             else:
                 continue
-            out += [(sub.lineno, t) for t in targets if t.split(".")[0] == "ssrl"]
+            out += [
+                (sub.lineno, t) for t in targets if t.split(".")[0] == "ssrl" and not _is_task(t)
+            ]
     return sorted(set(out))
+
+
+def _is_task(module: str) -> bool:
+    """The task (and its models) loads MuJoCo and dm_control: a module that needs it in one
+    function only imports it there, so the numpy layers and `ssrl --help` start without them."""
+    return any(module == m or module.startswith(m + ".") for m in MAPPED)
 
 
 def _says_why(lines: list[str], lineno: int) -> bool:

@@ -6,8 +6,8 @@ import mujoco
 import pytest
 
 from ssrl.studies import physics as ps
-from tasks import checkpoints as cp
-from tasks import truck
+from ssrl.tasks import checkpoints as cp
+from ssrl.tasks import truck
 
 
 def _model(setup, arena=False):

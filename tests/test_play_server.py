@@ -184,7 +184,7 @@ def test_a_trained_follower_comes_from_its_run_folder(tmp_path):
     from ssrl.followers.registry import build_follower
     from ssrl.play.session import load_trained
     from ssrl.storage import atomic_savez
-    from tasks import truck
+    from ssrl.tasks import truck
 
     trained = build_follower(
         "ssrl", truck.DEFAULT_GOALS, FollowerConfig(), np.random.SeedSequence(1)

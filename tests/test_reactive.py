@@ -13,7 +13,7 @@ from ssrl.followers import reactive
 from ssrl.followers.base import Follower, FollowerObservation, TrialOutcome
 from ssrl.followers.registry import FOLLOWERS, build_follower
 from ssrl.leader import CRUISE_SPEED, PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 NAMES = tuple(reactive.FOLLOWERS)
 

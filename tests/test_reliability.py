@@ -751,7 +751,7 @@ def test_a_physics_fault_ends_the_trial_as_unstable_and_the_run_goes_on(tmp_path
 
 
 def test_run_trial_keeps_only_the_steps_before_the_fault():
-    from tasks import truck
+    from ssrl.tasks import truck
 
     env = FaultyEnv(truck.load("push", task_kwargs={"random": 0}), {0: (12, "nan")})
     follower = make_follower("ssrl", env.task.goals)

@@ -13,7 +13,7 @@ import pytest
 
 from ssrl.engine.stepper import StepBuffer, Stepper
 from ssrl.leader import PDLeader
-from tasks import checkpoints, truck
+from ssrl.tasks import checkpoints, truck
 
 
 def _make(kind: str):

@@ -12,7 +12,7 @@ from ssrl.engine.rollout import run_trial
 from ssrl.followers.scripted import ConstantFollower, CopyFollower
 from ssrl.leader import PDLeader
 from ssrl.studies.physics import step_responses
-from tasks import truck
+from ssrl.tasks import truck
 
 STEERS = (-math.pi / 4, -math.pi / 8, 0.0, math.pi / 8, math.pi / 4)
 SPEEDS = (0.0, 1.5, 3.0)

@@ -10,7 +10,7 @@ from dm_control.mujoco import engine as mujoco_engine
 from dm_control.rl import control
 from dm_env import test_utils
 
-from tasks import truck
+from ssrl.tasks import truck
 
 
 class TestDmEnvConformance(test_utils.EnvironmentTestMixin, unittest.TestCase):

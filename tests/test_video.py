@@ -145,7 +145,7 @@ def _dist_to_segment(p, a, b):
 
 
 def test_panel_and_grip_change_when_the_situation_changes():
-    from tasks import truck
+    from ssrl.tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})
     env.reset()

@@ -56,7 +56,7 @@ except ImportError as e:  # the optional extra
 
 from ssrl.engine.gl import OffscreenRenderer
 from ssrl.leader import PDGains, PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 FOLLOWER_ENV_ID = "ssrl/TruckFollower-v0"
 JOINT_ENV_ID = "ssrl/TruckPush-v0"

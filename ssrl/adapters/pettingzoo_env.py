@@ -50,7 +50,7 @@ from ssrl.adapters.gymnasium_env import (
     to_task_units,
     unit_box,
 )
-from tasks import truck
+from ssrl.tasks import truck
 
 AGENTS = ("leader", "follower")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from ssrl.engine.rollout import run_trial
 from ssrl.followers.scripted import ConstantFollower, CopyFollower
 from ssrl.leader import PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 
 def run_demo(seed: int = 0, print_fn=print) -> list[dict]:

@@ -156,7 +156,7 @@ class GoalPlan:
 
 
 def make_env(time_limit: float):
-    from tasks import truck
+    from ssrl.tasks import truck
 
     return truck.load("push", task_kwargs={"random": 0, "time_limit": time_limit})
 
@@ -429,7 +429,7 @@ class PlaySession:
 
     def setup(self) -> dict:
         """What the page needs once: the goals, the arena and the session's settings."""
-        from tasks import truck
+        from ssrl.tasks import truck
 
         task = self.env.task
         return {

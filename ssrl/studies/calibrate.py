@@ -55,7 +55,7 @@ def error_matrix(
     trials: int = 30, seed: int = 0, ridge: float = 1e-2
 ) -> tuple[list[str], np.ndarray]:
     """Mean squared yaw-rate error ((rad/s)^2) of goal i's predictor on goal j's data."""
-    from tasks import truck
+    from ssrl.tasks import truck
 
     env = truck.load("push", task_kwargs={"random": seed})
     rng = np.random.default_rng(seed)

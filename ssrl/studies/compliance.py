@@ -186,7 +186,7 @@ class ComplianceConfig:
 
     def points(self) -> list[tuple[str, Any, dict]]:
         """(condition, value, task_kwargs) of every point of every sweep, in order."""
-        from tasks.conditions import Conditions
+        from ssrl.tasks.conditions import Conditions
 
         default = Conditions()
         return [
@@ -236,7 +236,7 @@ class IdealCopyFollower(IdealObserverFollower):
 
 
 def _check_sweeps(owner: str, sweeps: Any) -> dict[str, tuple]:
-    from tasks.conditions import NAMES, Conditions, conditions_from
+    from ssrl.tasks.conditions import NAMES, Conditions, conditions_from
 
     if not isinstance(sweeps, Mapping) or not sweeps:
         raise ConfigError(f"{owner}.sweeps must be a non-empty mapping, got {sweeps!r}")

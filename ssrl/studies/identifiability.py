@@ -64,7 +64,7 @@ def tolerance_study(
     at `TOLERANCE` times each scale; and the probe's cost (the same trials without it)."""
     import time
 
-    from tasks import truck
+    from ssrl.tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})
     goals = list(truck.DEFAULT_GOALS)

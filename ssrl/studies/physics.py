@@ -41,8 +41,8 @@ from ssrl.engine.rollout import run_trial
 from ssrl.engine.timing import side_by_side
 from ssrl.followers.scripted import ConstantFollower, CopyFollower
 from ssrl.leader import PDLeader
-from tasks import checkpoints as cp
-from tasks import truck
+from ssrl.tasks import checkpoints as cp
+from ssrl.tasks import truck
 
 #: Geoms of the cart's body that are not tyres: whether they collide is a study option.
 BODY_GEOMS = cp.BODY_GEOMS

@@ -53,7 +53,7 @@ def raw_physics(env) -> tuple[Callable[[int], None], int]:
 
 def bench_env_step(steps: int = 400, rounds: int = 9) -> BenchRow:
     """One `env.step()` against `mj_step` called for the same number of substeps."""
-    from tasks import truck
+    from ssrl.tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})
     raw, n_sub = raw_physics(env)
@@ -77,7 +77,7 @@ def bench_stepper(steps: int = 400, rounds: int = 9) -> BenchRow:
     """One control step of `Stepper.step` on its lean path (both agents' commands in, the
     Follower's view out: the Leader's PD law, the task's step, the fault check, the path
     record) against `mj_step` for the same substeps. The Follower's action is fixed."""
-    from tasks import truck
+    from ssrl.tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})
     stepper = Stepper(env, PDLeader(env.task.goals), StepBuffer({}, capacity=steps))
@@ -109,7 +109,7 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
 
     The Follower replays a recorded stream of observations, so only its own cost is timed.
     """
-    from tasks import truck
+    from ssrl.tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})
     leader = PDLeader(env.task.goals)
@@ -162,7 +162,7 @@ def bench_follower_decision(rounds: int = 9) -> BenchRow:
 def bench_exp1(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
     """A whole (reduced) Experiment 1, three Followers in one process, per control step,
     against raw physics for the same number of control steps."""
-    from tasks import truck
+    from ssrl.tasks import truck
 
     # The three Followers BENCHMARKS.md measured (the default list has grown since).
     config = Exp1Config(
@@ -212,7 +212,7 @@ def exp1_line(small: int = 2, large: int = 100, rounds: int = 3) -> dict[str, fl
         return _EXP1_LINE[key]
     import csv
 
-    from tasks import truck
+    from ssrl.tasks import truck
 
     raw, _ = raw_physics(truck.load("push"))
     samples: dict[int, list[tuple[float, float, int]]] = {small: [], large: []}
@@ -346,7 +346,7 @@ def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
 
 def _bench_states(frames: int):
     """`frames` states of a cart driven in a curve, and step views whose situation switches."""
-    from tasks import truck
+    from ssrl.tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0, "time_limit": 1e6})
     env.reset()

@@ -47,7 +47,7 @@ from ssrl.engine.rollout import run_trial
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.registry import FOLLOWERS
 from ssrl.leader import PDLeader
-from tasks import truck
+from ssrl.tasks import truck
 
 names = sys.argv[1].split(",")
 n_trials, n_steps = int(sys.argv[2]), int(sys.argv[3])
@@ -178,7 +178,7 @@ def decision_costs(
 def replayer(name: str, n_trials: int, n_steps: int) -> tuple[Callable[[], None], int, object]:
     """A Follower `name` after `n_trials` real trials, and a function that replays its last
     `n_steps` observations through it as one trial; also the environment."""
-    from tasks import truck
+    from ssrl.tasks import truck
 
     env = truck.load("push", task_kwargs={"random": 0})
     leader = PDLeader(env.task.goals)

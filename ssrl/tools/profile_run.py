@@ -26,7 +26,7 @@ _WORKER = r"""
 import csv, json, sys, tempfile, time
 from ssrl.tools.bench import raw_physics
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
-from tasks import truck
+from ssrl.tasks import truck
 
 config = Exp1Config(trials_per_phase=int(sys.argv[1]), checkpoint_every=10**6)
 raw, _ = raw_physics(truck.load("push"))

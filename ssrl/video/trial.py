@@ -30,7 +30,7 @@ def _import_replay():
     try:
         # dm_control reads MUJOCO_GL at import: imported after import_mujoco() has checked it.
         from ssrl.engine import replay
-        from tasks import truck  # noqa: F401  (imports dm_control)
+        from ssrl.tasks import truck  # noqa: F401  (imports dm_control)
     except (ImportError, RuntimeError) as e:
         if any(k in str(e) for k in ("EGL", "OpenGL", "OSMesa", "GLFW", "MUJOCO_GL", "PYOPENGL")):
             raise unavailable(e) from e

@@ -20,7 +20,7 @@ from ssrl.followers.modular import FOLLOWERS, check_saved_state
 from ssrl.followers.registry import build_follower
 from ssrl.leader import PDLeader
 from ssrl.storage import atomic_savez
-from tasks import truck
+from ssrl.tasks import truck
 
 TRIAL_COLUMNS = (
     "follower",

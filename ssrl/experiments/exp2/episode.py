@@ -11,7 +11,7 @@ from ssrl.engine.stepper import UNSTABLE, Stepper
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.lattice import LatticeFollower
 from ssrl.planner import QPlanner
-from tasks.checkpoints import MOVE_NAMES, MOVES
+from ssrl.tasks.checkpoints import MOVE_NAMES, MOVES
 
 STEP_COLUMNS = {
     "situation": ("i2", 0),

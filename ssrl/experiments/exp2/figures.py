@@ -9,7 +9,7 @@ import numpy as np
 
 from ssrl.experiments.exp1.figures import pyplot
 from ssrl.experiments.exp2.config import Exp2Config
-from tasks import checkpoints as cp
+from ssrl.tasks import checkpoints as cp
 
 
 def _draw_arena(ax) -> None:

@@ -18,7 +18,7 @@ from ssrl.followers.mmrl import MMRLFollower
 from ssrl.followers.modular import ModularFollower, OracleFollower
 from ssrl.followers.registry import FOLLOWERS, build_follower, load_follower
 from ssrl.storage import load_npz
-from tasks import truck
+from ssrl.tasks import truck
 
 
 def told_oracle_from(trained: ModularFollower) -> OracleFollower:

@@ -35,7 +35,7 @@ from ssrl.leader import PDLeader
 from ssrl.planner import QPlanner
 from ssrl.provenance import portable_path, resolve_path
 from ssrl.storage import atomic_savez
-from tasks import checkpoints
+from ssrl.tasks import checkpoints
 
 TRIAL_COLUMNS = (
     "follower",
