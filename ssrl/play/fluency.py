@@ -10,9 +10,10 @@ time both act, time neither acts), adapted to this cart:
 * leader_push, follower_push, both_push, neither_push: seconds in which only the person, only
   the Follower, both, or neither drive the wheels (|omega| >= PUSH_THRESHOLD);
 * detection_delay: control steps from the person's goal switch (inside the trial, or at its
-  start when the goal differs from the last trial's) to the first step of the same trial whose
-  selected Follower goal is the new goal; ``inf`` ("never") where the trial ends first, empty
-  where the trial has no switch.
+  start when the goal differs from the last trial's) to the Follower's detection of the new
+  goal by the one rule of every table (`ssrl.experiments.detection`: its pursued goal stays on
+  the new goal for `HOLD_STEPS` steps, or to the trial's end); ``inf`` ("never") where the trial
+  ends first, empty where the trial has no switch.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from ssrl.experiments.detection import detect
 from ssrl.play import engine
 
 PUSH_THRESHOLD = 0.5  # rad/s, a sixth of the wheel-speed range
@@ -50,11 +52,9 @@ def trial_fluency(
         "detection_delay": "",
     }
     if switch_step is not None and switch_step < n:
-        correct = np.asarray(arrays["goal"]) == np.asarray(arrays["leader_goal"])
-        step_trial = np.zeros(n, np.int64)
-        out["detection_delay"] = engine.delays_until_correct(
-            correct, step_trial, [switch_step], same_trial_only=True
-        )[0]
+        belief = np.asarray(arrays["goal"], np.int64)
+        found = detect(belief, np.asarray(arrays["leader_goal"], np.int64), [switch_step])
+        out["detection_delay"] = found.delays[0]
     return out
 
 
