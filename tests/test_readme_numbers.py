@@ -230,3 +230,12 @@ def test_the_compliance_tables_are_what_ssrl_compliance_summary_prints():
 
     printed = summary_table(read_json(RESULTS / "compliance" / "summary.json"))
     assert printed in docs_text(), printed
+
+
+def test_the_readme_headline_is_what_ssrl_compliance_headline_prints():
+    """README.md's results table: `ssrl compliance --summary ... --headline`."""
+    from ssrl.storage import read_json
+    from ssrl.studies.compliance_report import headline_table
+
+    printed = headline_table(read_json(RESULTS / "compliance" / "summary.json"))
+    assert printed in README.read_text(), printed

@@ -48,6 +48,7 @@ from ssrl.storage import atomic_write_json, load_npz, read_json
 from ssrl.studies.compliance_report import (
     FORMAT_VERSION,
     draw_figures,
+    headline_table,
     point_label,
     summary_table,
     value_label,
@@ -526,6 +527,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="print the table of this summary.json and redraw its figures; run nothing",
     )
     p.add_argument(
+        "--headline",
+        action="store_true",
+        help="with --summary: print only the README's table (release_after, the key Followers)",
+    )
+    p.add_argument(
         "--sweep",
         action="append",
         help="KEY=V1,V2,... one condition's values ('never' for release_after's default); "
@@ -566,6 +572,9 @@ def run_from_args(args: argparse.Namespace) -> int:
 
     if args.summary:
         summary = read_json(args.summary)
+        if args.headline:
+            print(headline_table(summary))
+            return 0
         print(summary_table(summary))
         for path in draw_figures(summary, args.figures):
             print(f"figure: {path}")

@@ -155,6 +155,26 @@ def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) 
     return "\n".join(lines)
 
 
+HEADLINE = ("told-copy", "ideal-copy", "oracle", "ssrl")  # shown names, beside the best reactive
+
+
+def headline_table(summary: Mapping, condition: str = "release_after") -> str:
+    """The README's table: for one condition, the best reactive Follower against the references
+    that drive by the Leader's PD law (told the goal; inferring it) and the learned Followers."""
+    groups = conditions(summary)
+    if condition not in groups:
+        raise ValueError(f"no condition {condition!r} in the summary; it has {sorted(groups)}")
+    names = [n for shown in HEADLINE for n in summary["followers"] if display(n) == shown]
+    head = [condition, "best reactive", *(f"`{display(n)}`" for n in names)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for p in groups[condition]:
+        best_name, _ = reactive_best(p)
+        best = "-" if best_name is None else f"{_cell(p['success'][best_name])} (`{best_name}`)"
+        cells = [value_label(p["value"]), best, *(_cell(p["success"].get(n)) for n in names)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def _positions(values: Sequence[Any]) -> tuple[list[float], list[str]]:
     """x positions and tick labels; None ('never') one step right of the largest value."""
     finite = [float(v) for v in values if v is not None]
