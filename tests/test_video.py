@@ -380,3 +380,24 @@ def test_bench_video_pipeline_reports_a_ratio():
     assert row.unit == "fps" and row.target == ">= 0.8"
     assert row.measured > 0 and row.baseline > 0
     assert row.ratio == pytest.approx(row.measured / row.baseline)
+
+
+def test_ssrl_video_renders_a_play_session_exactly_as_recorded(tmp_path):
+    """A play session is a run folder `ssrl video` reads: its trial re-simulates to the recorded
+    end, with the person's commands, and renders."""
+    from ssrl.play.session import PlayConfig, PlaySession
+    from ssrl.video.trial import default_trials, render_trial
+
+    s = PlaySession(PlayConfig(schedule="free", time_limit=4.0), tmp_path / "alice")
+    s.start_trial()
+    while s.running:
+        s.step(4, (0.2, 3.0))  # steer a little left, push
+    s.close()
+    run = tmp_path / "alice"
+    video = render_trial(run, "ssrl", 0, keep_frames=True, width=160, height=120, every=10)
+    assert np.array_equal(video.replay.final_position, video.replay.recorded_final_position)
+    assert video.n_frames >= 2 and video.frames[0].shape == (120, 160, 3)
+    from ssrl.engine.replay import RunData
+    from ssrl.play.replay import PLAY
+
+    assert default_trials(RunData(run, PLAY)) == [("ssrl", 0)]

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ssrl.config import from_dict
+from ssrl.engine.replay import Replay, StepView
 from ssrl.followers.registry import file_label
 from ssrl.play import engine
 from ssrl.play.session import EXPERIMENT, PersonLeader, PlayConfig, make_env
@@ -87,4 +88,65 @@ def replay_play_trial(
         recorded_path=st["path"][pa:pb],
         row=rows[trial],
         steps=stepper.steps,
+    )
+
+
+class PlayExperiment:
+    """A play session as `engine.replay.RunData` reads a run folder: its config, its trials
+    (one Follower's) and its environment, so `ssrl video` renders a session's trials."""
+
+    name = EXPERIMENT
+
+    def load_config(self, run_dir: str | os.PathLike) -> PlayConfig:
+        return load_play_config(run_dir)
+
+    def read_trials(self, path: str | os.PathLike) -> dict[str, list[dict]]:
+        run_dir = Path(path).parent
+        return {load_play_config(run_dir).follower: read_play_trials(run_dir)}
+
+    def make_env(self, config: PlayConfig):
+        return make_env(config.time_limit)
+
+
+PLAY = PlayExperiment()
+
+
+def replay_play_view(
+    run,
+    follower: str,
+    trial: int,
+    on_step: Callable[[object, StepView], None] | None = None,
+    env=None,
+) -> Replay:
+    """`replay_play_trial` for a viewer: `on_step(physics, view)` gets what the Follower believed
+    at each step (`engine.replay.StepView`), and the result is an `engine.replay.Replay`."""
+    st = run.steps(follower)
+    env = env or PLAY.make_env(run.config)
+    names = list(env.task.goals)
+    a, b = int(st["step_offsets"][trial]), int(st["step_offsets"][trial + 1])
+
+    def view(physics, t: int) -> None:
+        i = a + min(t, b - a - 1)
+        goal = int(st["goal"][i])
+        on_step(
+            physics,
+            StepView(
+                step=t,
+                leader_goal=names[int(st["leader_goal"][i])],
+                follower_goal=names[goal] if goal >= 0 else "",
+                situation=int(st["situation"][i]),
+                posterior=np.asarray(st["posterior"][i], dtype=np.float64),
+            ),
+        )
+
+    rep = replay_play_trial(run.run_dir, trial, view if on_step is not None else None, env)
+    row = rep.row
+    return Replay(
+        follower=follower,
+        trial=trial,
+        path=rep.path,
+        recorded_path=np.asarray(rep.recorded_path, np.float64),
+        final_position=rep.path[-1],
+        recorded_final_position=np.array([row["final_x"], row["final_y"]]),
+        row=row,
     )

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ssrl.engine.gl import RenderingUnavailable, import_mujoco, unavailable
+from ssrl.storage import read_json
 from ssrl.video.encode import VideoFile, check_fps
 from ssrl.video.overlay import Caption
 from ssrl.video.scene import FrameRenderer, check_camera, check_size
@@ -39,12 +40,27 @@ def _import_replay():
 
 
 def _open_run(run: RunData | str | os.PathLike) -> RunData:
-    """`run` opened for replay as the Experiment 1 run folder it is (video renders Exp1 trials)."""
+    """`run` opened for replay as what its config.json says it is: an Experiment 1 run, or a
+    play session (a person as the Leader)."""
     replay = _import_replay()
-    # Imports dm_control: only after _import_replay has checked MUJOCO_GL.
+    if isinstance(run, replay.RunData):
+        return run
+    # Import dm_control: only after _import_replay has checked MUJOCO_GL.
     from ssrl.experiments.exp1 import EXP1
+    from ssrl.play.replay import PLAY
 
-    return run if isinstance(run, replay.RunData) else replay.RunData(run, EXP1)
+    config = Path(run) / "config.json"
+    kind = read_json(config).get("experiment") if config.exists() else None
+    return replay.RunData(run, PLAY if kind == PLAY.name else EXP1)
+
+
+def _replay(run: RunData):
+    """The replay of `run`'s trials: a play session's feeds the person's recorded commands."""
+    if run.experiment.name == "play":
+        from ssrl.play.replay import replay_play_view  # imported with _open_run's PLAY
+
+        return replay_play_view
+    return _import_replay().replay_trial
 
 
 class _Bar:
@@ -141,7 +157,6 @@ def render_trial(
         raise ValueError(f"hold must be a finite number of seconds >= 0, got {hold!r}")
     if out_path is None and not keep_frames:
         raise ValueError("nothing to do: give out_path or keep_frames=True")
-    replay = _import_replay()
     run = _open_run(run)
     row = run.row(follower, trial)  # validates follower and trial
     run.steps(follower)
@@ -193,7 +208,7 @@ def render_trial(
             raise ValueError("frame_renderer was made for another size or camera")
         fr.reset_trail()
         writer = VideoFile(out_path, fps) if out_path is not None else None
-        rep = replay.replay_trial(run, follower, trial, on_step=on_step, env=env)
+        rep = _replay(run)(run, follower, trial, on_step=on_step, env=env)
         if not np.array_equal(rep.final_position, rep.recorded_final_position):
             warnings.warn(
                 f"{follower} trial {trial}: the replay ends at {rep.final_position.tolist()}, "
