@@ -12,7 +12,6 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.install
 
 
 @pytest.fixture(scope="module")
@@ -26,6 +25,7 @@ def wheel(tmp_path_factory) -> Path:
     return found
 
 
+@pytest.mark.install
 def test_the_wheel_puts_nothing_generic_at_the_top_of_site_packages(wheel):
     tops = {name.split("/")[0] for name in zipfile.ZipFile(wheel).namelist()}
     assert tops == {"ssrl", next(t for t in tops if t.endswith(".dist-info"))}
@@ -33,6 +33,7 @@ def test_the_wheel_puts_nothing_generic_at_the_top_of_site_packages(wheel):
     assert "ssrl/tasks/truck.py" in names and "ssrl/models/truck.xml" in names
 
 
+@pytest.mark.install
 def test_the_installed_task_imports_beside_a_users_models_and_tasks(wheel, tmp_path):
     site = tmp_path / "site"
     pip = [sys.executable, "-m", "pip", "install", "-q", "--no-deps"]
@@ -56,3 +57,18 @@ def test_the_installed_task_imports_beside_a_users_models_and_tasks(wheel, tmp_p
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "ok"
+
+
+@pytest.mark.parametrize("folder", ["ssrl", "tasks", "models"])
+def test_pyproject_lists_every_package_of_the_repository(folder):
+    """pyproject names its packages one by one (tasks/ and models/ install under ssrl): each
+    folder with an __init__.py must be there, or the wheel silently lacks it."""
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(config["packages"])
+    prefix = {"ssrl": "ssrl", "tasks": "ssrl.tasks", "models": "ssrl.models"}[folder]
+    for init in (ROOT / folder).rglob("__init__.py"):
+        parts = init.parent.relative_to(ROOT / folder).parts
+        package = ".".join((prefix, *parts))
+        assert package in listed, f"{package} ({init.parent}) is not in pyproject's packages"
