@@ -39,11 +39,25 @@ def check_finite(obs: FollowerObservation) -> None:
             )
 
 
-class StraightFollower:
+class _Goalless:
+    """What both share: no goal, nothing told, nothing learned from a trial's end."""
+
+    listens = False
+
+    def begin_trial(self, trial: int) -> None:
+        pass
+
+    def end_trial(self, obs: FollowerObservation, outcome: TrialOutcome) -> None:
+        pass
+
+    def info(self) -> dict[str, float | int | str]:
+        return {}
+
+
+class StraightFollower(_Goalless):
     """Steers straight and pushes at full wheel speed, whatever happens."""
 
     name = "straight"
-    listens = False
 
     def __init__(
         self,
@@ -53,25 +67,15 @@ class StraightFollower:
     ) -> None:
         del goals, config, seed  # no goal, no parameters, no randomness
 
-    def begin_trial(self, trial: int) -> None:
-        pass
-
     def act(self, obs: FollowerObservation) -> tuple[float, float]:
         check_finite(obs)
         return 0.0, MAX_WHEEL_SPEED
 
-    def end_trial(self, obs: FollowerObservation, outcome: TrialOutcome) -> None:
-        pass
 
-    def info(self) -> dict[str, float | int | str]:
-        return {}
-
-
-class RandomFollower:
+class RandomFollower(_Goalless):
     """Uniformly random steering and wheel speed each step, from a seeded generator."""
 
     name = "random"
-    listens = False
 
     def __init__(
         self,
@@ -82,21 +86,12 @@ class RandomFollower:
         del goals, config
         self.rng = np.random.default_rng(seed)
 
-    def begin_trial(self, trial: int) -> None:
-        pass
-
     def act(self, obs: FollowerObservation) -> tuple[float, float]:
         check_finite(obs)
         theta, omega = self.rng.uniform(
             (-MAX_STEER, -MAX_WHEEL_SPEED), (MAX_STEER, MAX_WHEEL_SPEED)
         )
         return float(theta), float(omega)
-
-    def end_trial(self, obs: FollowerObservation, outcome: TrialOutcome) -> None:
-        pass
-
-    def info(self) -> dict[str, float | int | str]:
-        return {}
 
     def state_dict(self) -> dict[str, np.ndarray]:
         # The generator's state as a JSON string array: the npz checkpoint stays pickle-free.
