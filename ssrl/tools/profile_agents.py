@@ -43,11 +43,15 @@ ALL_FOLLOWERS = ("ssrl", "single", "oracle", "ssrl-cusum", "mmrl")
 # per control step of one replay of its stream.
 _WORKER = r"""
 import json, sys, time
-from ssrl.engine.rollout import run_trial
+try:  # the rooms' layout, installed as ssrl.tasks
+    from ssrl.engine.rollout import run_trial
+    from ssrl.tasks import truck
+except ImportError:  # a checkout from before it
+    from ssrl.experiments.rollout import run_trial
+    from tasks import truck
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.registry import FOLLOWERS
 from ssrl.leader import PDLeader
-from ssrl.tasks import truck
 
 names = sys.argv[1].split(",")
 n_trials, n_steps = int(sys.argv[2]), int(sys.argv[3])

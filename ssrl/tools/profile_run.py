@@ -24,9 +24,13 @@ from pathlib import Path
 
 _WORKER = r"""
 import csv, json, sys, tempfile, time
-from ssrl.tools.bench import raw_physics
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
-from ssrl.tasks import truck
+try:  # the rooms' layout, installed as ssrl.tasks
+    from ssrl.tools.bench import raw_physics
+    from ssrl.tasks import truck
+except ImportError:  # a checkout from before it
+    from ssrl.bench import raw_physics
+    from tasks import truck
 
 config = Exp1Config(trials_per_phase=int(sys.argv[1]), checkpoint_every=10**6)
 raw, _ = raw_physics(truck.load("push"))
