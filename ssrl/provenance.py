@@ -46,6 +46,11 @@ def code_commit() -> tuple[str | None, bool | None]:
 
     Dirty means a tracked file differs from the commit (untracked files are not counted: run
     folders and caches live beside the code)."""
+    top = _git("rev-parse", "--show-toplevel")
+    # Only a checkout of this project counts: an installed ssrl's folder (site-packages) may
+    # sit inside someone else's repository (a .venv in a project), whose commit is not ours.
+    if top is None or Path(top).resolve() != _REPO:
+        return None, None
     commit = _git("rev-parse", "HEAD")
     if commit is None:
         return None, None

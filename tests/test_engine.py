@@ -413,7 +413,9 @@ def test_the_agents_import_no_physics():
     assert out.stdout.strip() == "[]", out.stdout
 
 
-def test_nothing_in_tasks_imports_ssrl():
+def test_nothing_in_tasks_imports_the_rest_of_ssrl():
+    """The task (installed as ssrl.tasks, with its models as ssrl.models) imports only itself."""
+    own = ("ssrl.tasks", "ssrl.models")
     for path in sorted((ROOT / "tasks").rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
             names = []
@@ -421,7 +423,8 @@ def test_nothing_in_tasks_imports_ssrl():
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
                 names = [node.module or ""]
-            assert not [n for n in names if n.split(".")[0] == "ssrl"], f"{path}: {names}"
+            other = [n for n in names if n.split(".")[0] == "ssrl" and not n.startswith(own)]
+            assert not other, f"{path}: {names}"
 
 
 def test_every_cli_option_has_help_and_the_config_defaults():

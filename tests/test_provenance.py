@@ -86,7 +86,9 @@ def test_provenance_names_this_checkout_and_the_versions(tmp_path):
     head = subprocess.run(
         ["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True
     )
-    if head.returncode == 0:
+    # The commit is the checkout's when ssrl runs from it (an installed copy has none).
+    from_checkout = Path(prov.__file__).resolve().parents[1] == ROOT.resolve()
+    if head.returncode == 0 and from_checkout:
         assert p["commit"] == head.stdout.strip()
         assert isinstance(p["dirty"], bool)
     assert not MACHINE_PATH.search(json.dumps(p).encode())
@@ -98,7 +100,8 @@ def test_stamp_makes_named_paths_relative_and_reads_the_run_commits(tmp_path):
     prov.stamp(result, tmp_path, paths=("from", "config.exp1_sweep", "absent.key"), run_folder=True)
     assert result["from"] == "runs/s0" and result["config"]["exp1_sweep"] == "."
     assert result["provenance"]["run_commits"] == ["aaa", "bbb+dirty"]
-    assert prov.commits_behind(result)[1:] == ["aaa", "bbb+dirty"]
+    # Its own commit first where it has one (none for an installed copy), then the run's.
+    assert prov.commits_behind(result)[-2:] == ["aaa", "bbb+dirty"]
 
 
 def test_add_commit_appends_only_a_new_commit(monkeypatch):
@@ -149,3 +152,21 @@ def test_an_exp2_config_stores_from_dir_relative_and_loads_it_resolved(tmp_path)
     )
     assert Path(load_config(run).from_dir) == exp1
     assert EXP2.stored(data_abs, run) == data
+
+
+def test_an_installed_copy_inside_another_repository_records_no_commit(tmp_path, monkeypatch):
+    """ssrl installed in a .venv inside a user's own repository must not record that
+    repository's commit as its code's."""
+    if subprocess.run(["git", "--version"], capture_output=True).returncode != 0:
+        pytest.skip("no git")
+    repo = tmp_path / "project"
+    site = repo / ".venv" / "site-packages"
+    site.mkdir(parents=True)
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)
+    subprocess.run(
+        ["git", "-C", str(repo), "-c", "user.name=u", "-c", "user.email=u@x", "commit", "-q",
+         "--allow-empty", "-m", "theirs"],
+        check=True,
+    )  # fmt: skip
+    monkeypatch.setattr(prov, "_REPO", site.resolve())
+    assert prov.code_commit() == (None, None)
