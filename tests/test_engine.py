@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from same_run import assert_same_run
 
 from ssrl.cli import main
 from ssrl.config import FollowerConfig
@@ -75,17 +76,6 @@ def exp2_reference(trained, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("exp2ref")
     run_exp2(tiny2(trained), out, workers=1, quiet=True, figures=False)
     return out
-
-
-def same_results(run: Path, ref: Path) -> None:
-    for name in ("trials.csv", "summary.json"):
-        assert (run / name).read_bytes() == (ref / name).read_bytes(), name
-    for p in ref.glob("trials_*.csv"):
-        label = p.stem[len("trials_") :]
-        a, b = records.read_steps(run, label), records.read_steps(ref, label)
-        assert a.keys() == b.keys()
-        for k in a:
-            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{label}: {k}")
 
 
 # -- --fresh -----------------------------------------------------------------------------------
@@ -239,7 +229,7 @@ def test_exp2_stop_request_checkpoints_then_resumes_to_the_same_files(
     assert e.value.saved == {"ssrl": (3, 5)}
     assert runs.checkpoint_trials(tmp_path, "ssrl") == 3
     run_exp2(config, tmp_path, workers=1, quiet=True, figures=False)
-    same_results(tmp_path, exp2_reference)
+    assert_same_run(tmp_path, exp2_reference)
 
 
 _HOLD = """
@@ -303,7 +293,7 @@ def test_exp2_ctrl_c_stops_at_an_episode_boundary_with_exit_130_and_resumes(
     config = exp2.load_config(out)  # from_dir stored relative to the run, resolved
     run_exp2(config, out, workers=1, quiet=True, figures=False)
     run_exp2(config, tmp_path / "ref", workers=1, quiet=True, figures=False)
-    same_results(out, tmp_path / "ref")
+    assert_same_run(out, tmp_path / "ref")
 
 
 class BlowUp:
@@ -391,7 +381,7 @@ def test_a_chunk_written_after_the_last_checkpoint_is_dropped_and_rerun(exp1_run
         (records.steps_folder(exp1_run, "ssrl") / "chunk-0000002-0000004.npz").read_bytes()[:50]
     )
     run_exp1(TINY1, tmp_path, workers=1, quiet=True, figures=False)
-    same_results(tmp_path, exp1_run)
+    assert_same_run(tmp_path, exp1_run)
 
 
 # -- layers ------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ _PRELUDE = textwrap.dedent(
 _IMPORT_BUILD_STEP_TRAIN = textwrap.dedent(
     """
     import numpy as np
-    import ssrl, tasks
+    import ssrl, ssrl.tasks
     from ssrl.tasks import checkpoints, truck
     import ssrl.cli, ssrl.tools.bench, ssrl.video
     import ssrl.experiments.exp1, ssrl.experiments.exp2, ssrl.experiments.sweep

@@ -10,15 +10,14 @@ must equal an uninterrupted run's.
 
 from __future__ import annotations
 
-import json
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
+from same_run import assert_same_run
 
 from ssrl.engine import records
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
@@ -82,20 +81,6 @@ def kill_at_progress(argv: list[str], out: Path, labels, total: int) -> list[int
     return landed
 
 
-def assert_same_run(run: Path, ref: Path, labels) -> None:
-    assert (run / "trials.csv").read_bytes() == (ref / "trials.csv").read_bytes()
-    # The summaries agree but for their provenance's command line (a CLI run, a call).
-    a, b = (json.loads((d / "summary.json").read_text()) for d in (run, ref))
-    assert a.pop("provenance")["commit"] == b.pop("provenance")["commit"]
-    assert a == b, "summary.json"
-    for label in labels:
-        a, b = records.read_steps(run, label), records.read_steps(ref, label)
-        assert a.keys() == b.keys()
-        for k in a:
-            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{label}: {k}")
-    assert not list(run.rglob(".*.tmp")), "temporary files left behind"
-
-
 @pytest.fixture(scope="module")
 def exp1_reference(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("exp1ref")
@@ -108,7 +93,7 @@ def test_exp1_killed_at_five_points_resumes_to_the_uninterrupted_run(exp1_refere
     argv = [sys.executable, "-m", "ssrl.cli", "exp1", *EXP1_ARGS, "--followers", "ssrl,single"]
     argv += ["--workers", "1", "--out", str(out)]
     kill_at_progress(argv, out, EXP1.followers, EXP1.n_trials * len(EXP1.followers))
-    assert_same_run(out, exp1_reference, EXP1.followers)
+    assert_same_run(out, exp1_reference)
 
 
 def test_exp2_killed_at_five_points_resumes_to_the_uninterrupted_run(exp1_reference, tmp_path):
@@ -124,4 +109,4 @@ def test_exp2_killed_at_five_points_resumes_to_the_uninterrupted_run(exp1_refere
     argv = [sys.executable, "-m", "ssrl.cli", "exp2", *EXP2_ARGS, "--from", str(exp1_reference)]
     argv += ["--workers", "1", "--out", str(out)]
     kill_at_progress(argv, out, config.followers, config.episodes * len(config.followers))
-    assert_same_run(out, ref, config.followers)
+    assert_same_run(out, ref)

@@ -24,6 +24,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+from same_run import assert_same_run
 
 from ssrl.cli import main
 from ssrl.config import ConfigError, FollowerConfig, from_dict
@@ -79,9 +80,7 @@ def tiny_reference(tmp_path_factory) -> Path:
 
 
 def assert_same_results(run: Path, ref: Path) -> None:
-    for name in ("trials.csv", "summary.json"):
-        assert (run / name).read_bytes() == (ref / name).read_bytes(), name
-    assert not list(run.glob(".*.tmp")), "temporary files left behind"
+    assert_same_run(run, ref, step_records=False)
 
 
 def _as_from_a_terminal() -> None:
