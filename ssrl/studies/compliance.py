@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ssrl.config import ConfigError, check_range, from_dict, to_dict
+from ssrl.config import ConfigError, check_range, from_dict, parse_list, to_dict
 from ssrl.engine.runs import json_ready
 from ssrl.experiments.exp1 import Exp1Config, Exp1Member, parse_schedule, run_exp1
 from ssrl.experiments.metrics import t_interval
@@ -581,7 +581,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         return 0
     sweeps = dict(_parse_sweep(s) for s in args.sweep) if args.sweep else dict(DEFAULT_SWEEPS)
     try:
-        seeds = tuple(int(s) for s in args.seeds.split(",")) if args.seeds else (0,)
+        seeds = parse_list(args.seeds, int, ranges=True) if args.seeds else (0,)
     except ValueError:
         raise ConfigError(f"--seeds takes a comma list of integers, got {args.seeds!r}") from None
     # The default's values are the default sweeps'; with sweeps of one's own, train at all.

@@ -30,6 +30,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ssrl.config import parse_list
+
 TOLERANCE = 1e-9  # relative to the largest entry: regrouped float arithmetic, rounding only
 FOLLOWERS = ("ssrl", "single", "oracle")
 T95 = {  # two-sided 95 % quantiles of Student's t, by degrees of freedom
@@ -189,13 +191,6 @@ def small_exp1(here: str, other: str, seeds: list[int], tpp: int) -> tuple[list[
     return lines, all_ok
 
 
-def _seeds(text: str) -> list[int]:
-    if "-" in text:
-        lo, hi = (int(v) for v in text.split("-"))
-        return list(range(lo, hi + 1))
-    return [int(v) for v in text.split(",")]
-
-
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--against", required=True, help="a checkout of the code before")
@@ -209,7 +204,7 @@ def main(argv: list[str] | None = None) -> None:
     print("\n".join(fixed_inputs(here, other)))
     if args.skip_exp1:
         return
-    seeds = _seeds(args.seeds)
+    seeds = list(parse_list(args.seeds, int, ranges=True))
     lines, ok = small_exp1(here, other, seeds, args.trials_per_phase)
     print(
         f"\nExperiment 1, {args.trials_per_phase} trials per phase, seeds {args.seeds}: success "
