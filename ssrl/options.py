@@ -203,11 +203,15 @@ def add_options(
         field = fields[name]
         default = field.default_factory() if callable(field.default_factory) else field.default
         # The docs name sibling fields; the help names the options the user types.
-        help_text = re.sub(
-            r"\b(" + "|".join(re.escape(n) for n in names if "_" in n) + r")\b",
-            lambda m: (flags or {}).get(m[1], flag_of(m[1])),
-            docs[name],
-        ).replace("%", "%%")
+        help_text = docs[name]
+        siblings = [re.escape(n) for n in names if "_" in n]
+        if siblings:  # an empty alternation would match at every word boundary
+            help_text = re.sub(
+                r"\b(" + "|".join(siblings) + r")\b",
+                lambda m: (flags or {}).get(m[1], flag_of(m[1])),
+                help_text,
+            )
+        help_text = help_text.replace("%", "%%")
         if notes and name in notes:
             help_text += " " + notes[name].replace("%", "%%")
         help_text += f" (default {_show(default).replace('%', '%%')})"

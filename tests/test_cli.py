@@ -43,6 +43,20 @@ def test_every_sub_command_has_a_description_and_an_ssrl_usage_line(name, capsys
     assert len(paragraphs) >= 3 and paragraphs[1].strip(), f"`ssrl {name}` has no description"
 
 
+@pytest.mark.parametrize("name", SUBCOMMANDS)
+def test_help_texts_are_the_docstrings_with_no_stray_flag_marks(name, capsys):
+    # A field list with no sibling to name once turned every word boundary into "--".
+    assert main([name, "-h"]) == 0
+    out = capsys.readouterr().out
+    assert "----" not in out and "--'" not in out and "(default --" not in out
+
+
+def test_the_sweep_takes_the_task_s_conditions(capsys):
+    assert main(["sweep", "-h"]) == 0
+    out = capsys.readouterr().out
+    assert "--task-kwargs" in out and "The Leader's learning episodes per Follower" in out
+
+
 def test_the_top_level_help_lists_every_sub_command(capsys):
     assert main(["-h"]) == 0
     out = capsys.readouterr().out

@@ -677,3 +677,29 @@ def test_fresh_starts_over_an_exp2_sweep_whose_seeds_died_training_their_exp1(tm
     assert not (tmp_path / "sweep_errors.log").exists()
     exp1_cfg = json.loads((tmp_path / "seed0/exp1/config.json").read_text())["config"]
     assert exp1_cfg["followers"] == ["ssrl"]
+
+
+def test_a_sweep_passes_the_task_s_conditions_to_every_seed(tmp_path):
+    conditions = {"release_after": 1.0}
+    out = tmp_path / "sweep"
+    sweep = run_sweep(
+        "exp1",
+        "0-1",
+        out,
+        workers=1,
+        trials_per_phase=1,
+        schedule=("up",),
+        followers=("straight",),
+        figures=False,
+        quiet=True,
+        task_kwargs=conditions,
+    )
+    assert sweep["config"]["task_kwargs"] == conditions
+    for seed in (0, 1):
+        config = json.loads((out / f"seed{seed}" / "config.json").read_text())
+        assert config["config"]["task_kwargs"] == conditions
+    # Experiment 2 takes them for itself and for the Exp1 it trains per seed.
+    seed = EXPERIMENTS["exp2"].build_config(0, {"task_kwargs": conditions}, tmp_path / "s0")
+    assert seed.exp1.task_kwargs == conditions and seed.exp2.task_kwargs == conditions
+    with pytest.raises(SweepError, match="does not take"):
+        run_sweep("exp1", "0", tmp_path / "bad", episodes=3)

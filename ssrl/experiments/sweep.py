@@ -216,7 +216,14 @@ class Experiment:
         return next(t for t in self.tables if t.name == name)
 
 
-EXP1_OPTIONS = ("schedule", "trials_per_phase", "switch_every", "trials_per_k", "mid_trial_trials")
+EXP1_OPTIONS = (
+    "schedule",
+    "trials_per_phase",
+    "switch_every",
+    "trials_per_k",
+    "mid_trial_trials",
+    "task_kwargs",
+)
 
 
 def _exp1_config(seed: int, options: Mapping[str, Any], followers_key: str):
@@ -294,6 +301,8 @@ def _exp2_build(seed: int, options: Mapping[str, Any], run_dir: Path) -> Exp2See
         kwargs["episodes"] = options["episodes"]
     if "followers" in options:
         kwargs["followers"] = tuple(options["followers"])
+    if "task_kwargs" in options:  # the same conditions for the Exp1 it trains and for Exp2
+        kwargs["task_kwargs"] = dict(options["task_kwargs"])
     if "from_dir" in options:
         return Exp2Seed(Exp2Config(from_dir=str(Path(options["from_dir"]).resolve()), **kwargs))
     exp1 = _exp1_config(seed, options, "exp1_followers")
@@ -805,6 +814,7 @@ def run_sweep(
     exp1_followers: Sequence[str] | None = None,
     from_dir: str | os.PathLike | None = None,
     exp1_sweep: str | os.PathLike | None = None,
+    task_kwargs: Mapping[str, Any] | None = None,
 ) -> dict:
     """Runs `experiment` once per seed into ``<out>/seed<N>`` and aggregates over seeds.
 
@@ -815,12 +825,14 @@ def run_sweep(
     folder that is not such a sweep).
 
     Experiment 1 takes `schedule`, `trials_per_phase`, `followers`, `switch_every`,
-    `trials_per_k` and `mid_trial_trials`. Experiment 2 takes `episodes` and `followers` (its
-    own), and per seed first trains that seed's Experiment 1 (`Exp1Config(seed=N)` with the
-    Exp1 options above and `exp1_followers`: the same run an exp1 sweep of those options makes
-    for seed N) into ``<out>/seed<N>/exp1``, or into ``<exp1_sweep>/seed<N>`` (reused untouched
-    when finished, trained or resumed there otherwise; the Exp1 options default to that
-    sweep's own), or shares one finished Exp1 run `from_dir` across all seeds.
+    `trials_per_k`, `mid_trial_trials` and `task_kwargs` (the task's conditions; in an
+    Experiment 2 sweep they hold for its per-seed Exp1 and for Exp2). Experiment 2 takes
+    `episodes` and `followers` (its own), and per seed first trains that seed's Experiment 1
+    (`Exp1Config(seed=N)` with the Exp1 options above and `exp1_followers`: the same run an
+    exp1 sweep of those options makes for seed N) into ``<out>/seed<N>/exp1``, or into
+    ``<exp1_sweep>/seed<N>`` (reused untouched when finished, trained or resumed there
+    otherwise; the Exp1 options default to that sweep's own), or shares one finished Exp1 run
+    `from_dir` across all seeds.
     """
     exp = get_experiment(experiment)
     seed_list = parse_seeds(seeds)
@@ -846,6 +858,7 @@ def run_sweep(
         "exp1_followers": None if exp1_followers is None else tuple(exp1_followers),
         "from_dir": None if from_dir is None else str(from_dir),
         "exp1_sweep": None if exp1_sweep is None else str(exp1_sweep),
+        "task_kwargs": None if task_kwargs is None else dict(task_kwargs),
     }
     options = {k: v for k, v in given.items() if v is not None}
     wrong = sorted(set(options) - exp.options)
@@ -854,7 +867,8 @@ def run_sweep(
     if "from_dir" in options:
         if "exp1_sweep" in options:
             raise SweepError("--from and --exp1-sweep both name the trained Exp1; give one")
-        exp1_given = sorted(set(options) & {"exp1_followers", *EXP1_OPTIONS})
+        # task_kwargs are Experiment 2's conditions then; the rest would train an Exp1
+        exp1_given = sorted(set(options) & {"exp1_followers", *EXP1_OPTIONS} - {"task_kwargs"})
         if exp1_given:
             raise SweepError(
                 f"--from shares a trained Exp1 run; {', '.join(exp1_given)} would train another"
