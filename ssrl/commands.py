@@ -197,14 +197,19 @@ def _summarize(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from ssrl.experiments.report import per_seed_report, report
+    from ssrl.experiments.report import headline_report, per_seed_report, report
 
     for d in args.run_dirs:
         if not Path(d).exists():
             raise FileNotFoundError(f"{d}: no such folder")
         if not Path(d).is_dir() and Path(d).name != "sweep.json":
             raise NotADirectoryError(f"{d}: is a file, not a run or sweep folder")
-    print(per_seed_report(args.run_dirs) if args.per_seed else report(args.run_dirs))
+    if args.per_seed and args.headline:
+        raise ValueError("--per-seed and --headline are two views; give one")
+    if args.headline:
+        print(headline_report(args.run_dirs))
+    else:
+        print(per_seed_report(args.run_dirs) if args.per_seed else report(args.run_dirs))
     return 0
 
 
@@ -427,6 +432,12 @@ def _add_report(sub) -> None:
         "--per-seed",
         action="store_true",
         help="sweep folders only: each seed's success values behind the means, one column a seed",
+    )
+    p.add_argument(
+        "--headline",
+        action="store_true",
+        help="Experiment 1 sweeps only: one table of success per k, paired differences to the "
+        "best reactive Follower and to oracle, detection delay and false switches",
     )
     p.set_defaults(func=_report)
 

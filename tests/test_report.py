@@ -422,3 +422,81 @@ def test_a_single_run_is_headed_as_one_run(tmp_path):
     printed = report([tmp_path])
     assert printed.splitlines()[0] == "One run, seed 0."
     assert "over seeds" not in printed.splitlines()[0]
+
+
+def _block_stat(values: dict[str, float]) -> dict:
+    from ssrl.experiments.metrics import t_interval
+
+    return {**t_interval(list(values.values())), "values": values}
+
+
+def _headline_sweep(conditions: dict) -> dict:
+    """Three seeds, k = 1 and 10; reactive-hold beats reactive; oracle and ssrl learn."""
+    success = {
+        "reactive": ({"0": 0.3, "1": 0.4, "2": 0.35}, {"0": 0.3, "1": 0.4, "2": 0.35}),
+        "reactive-hold": ({"0": 0.5, "1": 0.4, "2": 0.6}, {"0": 0.5, "1": 0.5, "2": 0.5}),
+        "oracle": ({"0": 0.9, "1": 1.0, "2": 0.8}, {"0": 1.0, "1": 1.0, "2": 1.0}),
+        "ssrl": ({"0": 0.7, "1": 0.6, "2": 0.9}, {"0": 0.9, "1": 0.8, "2": 1.0}),
+    }
+    followers = {}
+    for name, by_k in success.items():
+        blocks = []
+        for k, values in zip((1, 10), by_k, strict=True):
+            block = {"k": k, "success_rate": _block_stat(values)}
+            if name == "ssrl":  # only a recognizer's switches are timed
+                block.update(
+                    n_switches=_block_stat({"0": 10.0, "1": 10.0, "2": 10.0}),
+                    detection_delay_median={
+                        **_block_stat({"0": 4.0, "1": 6.0, "2": 8.0}),
+                        "undetected": 0,
+                    },
+                    false_switch_rate=_block_stat({"0": 0.5, "1": 0.5, "2": 0.5}),
+                )
+            blocks.append(block)
+        blocks.append({"k": "mid", "success_rate": _block_stat({"0": 0.0, "1": 0.0, "2": 0.0})})
+        followers[name] = {"phases": [], "switching": blocks}
+    return {
+        "experiment": "exp1",
+        "completed_seeds": [0, 1, 2],
+        "config": {"task_kwargs": conditions},
+        "followers": followers,
+    }
+
+
+def test_the_headline_table_pairs_each_follower_with_the_best_reactive_and_the_oracle():
+    from ssrl.experiments.report import exp1_headline_table
+
+    text = exp1_headline_table(_headline_sweep({"release_after": 2.0}))
+    head, table, best = text.split("\n\n")
+    assert head.startswith("Experiment 1 under release_after 2.0, 3 seeds (0-2): success")
+    assert best == "Best reactive Follower at k = 1: `reactive-hold`."
+    rows = {r.split(" | ")[0]: r.split(" | ")[1:] for r in table.splitlines()[2:]}
+    assert table.splitlines()[0].split(" | ")[3:5] == [
+        "minus `reactive-hold`, k = 1",
+        "minus `oracle`, k = 1",
+    ]
+    # ssrl - reactive-hold, seed by seed: 0.2, 0.2, 0.3 -> mean 0.2333, sd 0.0577, t(2) 4.303
+    half = 4.302652729911275 * (0.05773502691896258 / 3**0.5)
+    low, high = 0.23333333 - half, 0.23333333 + half
+    assert rows["| `ssrl`"][2] == f"+0.23 [{low:+.2f}, {high:+.2f}]"
+    # ssrl - oracle: -0.2, -0.4, 0.1 -> mean -0.1667
+    assert rows["| `ssrl`"][3].startswith("-0.17 [")
+    assert rows["| `ssrl`"][0] == "0.73 [0.35, 1.11]"
+    assert rows["| `ssrl`"][4] == "6 [1, 11]" and rows["| `ssrl`"][5] == "0.50 [0.50, 0.50] |"
+    assert rows["| `oracle`"][3] == "0" and rows["| `reactive-hold`"][2] == "0"
+    assert rows["| `oracle`"][4:] == ["-", "- |"]  # no detection to time, no switches
+    # The paper's task says no condition.
+    plain = exp1_headline_table(_headline_sweep({}))
+    assert plain.startswith("Experiment 1, 3 seeds (0-2)")
+
+
+def test_the_headline_refuses_what_it_cannot_summarise(capsys):
+    from ssrl.cli import main
+
+    for args, message in [
+        ([str(RESULTS / "first-experiment")], "--headline takes sweep folders"),
+        (["--per-seed", str(RESULTS / "sweep-exp1-switch")], "two views"),
+        ([str(RESULTS / "sweep-exp2")], "Experiment 1 sweeps: .* is 'exp2'"),
+    ]:
+        assert main(["report", "--headline", *args]) == 2
+        assert re.search(message, capsys.readouterr().err), message

@@ -291,9 +291,25 @@ def code_line(results: Sequence[Mapping]) -> str:
     return f"Code: MIXED commits {', '.join(short)}."
 
 
+def conditions_text(task_kwargs: Mapping | None) -> str:
+    """The task's conditions as a table heading says them: "" for the paper's task, else
+    " under release_after 2.0" (keys in the order given)."""
+    if not task_kwargs:
+        return ""
+    return " under " + ", ".join(f"{k} {v}" for k, v in task_kwargs.items())
+
+
+def _sweep_conditions(sweep: Mapping) -> Mapping | None:
+    config = sweep.get("config", {})
+    if sweep.get("experiment") == "exp2":
+        config = config.get("exp2", {})
+    return config.get("task_kwargs")
+
+
 def _header(sweep: Mapping, what: str, how: str = MEAN_SD) -> str:
 
     done = sweep["completed_seeds"]
+    what += conditions_text(_sweep_conditions(sweep))
     text = f"{what}, {len(done)} seeds ({compact_seeds(done)}): {how}"
     if sweep.get("failed_seeds"):
         text += f"; failed seeds left out: {', '.join(sweep['failed_seeds'])}"
@@ -393,6 +409,116 @@ def exp1_sweep_tables(sweep: Mapping) -> str:
             n,
         )
     return "\n".join(lines)
+
+
+def _paired(a: Mapping | None, b: Mapping | None) -> dict | None:
+    """The seed-by-seed difference a - b of two sweep statistics (their `values` by seed), as
+    a t_interval over the seeds both have: the paired comparison, whose interval is narrower
+    than the two means' when the seeds move both alike."""
+    if a is None or b is None or "values" not in a or "values" not in b:
+        return None
+    seeds = [s for s in a["values"] if s in b["values"]]
+    diffs = [
+        a["values"][s] - b["values"][s]
+        for s in seeds
+        if a["values"][s] is not None and b["values"][s] is not None
+    ]
+    return t_interval(diffs) if diffs else None
+
+
+def _signed(s: Mapping | None, digits: int = 2) -> str:
+    if s is None or s["mean"] is None:
+        return "-"
+    if s["ci_low"] is None:
+        return f"{s['mean']:+.{digits}f}"
+    return f"{s['mean']:+.{digits}f} [{s['ci_low']:+.{digits}f}, {s['ci_high']:+.{digits}f}]"
+
+
+def _interval(s: Mapping | None, digits: int = 2) -> str:
+    if s is None or s["mean"] is None:
+        return "-"
+    if s["ci_low"] is None:
+        return _fmt(s["mean"], digits)
+    return f"{_fmt(s['mean'], digits)} [{_fmt(s['ci_low'], digits)}, {_fmt(s['ci_high'], digits)}]"
+
+
+REACTIVE_PREFIX = "reactive"  # the compliance Followers' names (followers.reactive)
+
+
+def exp1_headline_table(sweep: Mapping) -> str:
+    """One row per Follower of an Experiment 1 sweep's switching blocks: success at each k
+    (mean [95 % t interval] over seeds), its paired difference to the best reactive Follower
+    and to `oracle` at the first k, and the detection delay and false switches there.
+
+    The best reactive Follower is the `reactive*` one with the highest mean success at the
+    first k (chosen on the same seeds it is compared on: an optimistic reference, which makes
+    the comparison harder for the others, not easier)."""
+    followers = sweep["followers"]
+    blocks = {
+        name: {e["k"]: e for e in f.get("switching", ()) if e["k"] != "mid"}
+        for name, f in followers.items()
+    }
+    ks = sorted({k for b in blocks.values() for k in b})
+    if not ks:
+        raise ValueError("--headline needs an Experiment 1 sweep with --switch-every blocks")
+    k0 = ks[0]
+
+    def success(name: str, k) -> Mapping | None:
+        return blocks[name].get(k, {}).get("success_rate")
+
+    reactive = [n for n in followers if n.startswith(REACTIVE_PREFIX) and success(n, k0)]
+    best = max(reactive, key=lambda n: success(n, k0)["mean"], default=None)
+    refs = [r for r in (best, "oracle") if r is not None and r in followers]
+    n = len(sweep["completed_seeds"])
+    lines = [
+        _header(
+            sweep,
+            "Experiment 1",
+            "success where the Leader picks a new goal every k trials, mean [95 % Student-t "
+            "interval] over seeds; a difference is paired seed by seed",
+        ),
+        "",
+        "| follower | "
+        + " | ".join(f"success, k = {k}" for k in ks)
+        + "".join(f" | minus `{r}`, k = {k0}" for r in refs)
+        + f" | detection delay median (steps), k = {k0} | false switches / 100 steps, k = {k0} |",
+        "|---|" + "---|" * (len(ks) + len(refs) + 2),
+    ]
+    for name in followers:
+        e = blocks[name].get(k0, {})
+        recognizes = "n_switches" in e
+        cells = [_interval(success(name, k)) for k in ks]
+        cells += [
+            "0" if r == name else _signed(_paired(success(name, k0), success(r, k0))) for r in refs
+        ]
+        delay = e.get("detection_delay_median") if recognizes else None
+        if delay is not None and delay.get(UND):  # some seed's median switch never detected
+            cells.append(_stat(delay, 0, n, UND))
+        else:
+            cells.append(_interval(delay, 0))
+        cells.append(_interval(e.get("false_switch_rate")) if recognizes else "-")
+        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    if best is not None:
+        lines += ["", f"Best reactive Follower at k = {k0}: `{best}`."]
+    return "\n".join(lines)
+
+
+def headline_report(sweep_dirs: Sequence[str | os.PathLike]) -> str:
+    """`ssrl report --headline`: each Experiment 1 sweep's one-table summary."""
+    out = []
+    for d in sweep_dirs:
+        f = _sweep_file(d)
+        if f is None:
+            raise ValueError(
+                f"--headline takes sweep folders (or their sweep.json): {d} is not one"
+            )
+        sweep = read_json(f)
+        if sweep.get("experiment") != "exp1":
+            raise ValueError(
+                f"--headline takes Experiment 1 sweeps: {d} is {sweep.get('experiment')!r}"
+            )
+        out.append(exp1_headline_table(sweep))
+    return "\n\n".join(out)
 
 
 def _share() -> str:
