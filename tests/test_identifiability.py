@@ -26,8 +26,8 @@ GOALS = {
 }
 
 
-def _env():
-    return truck.load("push", task_kwargs={"goals": GOALS, "random": 0})
+def _env(**conditions):
+    return truck.load("push", task_kwargs={"goals": GOALS, "random": 0, **conditions})
 
 
 class _Watcher(ConstantFollower):
@@ -79,8 +79,8 @@ def test_fork_reproduces_the_real_step_and_leaves_the_run_alone():
     assert probed.identified_step is not None
 
 
-def _identified(old, new, seed=0, tolerance=TOLERANCE, switch=None):
-    env = _env()
+def _identified(old, new, seed=0, tolerance=TOLERANCE, switch=None, **conditions):
+    env = _env(**conditions)
     env.task.random.seed(seed)
     w = _Watcher(GOALS, old, new)
     if switch is None:  # the switch at the trial's start (an Experiment 1 k-block)
@@ -122,6 +122,19 @@ def test_a_change_to_an_identical_goal_is_never_identifiable(scale):
     assert r.identified_step is None
     r, _ = _identified("up", "up_again", tolerance=TOLERANCE * scale, switch=40)
     assert r.identified_step is None
+
+
+def test_sensor_noise_does_not_make_an_identical_goal_identifiable():
+    # The noise is the Follower's: the Leader, and so its shadow, steers by the true pose. A
+    # shadow fed the noisy reading would command something else and "identify" at once.
+    from ssrl.tasks.conditions import TYPICAL_NOISE
+
+    r, _ = _identified("up", "up_again", **TYPICAL_NOISE)
+    assert r.identified_step is None
+    r, _ = _identified("up", "up_again", switch=40, **TYPICAL_NOISE)
+    assert r.identified_step is None
+    r, _ = _identified("up", "right", **TYPICAL_NOISE)
+    assert r.identified_step == 0
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -141,8 +141,9 @@ class SwitchProbe:
     make the next observation differ (then it stops forking: the cost ends at identification).
 
     Use: `start(leader, old_xy)` at the switch step before the real Leader acts; per step
-    `before_step(obs, follower_action)` before the real step and `after_step(timestep)` after
-    it (True at t*, once); `stop()` at the end of the switch's window.
+    `before_step(stepper.leader_pose(obs), follower_action)` before the real step and
+    `after_step(timestep)` after it (True at t*, once); `stop()` at the end of the switch's
+    window.
     """
 
     def __init__(self, env, tolerance: np.ndarray = TOLERANCE) -> None:
@@ -161,10 +162,15 @@ class SwitchProbe:
     def stop(self) -> None:
         self.shadow, self.predicted = None, None
 
-    def before_step(self, obs, follower_action: Sequence[float]) -> None:
+    def before_step(
+        self, pose: tuple[Sequence[float], float], follower_action: Sequence[float]
+    ) -> None:
+        """Forks this step with the old goal's command; `pose` is the (position, heading) the
+        real Leader steers by (`Stepper.leader_pose`), so that without a switch the shadow's
+        command is the real one bit for bit, sensor noise or not."""
         if self.shadow is None:
             return
-        tl, wl = self.shadow.act(obs.position, obs.heading, "old")
+        tl, wl = self.shadow.act(*pose, "old")
         self.predicted = self.fork.predict((tl, wl, *follower_action))
 
     def after_step(self, timestep) -> bool:

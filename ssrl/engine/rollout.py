@@ -159,7 +159,7 @@ def play_trial(
         if probe is not None and step == identify[0]:
             probe.start(stepper.leader, stepper.leader.goals[identify[1]])
         if probe is not None:
-            probe.before_step(obs, action)
+            probe.before_step(stepper.leader_pose(obs), action)
         if not stepper.step(obs, current, action):
             break  # the step never completed: it is not recorded, and the trial ends here
         hit = probe is not None and probe.after_step(stepper.timestep)

@@ -271,16 +271,22 @@ class Stepper:
             (x, y), (c, s) = o["position"].tolist(), o["heading"].tolist()
         return (x, y), math.atan2(s, c)
 
+    def leader_pose(self, obs: FollowerObservation) -> tuple[Sequence[float], float]:
+        """The (position, heading) the Leader steers by at this step: the Follower's reading
+        `obs`, or the true pose where the Follower's sensors are noisy (the noise is the
+        Follower's, not the Leader's). A shadow of the Leader (the identifiability probe)
+        must steer by the same."""
+        if self.noisy:
+            return self._true_pose()
+        return obs.position, obs.heading
+
     def step(
         self, obs: FollowerObservation, leader_goal: str, follower_action: Sequence[float]
     ) -> bool:
         """One control step: the Leader's PD command toward `leader_goal` from `obs`, with the
         Follower's (theta_F, omega_F). False on a physics fault (the step is not counted).
         Where the Follower's sensors are noisy the Leader steers by the true pose instead."""
-        if self.noisy:
-            theta_l, omega_l = self.leader.act(*self._true_pose(), leader_goal)
-        else:
-            theta_l, omega_l = self.leader.act(obs.position, obs.heading, leader_goal)
+        theta_l, omega_l = self.leader.act(*self.leader_pose(obs), leader_goal)
         theta_f, omega_f = follower_action
         if self.buffer is not None:
             self.buffer.reserve(self.steps)  # room for the path row after this step

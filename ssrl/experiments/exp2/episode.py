@@ -93,7 +93,7 @@ def run_episode(
         leader_moves[t] = move
         segments[t] = len(moves) - 1
         if probe is not None:
-            probe.before_step(obs, action)
+            probe.before_step(stepper.leader_pose(obs), action)
         if not stepper.step(obs, str(target), action):
             status = UNSTABLE
             break
