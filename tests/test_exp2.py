@@ -5,12 +5,13 @@ from __future__ import annotations
 import copy
 import csv
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from synthetic import drive
 
-from ssrl.config import FollowerConfig
+from ssrl.config import ConfigError, FollowerConfig
 from ssrl.experiments import exp2
 from ssrl.followers.base import FollowerObservation, TrialOutcome
 from ssrl.followers.cusum import CusumSSRLFollower
@@ -19,7 +20,7 @@ from ssrl.followers.modular import SSRLFollower
 from ssrl.followers.registry import build_follower, load_follower
 from ssrl.learners.predictors import LinearPredictor
 from ssrl.planner import PlannerConfig, QPlanner, simulate_perfect
-from ssrl.storage import atomic_savez, read_json
+from ssrl.storage import atomic_savez, atomic_write_json, read_json
 from ssrl.tasks import checkpoints as cp
 
 GOALS = dict(cp.MOVES)
@@ -344,3 +345,13 @@ def test_the_fair_oracle_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_path):
     for a, b in zip(kept.q, own.q, strict=True):
         np.testing.assert_array_equal(a.values, b.values)
     exp2.check_from_dir(config)  # both files found
+    # An Exp1 trained under other conditions than this Exp2's is refused by name.
+    atomic_write_json(
+        tmp_path / "config.json", {"experiment": "exp1", "config": {"task_kwargs": {}}}
+    )
+    exp2.check_from_dir(config)
+    released = replace(config, task_kwargs={"release_after": 2.0})
+    with pytest.raises(
+        ConfigError, match=r'trained under task_kwargs \{\}, .*"release_after": 2.0'
+    ):
+        exp2.check_from_dir(released)

@@ -5,6 +5,7 @@ Followers first where no Exp1 run is given, and summarises and draws a finished 
 
 from __future__ import annotations
 
+import json
 import os
 import zlib
 from dataclasses import replace
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrl.config import parse_list
+from ssrl.config import ConfigError, parse_list
 from ssrl.engine import runs
 from ssrl.engine.experiment import Experiment, trial_seed
 from ssrl.engine.identifiability import SwitchProbe, attach_physics
@@ -34,7 +35,7 @@ from ssrl.followers.registry import FOLLOWERS
 from ssrl.leader import PDLeader
 from ssrl.planner import QPlanner
 from ssrl.provenance import portable_path, resolve_path
-from ssrl.storage import atomic_savez
+from ssrl.storage import atomic_savez, read_json
 from ssrl.tasks import checkpoints
 
 TRIAL_COLUMNS = (
@@ -148,10 +149,20 @@ def train_exp1(config: Exp2Config, run_dir: Path, workers: int | None, quiet: bo
 
 
 def check_from_dir(config: Exp2Config) -> None:
-    """Refuses, before any work, an Exp1 folder that lacks a trained Follower we need."""
+    """Refuses, before any work, an Exp1 folder that lacks a trained Follower we need, or
+    whose Followers were trained under other task conditions than this Experiment 2's (a
+    Follower trained with a Leader who never lets go, say, would meet one who does)."""
     if config.from_dir is None:
         return
     from_dir = Path(config.from_dir)
+    if (from_dir / "config.json").exists():
+        trained = read_json(from_dir / "config.json").get("config", {}).get("task_kwargs", {})
+        if dict(trained) != dict(config.task_kwargs):
+            raise ConfigError(
+                f"{from_dir} was trained under task_kwargs {json.dumps(trained)}, this "
+                f"Experiment 2 runs under {json.dumps(config.task_kwargs)}: give Exp2 the same "
+                "--task-kwargs, or train an Exp1 under these"
+            )
     for n in config.followers:
         if n not in FOLLOWERS and n not in EXP2_FOLLOWERS:
             continue  # a user's Follower: its factory says whether it needs a file
