@@ -123,6 +123,7 @@ class BocpdSSRLFollower(SSRLFollower):
     """SSRL with BOCPD situation selection (see the module docstring)."""
 
     name = "ssrl-bocpd"
+    freezable = False  # its detector learns its own predictors in every step
 
     def __init__(
         self,

@@ -98,6 +98,7 @@ class CusumSSRLFollower(SSRLFollower):
     """SSRL with CUSUM situation selection (see the module docstring)."""
 
     name = "ssrl-cusum"
+    freezable = False  # its detector learns its own predictors in every step
 
     def __init__(
         self,

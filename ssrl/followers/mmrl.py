@@ -74,6 +74,7 @@ class MMRLFollower(ModularFollower):
     """Doya et al.'s MMRL recognition behind this project's Q-tables and switching network."""
 
     name = "mmrl"
+    freezable = False  # its detector learns its own predictors in every step
     recognizes_situations = True
 
     def __init__(

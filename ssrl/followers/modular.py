@@ -89,6 +89,9 @@ class ModularFollower:
     listens = False
     shared_q = False
     recognizes_situations = False  # True: summaries report situation purity
+    # Whether `freeze` can stop all of this Follower's learning; a subclass whose detector
+    # learns in `_observe_dynamics` by its own rule (cusum, bocpd, mmrl) says False.
+    freezable = True
 
     def __init__(
         self,
@@ -114,6 +117,12 @@ class ModularFollower:
         self.goal = 0  # index of the selected internal goal G^m
         self.situation = -1  # the selected situation j*; -1 before any
         self.switching: GoalSwitchingNetwork | None = None  # eqs. 10-11, where there is one
+        # False after `freeze`: nothing is learned, the Follower only infers and acts.
+        self.learning = True
+        # The draws of the goal switch (eq. 10), where set: an evaluation that gives every
+        # Follower one stream of action draws keeps them aligned although only some of them
+        # also draw goals. None: the one `rng` draws both, as in every run.
+        self.goal_rng: np.random.Generator | None = None
         self._reset_trial_state()
 
     @property
@@ -136,6 +145,22 @@ class ModularFollower:
         return GoalSwitchingNetwork(
             rows, len(self.goal_names), c.switch_beta, c.switch_lr, c.switch_init
         )
+
+    def freeze(self) -> None:
+        """Stops all learning: no Q-table (eq. 7) nor switching network (eq. 11) changes, and
+        SSRL's predictors neither learn nor are allocated (`SituationRecognizer.infer`). What
+        the Follower infers (its averaged errors, the ideal observer's posterior) still moves
+        with what it senses, so it acts as the fixed policy it has become."""
+        if not self.freezable:
+            raise ValueError(
+                f"the {self.name} Follower cannot be frozen: its detector learns its own "
+                "predictors in every step"
+            )
+        self.learning = False
+
+    def _goal_draws(self) -> np.random.Generator:
+        """The generator of the goal switch's draws (`goal_rng`, else `rng`)."""
+        return self.rng if self.goal_rng is None else self.goal_rng
 
     # -- the Follower protocol ------------------------------------------------------------
     def begin_trial(self, trial: int) -> None:
@@ -173,7 +198,7 @@ class ModularFollower:
             self._learn(obs)
         m = self.goal
         d_end = self._distance(obs.position, m)
-        if self._goal_start_distance is not None:
+        if self._goal_start_distance is not None and self.learning:
             self._end_of_trial_credit(m, d_end)
 
     def info(self) -> dict[str, float | int | str]:
@@ -220,7 +245,8 @@ class ModularFollower:
         self._located = (m, s_next)
         r = goal_reward(d, self.config.kappa)
         # Reaching goal m ends G^m's episode; any other end of the trial is a truncation.
-        self._table(m)._update(s, a, r, s_next, d < GOAL_RADIUS)
+        if self.learning:
+            self._table(m)._update(s, a, r, s_next, d < GOAL_RADIUS)
 
     def _set_goal(self, m: int, position: np.ndarray) -> None:
         self.goal = m
@@ -343,7 +369,8 @@ class SSRLFollower(ModularFollower):
 
     def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
         phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
-        rec = recognize(self.recognizer, phi, np.array([float(obs.yaw_rate)]))
+        y = np.array([float(obs.yaw_rate)])
+        rec = recognize(self.recognizer, phi, y) if self.learning else self.recognizer.infer(phi, y)
         self._posterior = rec.posterior
         if rec.dropped:
             self.switching.remove_last_situation()
@@ -359,9 +386,9 @@ class SSRLFollower(ModularFollower):
 
     def _select_goal(self, obs: FollowerObservation) -> None:
         if self.situation < 0:
-            m = int(self.rng.integers(len(self.goal_names)))
+            m = int(self._goal_draws().integers(len(self.goal_names)))
         else:
-            m = self.switching.select(self.situation, self.rng)
+            m = self.switching.select(self.situation, self._goal_draws())
         self._set_goal(m, obs.position)
 
     def _end_of_trial_credit(self, m: int, d_end: float) -> None:
@@ -398,7 +425,7 @@ class SingleFollower(ModularFollower):
         self.situation = 0
 
     def _select_goal(self, obs: FollowerObservation) -> None:
-        self._set_goal(self.switching.select(0, self.rng), obs.position)
+        self._set_goal(self.switching.select(0, self._goal_draws()), obs.position)
 
     def _end_of_trial_credit(self, m: int, d_end: float) -> None:
         self.switching.update(0, m, progress(self._goal_start_distance, d_end))

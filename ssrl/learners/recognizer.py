@@ -453,6 +453,46 @@ class SituationRecognizer:
             candidate_avg_error=cand_avg if new_candidate else math.nan,
         )
 
+    def infer(self, phi: np.ndarray, y: np.ndarray) -> Recognition:
+        """One sample with nothing learned: the recognizer of a frozen Follower.
+
+        Every established predictor's a-priori error (eq. 4) updates its averaged error
+        e_bar^j, and the selected situation is argmin e_bar (eq. 5/6), as in `step`; but no
+        predictor assimilates the sample, no candidate is allocated or promoted, and an active
+        candidate (if training ended with one) is left as it was and not selected: the
+        established situations are the whole of what was learned. -1 where there is none.
+
+        Raises:
+            ValueError: as `step` (the recognizer is then unchanged).
+        """
+        phi = _as_vector("phi", phi, self._n_features)
+        y = _as_vector("y", y, self._n_outputs)
+        n_est = self._n_est
+        with np.errstate(over="ignore", invalid="ignore"):
+            errors = self._errors(phi, y, n_est)[1] if n_est else []
+        lam = self._config.decay
+        avg = [(1.0 - lam) * a + lam * e for a, e in zip(self._avg_list, errors, strict=True)]
+        if not all(map(math.isfinite, avg)):
+            raise ValueError(
+                "prediction error overflowed; phi or y is too large in magnitude "
+                f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
+            )
+        rows = _frozen_rows(errors, avg, _posterior_values(avg, self._config.sigma) if avg else [])
+        self._avg_list = avg
+        self._avg_errors = rows[1]
+        return Recognition(
+            errors=rows[0],
+            avg_errors=rows[1],
+            posterior=rows[2],
+            selected=_argmin(avg) if avg else -1,
+            case="ignore",
+            allocated=False,
+            promoted=False,
+            dropped=False,
+            n_situations=n_est,
+            candidate_avg_error=self._candidate_avg_error if self._candidate_on else math.nan,
+        )
+
     # -- persistence ---------------------------------------------------------------------------
 
     def state_dict(self) -> StateDict:
