@@ -25,6 +25,7 @@ from ssrl.experiments.exp2 import told_oracle_from
 from ssrl.experiments.metrics import (
     delay_stats,
     identifiability_entry,
+    t_interval,
 )
 from ssrl.experiments.report import mean_sd
 from ssrl.followers.ideal import IdealObserverFollower
@@ -103,24 +104,63 @@ def _block_seed(seed: int, k: int) -> list[int]:
     return [seed, zlib.crc32(b"ident-k1")] if k == 1 else [seed, zlib.crc32(b"ident-k"), k]
 
 
-def compare_block(
-    exp1_dir, k: int = 1, trials: int = 100, seed: int = 0, paired: bool = True
-) -> dict:
-    """A block of `trials` trials in which the Leader picks a new random goal every k trials
-    (learning on), played by `oracle` and `ideal-observer`, both acting with copies of the
-    trained SSRL's Q-tables of `exp1_dir` (as in Exp2), and by a copy of that SSRL itself.
+READINGS = {
+    "learning": "learning on, one action stream per block (common random numbers at its start)",
+    "learning-unpaired": "learning on, each Follower its own action stream",
+    "frozen": "frozen (nothing learned), common random numbers per trial",
+}
+# The paired differences of every table: (Follower, the one it is compared with).
+PAIRS = (("ideal-observer", "oracle"), ("ssrl", "oracle"))
 
-    `paired`: the three draw their actions from one random stream (common random numbers,
-    seeded by (seed, k)), so that where two hold the same goal and Q-values they act alike and
-    a difference in success is the goal's, not the dice's; unpaired, each has its own stream
-    (seeded by its name), as before.
+
+def reading_of(paired: bool, frozen: bool) -> str:
+    """The name of a comparison's reading (a key of `READINGS`)."""
+    if frozen and not paired:
+        raise ValueError("frozen draws common random numbers per trial: it has no unpaired reading")
+    return "frozen" if frozen else "learning" if paired else "learning-unpaired"
+
+
+def _trial_streams(seed: int, trial: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """The frozen reading's draws of one trial, the same for every Follower: its actions
+    (Boltzmann, eq. 9), and apart from them SSRL's goal switch (eq. 10), so that the goal draws
+    only `ssrl` makes do not shift its action draws against the others'."""
+    return (
+        np.random.default_rng([seed, zlib.crc32(b"ident-frozen-actions"), trial]),
+        np.random.default_rng([seed, zlib.crc32(b"ident-frozen-goals"), trial]),
+    )
+
+
+def compare_block(
+    exp1_dir,
+    k: int = 1,
+    trials: int = 100,
+    seed: int = 0,
+    paired: bool = True,
+    frozen: bool = False,
+) -> dict:
+    """A block of `trials` trials in which the Leader picks a new random goal every k trials,
+    played by `oracle` and `ideal-observer`, both acting with copies of the trained SSRL's
+    Q-tables of `exp1_dir` (as in Exp2), and by a copy of that SSRL itself.
+
+    Learning on (`frozen` False): each keeps learning from its own trials. `paired`: the three
+    draw their actions from one random stream (common random numbers, seeded by (seed, k)), so
+    that where two hold the same goal and Q-values they act alike and a difference in success
+    is the goal's, not the dice's; unpaired, each has its own stream (seeded by its name).
+
+    `frozen`: nothing is learned (`ModularFollower.freeze`: Q-tables, switching network, SSRL's
+    predictors), and each trial's action draws come from a stream seeded by (seed, trial), the
+    same for every Follower (SSRL's goal draws from another one, `_trial_streams`): a trial in
+    which a Follower's belief is the told goal at every step is then played exactly as the
+    oracle plays it, and only a wrong belief can make their outcomes differ.
 
     Per Follower: success, goal delay (median, p90) and false switches per 100 steps by the one
     rule of every table (`experiments.detection`: the belief is the goal pursued),
-    identifiability and excess delays. Trial 0 only sets the goal before the block; the
-    Followers play 1..trials."""
-    from pathlib import Path
-
+    identifiability and excess delays, and per trial (`per_trial`) its success and the steps at
+    which its belief (the goal it pursued) was not the Leader's. Trial 0 only sets the goal
+    before the block; the Followers play 1..trials."""
+    reading_of(paired, frozen)  # refuses frozen and unpaired
+    if not isinstance(trials, int) or isinstance(trials, bool) or trials < 1:
+        raise ValueError(f"trials must be an int >= 1, got {trials!r}")
     trained = load_follower(Path(exp1_dir) / "follower_ssrl.npz")
     schedule = GoalSchedule.every(
         k, GOAL_ORDER, trials + 1, np.random.default_rng(_block_seed(seed, k))
@@ -137,8 +177,11 @@ def compare_block(
             attach_physics(follower, env)
         else:
             follower = load_follower(Path(exp1_dir) / "follower_ssrl.npz")
-        stream = zlib.crc32(b"ident-actions") if paired else zlib.crc32(name.encode())
-        follower.rng = np.random.default_rng([seed, stream] + ([k] if paired else []))
+        if frozen:
+            follower.freeze()
+        else:
+            stream = zlib.crc32(b"ident-actions") if paired else zlib.crc32(name.encode())
+            follower.rng = np.random.default_rng([seed, stream] + ([k] if paired else []))
         capacity = round(config.time_limit / env.control_timestep()) + 1
         buffer = StepBuffer(**record_columns(config.follower.max_predictors + 1), capacity=capacity)
         stepper = Stepper(
@@ -148,6 +191,8 @@ def compare_block(
         success, parts = [], []
         for t in range(1, trials + 1):
             env.task.random.seed(trial_seed(seed, t))
+            if frozen:
+                follower.rng, follower.goal_rng = _trial_streams(seed, t)
             old = schedule[t - 1]
             r = play_trial(
                 stepper,
@@ -186,21 +231,87 @@ def compare_block(
             "undetected_switches": d["undetected"],
             "unidentifiable_switches": ident["unidentifiable_switches"],
             "steps": int(len(lg)),
+            "per_trial": {
+                "success": [int(x) for x in success],
+                "wrong_belief_steps": [
+                    int(np.count_nonzero(p["goal"] != p["leader_goal"])) for p in parts
+                ],
+                "steps": [len(p["goal"]) for p in parts],
+            },
         }
+        if frozen:
+            _check_unchanged(follower, trained, name)
     return out
 
 
+def _check_unchanged(follower, trained, name: str) -> None:
+    """A frozen Follower's Q-tables after its block must be the trained ones, bit for bit."""
+    for i, (q, q0) in enumerate(zip(follower.q, trained.q, strict=True)):
+        if not np.array_equal(q.values, q0.values):
+            raise RuntimeError(f"frozen {name}: Q-table {i} changed during its block")
+
+
+def paired_difference(a: dict, b: dict) -> dict:
+    """Follower a's success minus b's, trial by trial (two `per_trial` records of one block):
+    mean, sample std and 95 % Student-t interval over trials (`t_interval`), the trials in
+    which they differ (a better, b better), split by whether a's belief was ever not the
+    Leader's goal in the trial (`wrong_belief_steps` > 0)."""
+    sa, sb = np.asarray(a["success"], np.int64), np.asarray(b["success"], np.int64)
+    if sa.shape != sb.shape:
+        raise ValueError(f"the records have {sa.size} and {sb.size} trials")
+    d = sa - sb
+    wrong = np.asarray(a["wrong_belief_steps"]) > 0
+    differ = d != 0
+    t = t_interval(d.tolist())
+    return {
+        "mean": t["mean"],
+        "std": t["std"],
+        "ci_low": t["ci_low"],
+        "ci_high": t["ci_high"],
+        "n": t["n"],
+        "differ": int(differ.sum()),
+        "a_better": int((d > 0).sum()),
+        "b_better": int((d < 0).sum()),
+        "belief_wrong_trials": int(wrong.sum()),
+        "differ_belief_wrong": int((differ & wrong).sum()),
+        "belief_never_wrong_trials": int((~wrong).sum()),
+        "differ_belief_never_wrong": int((differ & ~wrong).sum()),
+    }
+
+
+def block_differences(block: dict) -> dict:
+    """`paired_difference` of each of `PAIRS` in one block: {"a - b": ...}."""
+    return {
+        f"{a} - {b}": paired_difference(block[a]["per_trial"], block[b]["per_trial"])
+        for a, b in PAIRS
+    }
+
+
 def compare_blocks(
-    exp1_dir, ks: Sequence[int] = (1,), trials: int = 100, seed: int = 0, paired: bool = True
+    exp1_dir,
+    ks: Sequence[int] = (1,),
+    trials: int = 100,
+    seed: int = 0,
+    paired: bool = True,
+    frozen: bool = False,
 ) -> dict:
-    """`compare_block` for each k: the JSON that `--json` writes."""
+    """`compare_block` for each k, and the paired differences of each block: the JSON that
+    `--json` writes."""
+    reading = reading_of(paired, frozen)
+    for k in ks:
+        if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+            raise ValueError(f"k must be an int >= 1, got {k!r}")
+    blocks = {str(k): compare_block(exp1_dir, k, trials, seed, paired, frozen) for k in ks}
     return {
         "exp1_dir": str(exp1_dir),
         "seed": seed,
         "trials": trials,
         "paired": paired,
+        "reading": reading,
+        "reading_text": READINGS[reading],
         "followers": list(COMPARED),
-        "blocks": {str(k): compare_block(exp1_dir, k, trials, seed, paired) for k in ks},
+        "blocks": blocks,
+        "differences": {k: block_differences(b) for k, b in blocks.items()},
     }
 
 
@@ -217,9 +328,10 @@ COLUMNS = (
 
 
 def format_compare(r: dict) -> str:
-    """One seed's comparison as a plain table."""
+    """One seed's comparison as a plain table, then its paired differences."""
+    reading = r.get("reading", "learning" if r.get("paired", True) else "learning-unpaired")
     lines = [
-        f"seed {r['seed']}, {r['trials']} trials per k, learning on, Q-tables: "
+        f"seed {r['seed']}, {r['trials']} trials per k, {READINGS[reading]}, Q-tables: "
         f"{r['exp1_dir']} ssrl",
         "k    follower        " + "  ".join(label for _, label, _ in COLUMNS),
     ]
@@ -230,7 +342,106 @@ def format_compare(r: dict) -> str:
                 for key, label, digits in COLUMNS
             ]
             lines.append(f"{k:<4} {name:<15} " + "  ".join(cells))
+    for k, diffs in r.get("differences", {}).items():
+        for pair, e in diffs.items():
+            lines.append(f"k {k}, {pair}: {_difference_cell(e)}; {_counts_cell(e)}")
     return "\n".join(lines)
+
+
+def _difference_cell(e: dict) -> str:
+    """mean ± sample sd [95 % t interval] of one paired difference, over trials."""
+    if e["std"] is None:
+        return f"{e['mean']:+.3f}"
+    return f"{e['mean']:+.3f} ± {e['std']:.3f} [{e['ci_low']:+.3f}, {e['ci_high']:+.3f}]"
+
+
+def _counts_cell(e: dict) -> str:
+    return (
+        f"{e['differ']} differ ({e['a_better']} +, {e['b_better']} -); belief ever wrong in "
+        f"{e['belief_wrong_trials']}, of them {e['differ_belief_wrong']} differ; never wrong in "
+        f"{e['belief_never_wrong_trials']}, of them {e['differ_belief_never_wrong']} differ"
+    )
+
+
+def paired_table(results: Sequence[dict]) -> str:
+    """The paired differences over seeds (`--paired-summary`): per reading, k and pair
+    (`PAIRS`), one row per seed (mean ± sample sd over its trials [95 % t interval], in the
+    order given) and one over seeds (the seeds' means: mean ± sample sd [95 % t interval] (per-
+    seed values), `report`'s style), with the trials in which the two differ, split by whether
+    the first one's belief was ever wrong in the trial."""
+    if not results:
+        raise ValueError("no --compare JSON given")
+    readings: dict[str, list[dict]] = {}
+    for r in results:
+        if "differences" not in r:
+            raise ValueError(
+                f"seed {r.get('seed')!r}: the file has no per-trial records (made before "
+                "--compare recorded them); re-run --compare"
+            )
+        readings.setdefault(r["reading"], []).append(r)
+    first = results[0]
+    ks = list(first["blocks"])
+    for r in results:
+        if list(r["blocks"]) != ks or r["trials"] != first["trials"]:
+            raise ValueError(
+                f"the files compare different blocks: k {list(r['blocks'])} and {ks}, trials "
+                f"{r['trials']} and {first['trials']}"
+            )
+    seeds = [r["seed"] for r in readings[first["reading"]]]
+    for reading, rs in readings.items():
+        these = [r["seed"] for r in rs]
+        if sorted(these) != sorted(set(these)):
+            raise ValueError(f"reading {reading!r}: a seed is given twice: {these}")
+        if sorted(these) != sorted(seeds):
+            raise ValueError(f"the readings have different seeds: {these} and {seeds}")
+    lines = [
+        f"Paired differences in success, seeds ({', '.join(map(str, seeds))}), "
+        f"{first['trials']} trials per k: per seed, mean ± sample sd over trials [95 % t "
+        "interval]; over seeds, mean ± sample sd of the seeds' means [95 % t interval] (per-"
+        "seed values). Differ: trials in which the two differ (+: the first succeeds alone). "
+        "Belief: the first one's, ever not the Leader's goal in the trial.",
+        "",
+        "| reading | k | difference | seed | mean difference | differ (+ / −) "
+        "| belief ever wrong: trials, differ | belief never wrong: trials, differ |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for reading, rs in readings.items():
+        rs = sorted(rs, key=lambda r: seeds.index(r["seed"]))
+        for k in ks:
+            for pair in rs[0]["differences"][k]:
+                es = [r["differences"][k][pair] for r in rs]
+                for r, e in zip(rs, es, strict=True):
+                    lines.append(
+                        f"| {reading} | {k} | {pair} | {r['seed']} | {_difference_cell(e)} | "
+                        + _count_cells(e)
+                        + " |"
+                    )
+                total = {
+                    key: sum(e[key] for e in es)
+                    for key in (
+                        "differ",
+                        "a_better",
+                        "b_better",
+                        "belief_wrong_trials",
+                        "differ_belief_wrong",
+                        "belief_never_wrong_trials",
+                        "differ_belief_never_wrong",
+                    )
+                }
+                lines.append(
+                    f"| {reading} | {k} | {pair} | all | {mean_sd([e['mean'] for e in es], 3)} | "
+                    + _count_cells(total)
+                    + " |"
+                )
+    return "\n".join(lines)
+
+
+def _count_cells(e: dict) -> str:
+    return (
+        f"{e['differ']} ({e['a_better']} / {e['b_better']}) | "
+        f"{e['belief_wrong_trials']}, {e['differ_belief_wrong']} | "
+        f"{e['belief_never_wrong_trials']}, {e['differ_belief_never_wrong']}"
+    )
 
 
 def summary_table(results: Sequence[dict]) -> str:
@@ -298,6 +509,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="instead: the markdown table over seeds of --compare's --json files",
     )
     parser.add_argument(
+        "--paired-summary",
+        nargs="+",
+        metavar="FILE",
+        help="instead: the markdown table over seeds of the paired differences in success "
+        "(ideal-observer and ssrl minus oracle) of --compare's --json files",
+    )
+    parser.add_argument(
         "--replay",
         metavar="RUN",
         help="instead: replay a finished Exp1 run made before the probe, write its "
@@ -313,6 +531,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="--compare: each Follower its own random stream (default: common random numbers)",
     )
+    parser.add_argument(
+        "--frozen",
+        action="store_true",
+        help="--compare: nothing learned (Q-tables, switching network, SSRL's predictors) "
+        "and each trial's action draws seeded by (seed, trial), the same for every Follower "
+        "(default: learning on)",
+    )
     args = parser.parse_args(argv)
     if args.replay:
         import time
@@ -324,8 +549,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.summary:
         print(summary_table([read_json(p) for p in args.summary]))
         return 0
+    if args.paired_summary:
+        print(paired_table([read_json(p) for p in args.paired_summary]))
+        return 0
+    if args.frozen and args.unpaired:
+        parser.error("--frozen draws common random numbers per trial: it has no --unpaired")
     if args.compare:
-        r = compare_blocks(args.compare, list(args.k), args.trials, args.seed, not args.unpaired)
+        r = compare_blocks(
+            args.compare, list(args.k), args.trials, args.seed, not args.unpaired, args.frozen
+        )
         if args.json:
             atomic_write_json(args.json, stamp(r, Path(args.json).parent, paths=("exp1_dir",)))
         print(format_compare(r))
