@@ -351,8 +351,8 @@ def format_compare(r: dict) -> str:
 def _difference_cell(e: dict) -> str:
     """mean ± sample sd [95 % t interval] of one paired difference, over trials."""
     if e["std"] is None:
-        return f"{e['mean']:+.3f}"
-    return f"{e['mean']:+.3f} ± {e['std']:.3f} [{e['ci_low']:+.3f}, {e['ci_high']:+.3f}]"
+        return f"{e['mean']:.3f}"
+    return f"{e['mean']:.3f} ± {e['std']:.3f} [{e['ci_low']:.3f}, {e['ci_high']:.3f}]"
 
 
 def _counts_cell(e: dict) -> str:
