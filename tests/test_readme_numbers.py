@@ -239,3 +239,30 @@ def test_the_readme_headline_is_what_ssrl_compliance_headline_prints():
 
     printed = headline_table(read_json(RESULTS / "compliance" / "summary.json"))
     assert printed in README.read_text(), printed
+
+
+# The paired, frozen reading beside the learning one: `ssrl identifiability --paired-summary`
+# over the committed --compare JSON files, learning on first, then frozen, each in seed order.
+IDENT_PAIRED = RESULTS / "ident-paired"
+
+
+def test_the_paired_ideal_observer_table_is_what_ssrl_identifiability_paired_summary_prints():
+    from ssrl.storage import read_json
+    from ssrl.studies.identifiability import paired_table
+
+    files = [
+        f
+        for reading in ("learning", "frozen")
+        for f in sorted(IDENT_PAIRED.glob(f"seed-*-{reading}.json"))
+    ]
+    assert files, f"no --compare JSON committed under {IDENT_PAIRED}"
+    for f in files:  # per-trial records of two k, not per-step data
+        assert f.stat().st_size < 60_000, f"{f} is too large to commit"
+    printed = paired_table([read_json(f) for f in files])
+    assert printed in docs_text(), (
+        "the docs' paired ideal-observer table differs from `ssrl identifiability "
+        "--paired-summary "
+        + " ".join(str(f.relative_to(README.parent)) for f in files)
+        + "`:\n"
+        + printed
+    )
