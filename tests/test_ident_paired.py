@@ -181,11 +181,15 @@ def test_the_paired_summary_prints_each_seed_and_the_seeds(trained, frozen_files
     )
     cells = row.split(" | ")
     assert cells[3] == "0"
-    want = f"{e['mean']:+.3f}"
+    want = f"{e['mean']:.3f}"
     if e["std"] is not None:
-        want += f" ± {e['std']:.3f} [{e['ci_low']:+.3f}, {e['ci_high']:+.3f}]"
+        want += f" ± {e['std']:.3f} [{e['ci_low']:.3f}, {e['ci_high']:.3f}]"
     assert cells[4] == want
     assert cells[5] == f"{e['differ']} ({e['a_better']} / {e['b_better']})"
+    block = r0["blocks"]["1"]
+    assert cells[8] == (
+        f"{block['ideal-observer']['success']:.2f}, {block['oracle']['success']:.2f} |"
+    )
     rows = [line for line in printed.splitlines() if line.startswith("| frozen |")]
     assert len(rows) == 2 * len(PAIRS) * 3  # per k and pair: two seeds and "all"
     with pytest.raises(ValueError, match="twice"):

@@ -182,8 +182,22 @@ def test_a_number_the_summary_does_not_print_is_found():
 SCIENCE_PAGES = ("reproduce", "experiment1", "switching", "experiment2", "deeprl")
 # Numbers of the set-up, not of a result: schedule and trial counts, a commit, a year (Adams &
 # MacKay 2007), the prior's per-goal switch probability, an offset of the arena, RecurrentPPO's
-# rollout, batch and checkpoint sizes.
-SET_UP = {"1000", "3000", "5494890", "2007", "0.005", "4.95", "500", "1024", "256", "50000", "4000"}
+# rollout, batch and checkpoint sizes; the trials per phase of the small SSRLs of the paired,
+# frozen reading.
+SET_UP = {
+    "1000",
+    "3000",
+    "5494890",
+    "2007",
+    "0.005",
+    "4.95",
+    "500",
+    "1024",
+    "256",
+    "50000",
+    "4000",
+    "600",
+}
 
 
 def _held_outputs() -> str:
@@ -193,14 +207,16 @@ def _held_outputs() -> str:
     from ssrl.studies import detect_sweep as ds
     from ssrl.studies.calibrate_cusum import format_summary
     from ssrl.studies.deeprl import table
-    from ssrl.studies.identifiability import format_tolerance, summary_table
+    from ssrl.studies.identifiability import format_tolerance, paired_table, summary_table
 
     ident = sorted(
         (read_json(f) for f in IDENT_COMPARE.glob("seed-*.json")), key=lambda r: r["seed"]
     )
     crossed = sorted((RESULTS / "detect-crossed").glob("*/detect_sweep.json"))
+    paired = [read_json(f) for f in sorted(IDENT_PAIRED.glob("seed-*.json"))]
     return "\n".join(
         [
+            paired_table(paired),
             *(report([p.parent]) for p in SWEEPS),
             summary_table(ident),
             table(read_json(RESULTS / "deeprl.json")),

@@ -368,7 +368,8 @@ def paired_table(results: Sequence[dict]) -> str:
     (`PAIRS`), one row per seed (mean ± sample sd over its trials [95 % t interval], in the
     order given) and one over seeds (the seeds' means: mean ± sample sd [95 % t interval] (per-
     seed values), `report`'s style), with the trials in which the two differ, split by whether
-    the first one's belief was ever wrong in the trial."""
+    the first one's belief was ever wrong in the trial, and the two Followers' success (in the
+    row over seeds, the seeds' mean)."""
     if not results:
         raise ValueError("no --compare JSON given")
     readings: dict[str, list[dict]] = {}
@@ -399,22 +400,26 @@ def paired_table(results: Sequence[dict]) -> str:
         f"{first['trials']} trials per k: per seed, mean ± sample sd over trials [95 % t "
         "interval]; over seeds, mean ± sample sd of the seeds' means [95 % t interval] (per-"
         "seed values). Differ: trials in which the two differ (+: the first succeeds alone). "
+        "Success: each one's share of the trials (over seeds, their mean). "
         "Belief: the first one's, ever not the Leader's goal in the trial.",
         "",
         "| reading | k | difference | seed | mean difference | differ (+ / −) "
-        "| belief ever wrong: trials, differ | belief never wrong: trials, differ |",
-        "|---|---|---|---|---|---|---|---|",
+        "| belief ever wrong: trials, differ | belief never wrong: trials, differ "
+        "| success: first, second |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for reading, rs in readings.items():
         rs = sorted(rs, key=lambda r: seeds.index(r["seed"]))
         for k in ks:
             for pair in rs[0]["differences"][k]:
                 es = [r["differences"][k][pair] for r in rs]
-                for r, e in zip(rs, es, strict=True):
+                a, b = pair.split(" - ")
+                success = [(r["blocks"][k][a]["success"], r["blocks"][k][b]["success"]) for r in rs]
+                for r, e, (sa, sb) in zip(rs, es, success, strict=True):
                     lines.append(
                         f"| {reading} | {k} | {pair} | {r['seed']} | {_difference_cell(e)} | "
                         + _count_cells(e)
-                        + " |"
+                        + f" | {sa:.2f}, {sb:.2f} |"
                     )
                 total = {
                     key: sum(e[key] for e in es)
@@ -431,7 +436,8 @@ def paired_table(results: Sequence[dict]) -> str:
                 lines.append(
                     f"| {reading} | {k} | {pair} | all | {mean_sd([e['mean'] for e in es], 3)} | "
                     + _count_cells(total)
-                    + " |"
+                    + f" | {np.mean([x[0] for x in success]):.2f}, "
+                    + f"{np.mean([x[1] for x in success]):.2f} |"
                 )
     return "\n".join(lines)
 
