@@ -179,6 +179,73 @@ class QPlanner:
         return new
 
 
+class FrozenPlanner:
+    """A trained planner's policy that learns nothing: greedy, or epsilon-greedy at a fixed
+    `epsilon`, its draws from a stream set per episode (`start_episode`).
+
+    The evaluation of Experiment 2 plays every Follower with one such Leader: with the same Q
+    table and the same per-episode seed, two Followers whose teams reach the same checkpoints
+    are given the same moves (common random numbers). Greedy ties go to the lowest move index,
+    not to a draw, so a greedy plan is a function of the table alone. It has QPlanner's
+    `choose`, `update`, `end_episode` and `epsilon`, so `exp2.run_episode` plays it as it is;
+    `update` and `end_episode` change nothing.
+    """
+
+    def __init__(self, planner: QPlanner, epsilon: float = 0.0) -> None:
+        if not (isinstance(epsilon, int | float) and 0 <= epsilon <= 1):
+            raise ValueError(f"FrozenPlanner epsilon must be in [0, 1], got {epsilon!r}")
+        self.successors = planner.successors.copy()
+        self.final = planner.final
+        self.mask = planner.mask.copy()
+        self.q = planner.q.copy()  # a copy: the trained planner may go on learning elsewhere
+        self._epsilon = float(epsilon)
+        self.rng = np.random.default_rng(0)
+
+    @property
+    def epsilon(self) -> float:
+        return self._epsilon
+
+    def start_episode(self, seed: int | np.random.SeedSequence) -> None:
+        """The episode's exploration stream: the same seed gives the same draws."""
+        self.rng = np.random.default_rng(seed)
+
+    def legal(self, node: int) -> np.ndarray:
+        return np.flatnonzero(self.mask[node])
+
+    def choose(self, node: int, explore: bool = True) -> int | None:
+        """The greedy move at `node` (ties to the lowest index), or with probability epsilon a
+        uniformly drawn legal one; None where no move is legal."""
+        legal = self.legal(node)
+        if legal.size == 0:
+            return None
+        # One uniform draw per decision whatever epsilon is, so the stream's position depends
+        # only on how many moves the episode has had.
+        u = self.rng.random()
+        if explore and u < self._epsilon:
+            return int(legal[self.rng.integers(legal.size)])
+        return int(legal[np.argmax(self.q[node, legal])])
+
+    def greedy_path(self, start: int = 0, max_moves: int = 16) -> list[int]:
+        """Nodes visited by the greedy policy from `start` (stops at a terminal or dead end)."""
+        path, node = [start], start
+        for _ in range(max_moves):
+            legal = self.legal(node)
+            if node == self.final or legal.size == 0:
+                break
+            node = int(self.successors[node, legal[np.argmax(self.q[node, legal])]])
+            path.append(node)
+        return path
+
+    def update(self, node: int, move: int, outcome: str, next_node: int | None = None) -> float:
+        """Learns nothing (frozen); the TD error is not computed: 0."""
+        if not self.mask[node, move]:
+            raise ValueError(f"move {move} is masked at node {node}")
+        return 0.0
+
+    def end_episode(self) -> None:
+        """Nothing: a frozen planner's epsilon does not decay."""
+
+
 def simulate_perfect(
     planner: QPlanner,
     pits: Sequence[int],

@@ -10,7 +10,7 @@ import numpy as np
 from ssrl.engine.stepper import UNSTABLE, Stepper
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.lattice import LatticeFollower
-from ssrl.planner import QPlanner
+from ssrl.planner import FrozenPlanner, QPlanner
 from ssrl.tasks.checkpoints import MOVE_NAMES, MOVES
 
 STEP_COLUMNS = {
@@ -37,7 +37,10 @@ class EpisodeResult:
 
 
 def run_episode(
-    stepper: Stepper, follower: LatticeFollower, planner: QPlanner, probe=None
+    stepper: Stepper,
+    follower: LatticeFollower,
+    planner: QPlanner | FrozenPlanner,
+    probe=None,
 ) -> EpisodeResult:
     """One episode: the Leader picks sub-goals until the final goal, a cliff or a failure.
 
