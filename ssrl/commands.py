@@ -136,6 +136,13 @@ def _exp2(args: argparse.Namespace) -> int:
     return 0
 
 
+def _exp2_eval(args: argparse.Namespace) -> int:
+    from ssrl.studies.exp2_eval import exp2_eval_main
+
+    (options,) = options_of(args)
+    return exp2_eval_main(args.run_dirs, options.build(args))
+
+
 def _sweep(args: argparse.Namespace) -> int:
     from ssrl.experiments.sweep import exit_code, format_sweep, run_sweep
 
@@ -337,6 +344,26 @@ def _add_exp2(sub) -> None:
     )
     _run_options(p, "exp2 run", "runs/exp2-seed<SEED>", "Followers")
     p.set_defaults(func=_exp2)
+
+
+def _add_exp2_eval(sub) -> None:
+    from ssrl.studies.exp2_eval import Exp2EvalConfig
+
+    p = sub.add_parser(
+        "exp2-eval",
+        help="Experiment 2 paired: every Follower with one frozen Leader, common random numbers",
+        description="Every Follower of finished Experiment 2 runs plays the same evaluation "
+        "episodes with a frozen Leader (one common planner, or each Follower's own), the same "
+        "start poses and random streams, and no learning carried between episodes; writes "
+        "eval-<reading>.json in each run folder and prints each Follower's success and its "
+        "paired difference to --reference.",
+    )
+    p.add_argument(
+        "run_dirs", nargs="+", help="finished Experiment 2 run folders, or sweep folders of them"
+    )
+    fields = ("episodes", "leader", "leader_from", "epsilon", "state", "followers", "reference")
+    add_options(p, Exp2EvalConfig, fields)
+    p.set_defaults(func=_exp2_eval)
 
 
 def _add_sweep(sub) -> None:
@@ -543,6 +570,7 @@ COMMANDS: tuple[Adder, ...] = (
     _add_demo,
     _add_exp1,
     _add_exp2,
+    _add_exp2_eval,
     _add_video,
     _add_sweep,
     _add_report,

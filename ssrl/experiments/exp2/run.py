@@ -178,6 +178,7 @@ class Exp2(Experiment):
             r"checkpoint_.+\.npz",
             r"trajectories\.png",
             r"success\.png",
+            r"eval-.+\.json",  # `ssrl exp2-eval`'s results: stale once the run is redone
         ),
         folders=(r"steps_.+",),
         subruns={"exp1": EXP1.run_kind},  # the Exp1 run that trained the Followers (no --from)
