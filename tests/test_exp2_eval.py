@@ -67,7 +67,7 @@ def test_every_follower_is_given_the_same_start_and_leader_moves(run):
         first.append(MOVE_LETTERS[leader.choose(0)])
     assert [m.split("-")[0] for m in ref["moves"]] == first
     assert len(set(first)) > 1  # epsilon 0.5: the plan differs between episodes...
-    assert len({tuple(s) for s in ref["start"]}) == 6  # ...and so do the start poses
+    assert len(set(ref["start"])) == 6  # ...and so do the start poses
     for name, f in r["followers"].items():
         e = f["episodes"]
         assert e["start"] == ref["start"], name
@@ -125,8 +125,10 @@ def test_a_follower_given_exactly_the_oracles_information_differs_from_it_by_zer
     assert twin["episodes"] == oracle["episodes"]  # the same path, step for step
     p = twin["paired_vs_oracle"]
     assert (p["n"], p["mean"], p["std"], p["ci_low"], p["ci_high"]) == (4, 0.0, 0.0, 0.0, 0.0)
+    assert p["same_path"] == 4
     # Other Q-tables drive elsewhere, so equal paths are not what every Follower gets.
     assert r["followers"]["single-told"]["episodes"]["final"] != oracle["episodes"]["final"]
+    assert r["followers"]["single-told"]["paired_vs_oracle"]["same_path"] < 4
 
 
 @pytest.mark.parametrize(

@@ -29,9 +29,11 @@ and the per-episode outcomes; the paired difference to `reference` (default `ora
 d_e = success_f,e - success_ref,e, with its mean, sample std and Student-t interval
 (`experiments.metrics.t_interval`; episodes are independent, d_e takes the values -1, 0, 1, so
 the interval is the usual large-sample reading); how many episodes went each way; and how many
-episodes' move sequences agree with the reference's (one a prefix of the other). It costs the
+episodes' move sequences agree with the reference's (one a prefix of the other) and how many
+episodes it drove the reference's very path (the same end point after the same steps). It costs the
 episodes alone (no identifiability probe, no per-step records), so it is not resumable: it
-writes once, at the end, and a rerun recomputes it.
+writes once, at the end, and a rerun recomputes it (about 0.3 s of CPU per Follower episode
+here: 100 episodes of six Followers, the ideal observer among them, take about 3 minutes).
 """
 
 from __future__ import annotations
@@ -165,6 +167,11 @@ def _planner(run_dir: Path, name: str, why: str) -> QPlanner:
     return QPlanner.from_state_dict(load_npz(path))
 
 
+def _xy(point: np.ndarray) -> str:
+    # One short string per position keeps the file small; 1e-6 m tells two paths apart.
+    return f"{float(point[0]):.6f},{float(point[1]):.6f}"
+
+
 def _moves(letters: str) -> list[str]:
     return letters.split("-") if letters else []
 
@@ -180,7 +187,8 @@ def evaluate_follower(
     run_dir: Path, config: Exp2Config, name: str, leader: QPlanner, ev: Exp2EvalConfig
 ) -> dict[str, list]:
     """Follower `name` of the run in `run_dir` over the evaluation episodes: per episode its
-    success, how it ended, the moves and checkpoints, the steps, the start and end positions."""
+    success, how it ended, the Leader's moves, the control steps, and the cart's start and end
+    positions ("x,y", to 1e-6 m)."""
     member = EXP2.member(config, name, run_dir)
     inner = member.inner
     has_state = hasattr(inner, "state_dict")
@@ -192,7 +200,7 @@ def evaluate_follower(
     snapshot = inner.state_dict() if has_state else None
     frozen = FrozenPlanner(leader, ev.epsilon)
     out: dict[str, list] = {
-        k: [] for k in ("success", "status", "moves", "nodes", "steps", "start", "final")
+        k: [] for k in ("success", "status", "moves", "steps", "start", "final")
     }
     for e in range(ev.episodes):
         if snapshot is not None:  # no learning carried from one evaluation episode to the next
@@ -204,14 +212,12 @@ def evaluate_follower(
         member.env.task.random.seed(pose)
         rec = run_episode(member.stepper, member.follower, frozen)
         path = member.buffer.view()["path"]
-        start, final = path[0], path[-1]
         out["success"].append(int(rec.success))
         out["status"].append(rec.status)
         out["moves"].append("-".join(MOVE_LETTERS[m] for m in rec.moves))
-        out["nodes"].append("-".join(str(n) for n in rec.nodes))
         out["steps"].append(int(rec.steps))
-        out["start"].append([float(start[0]), float(start[1])])
-        out["final"].append([float(final[0]), float(final[1])])
+        out["start"].append(_xy(path[0]))
+        out["final"].append(_xy(path[-1]))
     return out
 
 
@@ -226,6 +232,15 @@ def _paired(per: dict[str, list], ref: dict[str, list]) -> dict[str, Any]:
             sum(_agrees(a, b) for a, b in zip(per["moves"], ref["moves"], strict=True))
         ),
         same_start=int(sum(a == b for a, b in zip(per["start"], ref["start"], strict=True))),
+        # The same end point after the same number of steps: the two drove the same path.
+        same_path=int(
+            sum(
+                f == g and s1 == s2
+                for f, g, s1, s2 in zip(
+                    per["final"], ref["final"], per["steps"], ref["steps"], strict=True
+                )
+            )
+        ),
     )
     return entry
 
@@ -265,7 +280,8 @@ def evaluate_run(run_dir: str | Path, ev: Exp2EvalConfig, write: bool = True) ->
             "statuses": dict(Counter(p["status"]).most_common()),
             "leader_greedy_nodes": plans[name],
             f"paired_vs_{ev.reference}": _paired(p, ref),
-            "episodes": p,
+            # Per episode, in episode order; success as a string of 0/1 keeps the file small.
+            "episodes": {**p, "success": "".join(map(str, p["success"]))},
         }
     result: dict[str, Any] = {
         "format_version": FORMAT_VERSION,
@@ -303,7 +319,7 @@ def format_eval(results: Sequence[dict[str, Any]], labels: Sequence[str]) -> str
         )
         lines.append(
             f"  {'follower':<16}{'success':>8}  {f'vs {ref}: mean ± sd [95 % t]':<44}"
-            f"{'+/-':>8}{'plan same':>10}  leader's greedy nodes"
+            f"{'+/-':>8}{'plan same':>10}{'path same':>10}  leader's greedy nodes"
         )
         for name, f in r["followers"].items():
             p = f[f"paired_vs_{ref}"]
@@ -311,7 +327,8 @@ def format_eval(results: Sequence[dict[str, Any]], labels: Sequence[str]) -> str
             lines.append(
                 f"  {name:<16}{f['success']:>8.2f}  {_cell(p):<44}"
                 f"{p['follower_only']:>4}/{p['reference_only']:<3}"
-                f"{p['plan_agrees']:>6}/{p['n']:<3}  {'-'.join(map(str, f['leader_greedy_nodes']))}"
+                f"{p['plan_agrees']:>6}/{p['n']:<3}{p['same_path']:>6}/{p['n']:<3}"
+                f"  {'-'.join(map(str, f['leader_greedy_nodes']))}"
             )
     if len(results) > 1:
         lines.append(f"over {len(results)} seeds: mean of the per-seed paired differences")
