@@ -165,3 +165,17 @@ def test_the_command_names_a_bad_value(run, tmp_path, capsys):
     assert cli.main(argv) == 0
     assert "single-told" in capsys.readouterr().out
     assert (run / "eval-common-oracle-final.json").exists()
+
+
+def test_fresh_deletes_an_evaluation_with_its_run(run, tmp_path):
+    import shutil
+
+    from ssrl.engine.runs import fresh_delete
+    from ssrl.experiments.exp2 import EXP2
+
+    shutil.copytree(run.parent, tmp_path / "root")  # with exp1/, which the run names relative
+    copy = tmp_path / "root" / run.name
+    evaluate_run(copy, Exp2EvalConfig(episodes=1, followers=("oracle",)))
+    assert (copy / "eval-common-oracle-final.json").exists()
+    fresh_delete(copy, EXP2.run_kind)  # refused if the run folder held a file it does not own
+    assert not (copy / "eval-common-oracle-final.json").exists()
