@@ -252,6 +252,8 @@ def evaluate_run(run_dir: str | Path, ev: Exp2EvalConfig, write: bool = True) ->
     config = EXP2.load_config(run_dir)
     if not EXP2.finished(run_dir, config.followers):
         raise ValueError(f"{run_dir}: the Experiment 2 run is not finished (no summary.json)")
+    # Exp2EvalConfig holds the reference among its followers; all of the run's hold it where it
+    # is the run's (checked next).
     names = ev.followers or config.followers
     missing = [n for n in (*names, ev.reference) if n not in config.followers]
     if ev.leader == "common" and ev.leader_from not in config.followers:
@@ -261,8 +263,6 @@ def evaluate_run(run_dir: str | Path, ev: Exp2EvalConfig, write: bool = True) ->
             f"{run_dir}: no Follower {', '.join(map(repr, dict.fromkeys(missing)))} in this run "
             f"(it has {', '.join(config.followers)})"
         )
-    if ev.reference not in names:
-        names = (*names, ev.reference)
     common = _planner(run_dir, ev.leader_from, "leader_from") if ev.leader == "common" else None
     per: dict[str, dict[str, list]] = {}
     plans: dict[str, list[int]] = {}
