@@ -20,6 +20,7 @@ nav:
   - Home: index.md
   - A first experiment: first-experiment.md
   - Does the task need intention?: compliance.md
+  - "The benchmark: a Leader who lets go": benchmark.md
   - The task and its physics: task.md
   - The Follower: follower.md
   - Experiment 1: experiment1.md
