@@ -179,11 +179,11 @@ def test_a_number_the_summary_does_not_print_is_found():
 # Every quoted number of the science pages' prose is one a held command prints. Loose on
 # purpose (a number may match any cell of any held output), it catches a number typed into
 # the prose that no committed file gives; the tests above hold each table cell by cell.
-SCIENCE_PAGES = ("reproduce", "experiment1", "switching", "experiment2", "deeprl")
+SCIENCE_PAGES = ("reproduce", "experiment1", "switching", "experiment2", "deeprl", "benchmark")
 # Numbers of the set-up, not of a result: schedule and trial counts, a commit, a year (Adams &
 # MacKay 2007), the prior's per-goal switch probability, an offset of the arena, RecurrentPPO's
 # rollout, batch and checkpoint sizes; the trials per phase of the small SSRLs of the paired,
-# frozen reading.
+# frozen reading; the benchmark's trials per switching block.
 SET_UP = {
     "1000",
     "3000",
@@ -197,11 +197,12 @@ SET_UP = {
     "50000",
     "4000",
     "600",
+    "150",
 }
 
 
 def _held_outputs() -> str:
-    from ssrl.experiments.report import report
+    from ssrl.experiments.report import headline_report, report
     from ssrl.experiments.reproduce import load_sweeps, reproduce_table
     from ssrl.storage import read_json
     from ssrl.studies import detect_sweep as ds
@@ -218,6 +219,7 @@ def _held_outputs() -> str:
         [
             paired_table(paired),
             *(report([p.parent]) for p in SWEEPS),
+            headline_report([RESULTS / "sweep-exp1-release"]),
             summary_table(ident),
             table(read_json(RESULTS / "deeprl.json")),
             format_summary(read_json(RESULTS / "cusum-calibration.json")),
@@ -248,13 +250,14 @@ def test_the_compliance_tables_are_what_ssrl_compliance_summary_prints():
     assert printed in docs_text(), printed
 
 
-def test_the_readme_headline_is_what_ssrl_compliance_headline_prints():
-    """README.md's results table: `ssrl compliance --summary ... --headline`."""
-    from ssrl.storage import read_json
-    from ssrl.studies.compliance_report import headline_table
+def test_the_readme_headline_is_what_ssrl_report_headline_prints():
+    """README.md's results table: `ssrl report --headline docs/results/sweep-exp1-release`,
+    the benchmark under show and release, also on docs/benchmark.md."""
+    from ssrl.experiments.report import headline_report
 
-    printed = headline_table(read_json(RESULTS / "compliance" / "summary.json"))
+    printed = headline_report([RESULTS / "sweep-exp1-release"])
     assert printed in README.read_text(), printed
+    assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
 
 
 # The paired, frozen reading beside the learning one: `ssrl identifiability --paired-summary`
