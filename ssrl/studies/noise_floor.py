@@ -173,11 +173,11 @@ class GoalPredictions:
     def stop(self) -> None:
         self.leader = None
 
-    def before_step(self, obs, follower_action) -> None:
-
+    def before_step(self, pose, follower_action) -> None:
+        """`SwitchProbe.before_step`'s protocol: `pose` is what the real Leader steers by."""
         row = []
         for xy in self.goals:
-            tl, wl = shadow_leader(self.leader, xy).act(obs.position, obs.heading, "old")
+            tl, wl = shadow_leader(self.leader, xy).act(*pose, "old")
             p = self.fork.predict((tl, wl, *follower_action))
             row.append(np.full(4, np.nan) if p is None else p)
         self.predicted.append(np.array(row))
