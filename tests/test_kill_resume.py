@@ -88,6 +88,7 @@ def exp1_reference(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow  # five killed subprocess runs; CI runs -m slow
 def test_exp1_killed_at_five_points_resumes_to_the_uninterrupted_run(exp1_reference, tmp_path):
     out = tmp_path / "run"
     argv = [sys.executable, "-m", "ssrl.cli", "exp1", *EXP1_ARGS, "--followers", "ssrl,single"]
@@ -96,6 +97,7 @@ def test_exp1_killed_at_five_points_resumes_to_the_uninterrupted_run(exp1_refere
     assert_same_run(out, exp1_reference)
 
 
+@pytest.mark.slow  # five killed subprocess runs; CI runs -m slow
 def test_exp2_killed_at_five_points_resumes_to_the_uninterrupted_run(exp1_reference, tmp_path):
     config = Exp2Config(
         episodes=10,

@@ -110,6 +110,7 @@ def test_same_seed_same_trajectory_bit_for_bit():
     assert trajectory(8).tobytes() != a.tobytes()  # the seed does reach the start pose
 
 
+@pytest.mark.slow  # 100,000 control steps, about 20 s; CI runs -m slow
 def test_long_random_run_is_finite_and_warning_free():
     """100,000 control steps (2 million physics steps) of random in-range actions."""
     env = truck.load("push", task_kwargs={"random": 0})
