@@ -506,12 +506,7 @@ def exp1_headline_table(sweep: Mapping) -> str:
 def headline_report(sweep_dirs: Sequence[str | os.PathLike]) -> str:
     """`ssrl report --headline`: each Experiment 1 sweep's one-table summary."""
     out = []
-    for d in sweep_dirs:
-        f = _sweep_file(d)
-        if f is None:
-            raise ValueError(
-                f"--headline takes sweep folders (or their sweep.json): {d} is not one"
-            )
+    for d, f in zip(sweep_dirs, _sweep_files(sweep_dirs, "--headline"), strict=True):
         sweep = read_json(f)
         if sweep.get("experiment") != "exp1":
             raise ValueError(
@@ -712,6 +707,18 @@ def _sweep_file(path: str | os.PathLike) -> Path | None:
     return None
 
 
+def _sweep_files(dirs: Sequence[str | os.PathLike], flag: str) -> list[Path]:
+    """The sweep.json of each of `dirs`, for a view (`flag`) that only a sweep has; any other
+    folder is refused by name."""
+    files = []
+    for d in dirs:
+        f = _sweep_file(d)
+        if f is None:
+            raise ValueError(f"{flag} takes sweep folders (or their sweep.json): {d} is not one")
+        files.append(f)
+    return files
+
+
 def report(run_dirs: Sequence[str | os.PathLike]) -> str:
     """The tables of `ssrl report`: Experiment 1 or Experiment 2 runs, by their summary.json,
     or sweeps (a sweep folder or its sweep.json), one after the other."""
@@ -766,12 +773,5 @@ def _formatted(value, fmt: str) -> str:
 def per_seed_report(sweep_dirs: Sequence[str | os.PathLike]) -> str:
     """`ssrl report --per-seed`: each sweep's per-seed tables, one after the other. Only a
     sweep keeps the values by seed, so a run folder (or any other) is refused by name."""
-    files = []
-    for d in sweep_dirs:
-        f = _sweep_file(d)
-        if f is None:
-            raise ValueError(
-                f"--per-seed takes sweep folders (or their sweep.json): {d} is not one"
-            )
-        files.append(f)
+    files = _sweep_files(sweep_dirs, "--per-seed")
     return "\n\n".join(per_seed_sweep_report(read_json(f)) for f in files)
