@@ -213,10 +213,13 @@ def _report(args: argparse.Namespace) -> int:
             raise NotADirectoryError(f"{d}: is a file, not a run or sweep folder")
     if args.per_seed and args.headline:
         raise ValueError("--per-seed and --headline are two views; give one")
+    merge = args.merge
     if args.headline:
-        print(headline_report(args.run_dirs))
+        print(headline_report(args.run_dirs, merge))
+    elif args.per_seed:
+        print(per_seed_report(args.run_dirs, merge))
     else:
-        print(per_seed_report(args.run_dirs) if args.per_seed else report(args.run_dirs))
+        print(report(args.run_dirs, merge))
     return 0
 
 
@@ -465,6 +468,12 @@ def _add_report(sub) -> None:
         action="store_true",
         help="Experiment 1 sweeps only: one table of success per k, paired differences to the "
         "best reactive Follower and to oracle, detection delay and false switches",
+    )
+    p.add_argument(
+        "--merge",
+        action="store_true",
+        help="sweep folders only: read sweeps of one experiment that differ only in their "
+        "Followers (same seeds, same conditions) as one sweep, paired seed by seed",
     )
     p.set_defaults(func=_report)
 

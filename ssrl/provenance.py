@@ -189,7 +189,8 @@ def seed_commits(summaries: Mapping[Any, Mapping]) -> dict[str, dict]:
 
 def commits_behind(result: Mapping) -> list[str]:
     """Every commit a loaded result file names, its own first: for a sweep also each seed's
-    summary and run commits. Empty for a file made before provenance was recorded."""
+    summary and run commits, and for merged sweeps every part's. Empty for a file made before
+    provenance was recorded."""
     p = result.get(PROVENANCE_KEY) if isinstance(result, Mapping) else None
     out: list[str] = []
 
@@ -204,6 +205,9 @@ def commits_behind(result: Mapping) -> list[str]:
         for entry in (p.get("seeds") or {}).values():
             add(entry.get("summary"))
             for c in entry.get("run", []):
+                add(c)
+        for part in p.get("merged_from", []):  # sweeps read as one (report.merge_sweeps)
+            for c in commits_behind({PROVENANCE_KEY: part}):
                 add(c)
     return out
 

@@ -500,3 +500,59 @@ def test_the_headline_refuses_what_it_cannot_summarise(capsys):
     ]:
         assert main(["report", "--headline", *args]) == 2
         assert re.search(message, capsys.readouterr().err), message
+
+
+def _split(sweep: dict, names: list[str], commit: str) -> dict:
+    """The part of `sweep` holding only `names`, as a sweep of those Followers would be."""
+    part = {**sweep, "followers": {n: sweep["followers"][n] for n in names}}
+    part["config"] = {**sweep["config"], "followers": list(names)}
+    part["provenance"] = {"commit": commit, "dirty": False}
+    return part
+
+
+def test_sweeps_of_other_followers_merge_into_the_table_of_one_sweep(tmp_path, capsys):
+    """Merged, two sweeps that split the Followers give the whole sweep's headline, paired seed
+    by seed across them; the heading names both commits."""
+    from ssrl.cli import main
+    from ssrl.experiments.report import exp1_headline_table, merge_sweeps
+
+    whole = _headline_sweep({"release_after": 2.0})
+    whole["config"]["followers"] = list(whole["followers"])
+    a = _split(whole, ["reactive", "oracle"], "a" * 40)
+    b = _split(whole, ["reactive-hold", "ssrl"], "b" * 40)
+    merged = merge_sweeps([a, b])
+    assert list(merged["followers"]) == ["reactive", "oracle", "reactive-hold", "ssrl"]
+    assert merged["config"]["followers"] == list(merged["followers"])
+    head, table, best = exp1_headline_table(merged).split("\n\n")
+    assert head.endswith("Code: MIXED commits aaaaaaa, bbbbbbb.")
+    assert best == "Best reactive Follower at k = 1: `reactive-hold`."
+    rows = dict((r.split(" | ")[0], r) for r in table.splitlines()[2:])
+    _, whole_table, _ = exp1_headline_table(whole).split("\n\n")
+    assert rows == dict((r.split(" | ")[0], r) for r in whole_table.splitlines()[2:])
+    # The command line reads sweep folders.
+    for name, part in (("a", a), ("b", b)):
+        (tmp_path / name).mkdir()
+        atomic_write_json(tmp_path / name / "sweep.json", part)
+    dirs = [str(tmp_path / "a"), str(tmp_path / "b")]
+    assert main(["report", "--headline", "--merge", *dirs]) == 0
+    assert capsys.readouterr().out.strip() == exp1_headline_table(merged)
+
+
+def test_merging_refuses_sweeps_that_differ_in_more_than_their_followers():
+    from ssrl.experiments.report import merge_sweeps
+
+    whole = _headline_sweep({"release_after": 2.0})
+    a = _split(whole, ["reactive", "oracle"], "a" * 40)
+    b = _split(whole, ["reactive-hold", "ssrl"], "a" * 40)
+    other = {**b, "config": {**b["config"], "task_kwargs": {"release_after": 3.0}}}
+    with pytest.raises(ValueError, match=r"B with A: they differ in config\.task_kwargs"):
+        merge_sweeps([a, other], ["A", "B"])
+    fewer = {**b, "completed_seeds": [0, 1]}
+    with pytest.raises(ValueError, match="completed seeds 0-1 against 0-2"):
+        merge_sweeps([a, fewer], ["A", "B"])
+    with pytest.raises(ValueError, match="Follower 'oracle' is in both A and B"):
+        merge_sweeps([a, _split(whole, ["oracle"], "a" * 40)], ["A", "B"])
+    with pytest.raises(ValueError, match="'exp2' against 'exp1'"):
+        merge_sweeps([a, {**b, "experiment": "exp2"}], ["A", "B"])
+    with pytest.raises(ValueError, match="two or more"):
+        merge_sweeps([a])

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -503,11 +504,13 @@ def exp1_headline_table(sweep: Mapping) -> str:
     return "\n".join(lines)
 
 
-def headline_report(sweep_dirs: Sequence[str | os.PathLike]) -> str:
-    """`ssrl report --headline`: each Experiment 1 sweep's one-table summary."""
+def headline_report(sweep_dirs: Sequence[str | os.PathLike], merge: bool = False) -> str:
+    """`ssrl report --headline`: each Experiment 1 sweep's one-table summary (with `merge`, one
+    table of the sweeps merged: `merge_sweeps`)."""
     out = []
-    for d, f in zip(sweep_dirs, _sweep_files(sweep_dirs, "--headline"), strict=True):
-        sweep = read_json(f)
+    sweeps = _loaded_sweeps(sweep_dirs, "--headline", merge)
+    labels = [" + ".join(map(str, sweep_dirs))] if merge else list(map(str, sweep_dirs))
+    for d, sweep in zip(labels, sweeps, strict=True):
         if sweep.get("experiment") != "exp1":
             raise ValueError(
                 f"--headline takes Experiment 1 sweeps: {d} is {sweep.get('experiment')!r}"
@@ -719,10 +722,95 @@ def _sweep_files(dirs: Sequence[str | os.PathLike], flag: str) -> list[Path]:
     return files
 
 
-def report(run_dirs: Sequence[str | os.PathLike]) -> str:
+_FOLLOWER_LISTS = ("followers", "exp1_followers")  # what sweeps to be merged may differ in
+
+
+def _without_followers(config: Any) -> Any:
+    if isinstance(config, Mapping):
+        return {k: _without_followers(v) for k, v in config.items() if k not in _FOLLOWER_LISTS}
+    return config
+
+
+def _first_difference(a: Any, b: Any, where: str = "config") -> str | None:
+    """The dotted key at which two JSON values first differ ("config.task_kwargs"), or None."""
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        for k in [*a, *(k for k in b if k not in a)]:
+            d = _first_difference(a.get(k), b.get(k), f"{where}.{k}")
+            if d is not None:
+                return d
+        return None
+    return None if a == b else where
+
+
+def merge_sweeps(sweeps: Sequence[Mapping], names: Sequence[str] | None = None) -> dict:
+    """Sweeps of one experiment that differ only in their Followers, read as one sweep.
+
+    Within a seed every Follower runs on the same trials whatever the others are (a trial's
+    plan and random numbers come from the seed and the trial, a Follower's from the seed and
+    its name), so Followers swept separately on the same seeds and conditions are paired seed by
+    seed as if they had been swept together. Refused, naming what differs: another experiment,
+    other completed seeds, another configuration (anything but the Follower lists), another
+    interval, or a Follower in two of them. The result keeps each part's provenance under
+    `provenance.merged_from`, so its tables name every commit behind them."""
+    names = list(names) if names is not None else [f"sweep {i + 1}" for i in range(len(sweeps))]
+    if len(sweeps) < 2:
+        raise ValueError("merging takes two or more sweeps")
+    first, n0 = sweeps[0], names[0]
+    followers: dict[str, Any] = {}
+    owner: dict[str, str] = {}
+    for sweep, name in zip(sweeps, names, strict=True):
+        for key in ("experiment", "confidence", "interval"):
+            if sweep.get(key) != first.get(key):
+                raise ValueError(
+                    f"cannot merge {name} with {n0}: {key} {sweep.get(key)!r} against "
+                    f"{first.get(key)!r}"
+                )
+        if sorted(sweep["completed_seeds"]) != sorted(first["completed_seeds"]):
+            raise ValueError(
+                f"cannot merge {name} with {n0}: completed seeds "
+                f"{compact_seeds(sweep['completed_seeds'])} against "
+                f"{compact_seeds(first['completed_seeds'])}"
+            )
+        diff = _first_difference(
+            _without_followers(first.get("config", {})), _without_followers(sweep.get("config", {}))
+        )
+        if diff is not None:
+            raise ValueError(f"cannot merge {name} with {n0}: they differ in {diff}")
+        for f, entry in sweep["followers"].items():
+            if f in followers:
+                raise ValueError(f"cannot merge: Follower {f!r} is in both {owner[f]} and {name}")
+            followers[f] = entry
+            owner[f] = name
+    config = dict(first.get("config", {}))
+    if "followers" in config:
+        config["followers"] = list(followers)
+    return {
+        "experiment": first["experiment"],
+        "seeds": list(first.get("seeds", first["completed_seeds"])),
+        "completed_seeds": list(first["completed_seeds"]),
+        "failed_seeds": {k: v for s in sweeps for k, v in (s.get("failed_seeds") or {}).items()},
+        "confidence": first.get("confidence"),
+        "interval": first.get("interval"),
+        "config": config,
+        "followers": followers,
+        "provenance": {"merged_from": [s.get("provenance", {}) for s in sweeps]},
+    }
+
+
+def _loaded_sweeps(dirs: Sequence[str | os.PathLike], flag: str, merge: bool) -> list[Mapping]:
+    """The sweeps a sweep-only view (`flag`) reads: each of `dirs`, or with `merge` one sweep
+    merged from all of them (`merge_sweeps`)."""
+    sweeps = [read_json(f) for f in _sweep_files(dirs, flag)]
+    return [merge_sweeps(sweeps, [str(d) for d in dirs])] if merge else sweeps
+
+
+def report(run_dirs: Sequence[str | os.PathLike], merge: bool = False) -> str:
     """The tables of `ssrl report`: Experiment 1 or Experiment 2 runs, by their summary.json,
-    or sweeps (a sweep folder or its sweep.json), one after the other."""
+    or sweeps (a sweep folder or its sweep.json), one after the other, or with `merge` the
+    sweeps' tables as one sweep's (`merge_sweeps`)."""
     sweeps = [_sweep_file(d) for d in run_dirs]
+    if merge:
+        return "\n\n".join(sweep_report(s) for s in _loaded_sweeps(run_dirs, "--merge", True))
     if any(sweeps):
         if not all(sweeps):
             raise ValueError("ssrl report takes run folders or sweep folders, not a mix")
@@ -770,8 +858,9 @@ def _formatted(value, fmt: str) -> str:
     return "-" if value is None else fmt.format(value)
 
 
-def per_seed_report(sweep_dirs: Sequence[str | os.PathLike]) -> str:
-    """`ssrl report --per-seed`: each sweep's per-seed tables, one after the other. Only a
-    sweep keeps the values by seed, so a run folder (or any other) is refused by name."""
-    files = _sweep_files(sweep_dirs, "--per-seed")
-    return "\n\n".join(per_seed_sweep_report(read_json(f)) for f in files)
+def per_seed_report(sweep_dirs: Sequence[str | os.PathLike], merge: bool = False) -> str:
+    """`ssrl report --per-seed`: each sweep's per-seed tables, one after the other (with
+    `merge`, the merged sweep's). Only a sweep keeps the values by seed, so a run folder (or
+    any other) is refused by name."""
+    sweeps = _loaded_sweeps(sweep_dirs, "--per-seed", merge)
+    return "\n\n".join(per_seed_sweep_report(s) for s in sweeps)
