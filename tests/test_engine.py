@@ -232,6 +232,27 @@ def test_exp2_stop_request_checkpoints_then_resumes_to_the_same_files(
     assert_same_run(tmp_path, exp2_reference)
 
 
+def test_exp2_with_a_stateless_follower_resumes_its_leaders_plan(trained, tmp_path):
+    """`straight` has no file and no state, but its Leader learns: the checkpoint keeps the
+    Leader's plan, so a stopped run resumes to the uninterrupted one."""
+    config = tiny2(trained, followers=("straight",))
+    reference = tmp_path / "reference"
+    run_exp2(config, reference, workers=1, quiet=True, figures=False)
+    run = tmp_path / "run"
+    exp2.EXP2.prepare_run_dir(run, config, fresh=False)
+    calls = []
+
+    def stop():
+        calls.append(1)
+        return signal.SIGTERM if len(calls) == 4 else None
+
+    with pytest.raises(runs.RunInterrupted, match="SIGTERM after episode 3/5"):
+        exp2.EXP2.run_follower(config, "straight", run, stop=stop)
+    assert runs.checkpoint_trials(run, "straight") == 3
+    run_exp2(config, run, workers=1, quiet=True, figures=False)
+    assert_same_run(run, reference)
+
+
 _HOLD = """
 import sys, time
 from ssrl.engine.runlock import run_lock

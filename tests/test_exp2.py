@@ -355,3 +355,16 @@ def test_the_fair_oracle_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_path):
         ConfigError, match=r'trained under task_kwargs \{\}, .*"release_after": 2.0'
     ):
         exp2.check_from_dir(released)
+
+
+def test_a_follower_that_keeps_no_state_needs_no_exp1_file(tmp_path):
+    """`straight` learns nothing, so Exp1 saves no file for it; Exp2 builds it afresh, and a
+    Follower that does keep state is still refused without its file."""
+    from ssrl.followers.fixed import StraightFollower
+
+    config = exp2.Exp2Config(followers=("straight",), from_dir=str(tmp_path))
+    exp2.check_from_dir(config)
+    f = exp2.follower_from_exp1("straight", tmp_path, config)
+    assert isinstance(f, StraightFollower)
+    with pytest.raises(FileNotFoundError, match="no trained follower_reactive.npz"):
+        exp2.check_from_dir(replace(config, followers=("straight", "reactive")))

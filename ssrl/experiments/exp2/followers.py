@@ -36,6 +36,11 @@ def _exp1_follower_config(exp1_dir: Path) -> FollowerConfig:
     return EXP1.load_config(exp1_dir).follower
 
 
+def stateless(name: str) -> bool:
+    """One of ours that keeps no state (`straight`): an Exp1 run saves no file for it."""
+    return name in FOLLOWERS and not hasattr(FOLLOWERS[name], "state_dict")
+
+
 def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Config):
     """The Exp2 Follower `name`, built from an Exp1 run's trained Followers.
 
@@ -53,6 +58,9 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
     """
     exp1_dir = Path(exp1_dir)
     path = exp1_dir / f"follower_{base_file(name)}.npz"
+    if stateless(name):  # nothing learned in Exp1, so no file: built as Exp1 built it
+        seed = np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
+        return build_follower(name, truck.DEFAULT_GOALS, _exp1_follower_config(exp1_dir), seed)
     rng = np.random.default_rng(
         np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
     )

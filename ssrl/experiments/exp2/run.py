@@ -28,7 +28,7 @@ from ssrl.experiments.exp2.config import (
 )
 from ssrl.experiments.exp2.episode import STEP_COLUMNS, run_episode
 from ssrl.experiments.exp2.figures import exp2_figures
-from ssrl.experiments.exp2.followers import follower_from_exp1
+from ssrl.experiments.exp2.followers import follower_from_exp1, stateless
 from ssrl.experiments.exp2.metrics import summarize_exp2
 from ssrl.followers.lattice import LatticeFollower
 from ssrl.followers.registry import FOLLOWERS
@@ -90,9 +90,12 @@ class Exp2Member:
         self.probe = SwitchProbe(self.env)  # identifiability of each switch
 
     def state_dict(self) -> dict[str, np.ndarray] | None:
-        if not hasattr(self.inner, "state_dict"):
-            return None
-        out = {f"follower.{k}": v for k, v in self.inner.state_dict().items()}
+        if stateless(self.name):  # nothing of the Follower's to save: the Leader's plan only
+            out = {}
+        elif not hasattr(self.inner, "state_dict"):
+            return None  # a user's Follower without state_dict(): the member restarts instead
+        else:
+            out = {f"follower.{k}": v for k, v in self.inner.state_dict().items()}
         out.update({f"planner.{k}": v for k, v in self.planner.state_dict().items()})
         return out
 
@@ -100,7 +103,8 @@ class Exp2Member:
         def part(prefix: str) -> dict:
             return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
 
-        self.inner.load_state_dict(part("follower."))
+        if not stateless(self.name):
+            self.inner.load_state_dict(part("follower."))
         self.planner = QPlanner.from_state_dict(part("planner."))
 
     def run_trial(self, episode: int) -> tuple[dict, dict[str, np.ndarray]]:
@@ -166,6 +170,8 @@ def check_from_dir(config: Exp2Config) -> None:
     for n in config.followers:
         if n not in FOLLOWERS and n not in EXP2_FOLLOWERS:
             continue  # a user's Follower: its factory says whether it needs a file
+        if stateless(n):
+            continue
         if not (from_dir / f"follower_{base_file(n)}.npz").exists():
             raise FileNotFoundError(
                 f"{from_dir}: no trained follower_{base_file(n)}.npz (is that Exp1 run finished?)"
