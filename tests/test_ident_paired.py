@@ -165,6 +165,19 @@ def test_a_paired_difference_is_the_t_interval_of_the_per_trial_differences():
     assert (e["differ"], e["a_better"], e["b_better"]) == (3, 1, 2)
     assert (e["belief_wrong_trials"], e["differ_belief_wrong"]) == (2, 2)
     assert (e["belief_never_wrong_trials"], e["differ_belief_never_wrong"]) == (3, 1)
+    # The core both paired comparisons share (this one and ssrl exp2-eval's).
+    from ssrl.experiments.metrics import paired_success
+
+    core = paired_success(a["success"], b["success"])
+    assert {k: core[k] for k in ("mean", "std", "n", "a_better", "b_better")} == {
+        "mean": t["mean"],
+        "std": t["std"],
+        "n": 5,
+        "a_better": 1,
+        "b_better": 2,
+    }
+    with pytest.raises(ValueError, match="5 and 4 trials"):
+        paired_success(a["success"], b["success"][:4])
 
 
 def test_the_paired_summary_prints_each_seed_and_the_seeds(trained, frozen_files, capsys):

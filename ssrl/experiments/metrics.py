@@ -217,3 +217,21 @@ def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> dict[
         half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * std / math.sqrt(n)
         out.update(std=std, ci_low=mean - half, ci_high=mean + half)
     return out
+
+
+def paired_success(a: Sequence[int], b: Sequence[int]) -> dict[str, Any]:
+    """Two Followers' successes (0/1) on the same trials, a's minus b's trial by trial: the
+    mean difference with its sample std and Student-t interval over trials (`t_interval`),
+    and the trials in which they differ, a better or b better. The core that every paired
+    comparison on common random numbers reports (`ssrl identifiability --compare`,
+    `ssrl exp2-eval`), each adding what it knows of the trials."""
+    sa, sb = np.asarray(a, np.int64), np.asarray(b, np.int64)
+    if sa.shape != sb.shape:
+        raise ValueError(f"the records have {sa.size} and {sb.size} trials")
+    d = sa - sb
+    return {
+        **t_interval(d.tolist()),
+        "differ": int((d != 0).sum()),
+        "a_better": int((d > 0).sum()),
+        "b_better": int((d < 0).sum()),
+    }

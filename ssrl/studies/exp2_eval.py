@@ -49,7 +49,7 @@ import numpy as np
 
 from ssrl.config import ConfigError, check_range, parse_list
 from ssrl.experiments.exp2 import EXP2, MOVE_LETTERS, Exp2Config, run_episode
-from ssrl.experiments.metrics import t_interval
+from ssrl.experiments.metrics import paired_success, t_interval
 from ssrl.followers.registry import file_label
 from ssrl.planner import FrozenPlanner, QPlanner
 from ssrl.provenance import stamp
@@ -222,12 +222,11 @@ def evaluate_follower(
 
 
 def _paired(per: dict[str, list], ref: dict[str, list]) -> dict[str, Any]:
-    s, r = np.array(per["success"]), np.array(ref["success"])
-    d = (s - r).astype(np.float64)
-    entry = t_interval(d.tolist())
+    core = paired_success(per["success"], ref["success"])
+    entry = {k: core[k] for k in ("n", "mean", "std", "ci_low", "ci_high")}
     entry.update(
-        follower_only=int(np.sum((s == 1) & (r == 0))),
-        reference_only=int(np.sum((s == 0) & (r == 1))),
+        follower_only=core["a_better"],
+        reference_only=core["b_better"],
         plan_agrees=int(
             sum(_agrees(a, b) for a, b in zip(per["moves"], ref["moves"], strict=True))
         ),

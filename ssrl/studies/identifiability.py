@@ -25,7 +25,7 @@ from ssrl.experiments.exp2 import told_oracle_from
 from ssrl.experiments.metrics import (
     delay_stats,
     identifiability_entry,
-    t_interval,
+    paired_success,
 )
 from ssrl.experiments.report import mean_sd
 from ssrl.followers.ideal import IdealObserverFollower
@@ -256,22 +256,12 @@ def paired_difference(a: dict, b: dict) -> dict:
     mean, sample std and 95 % Student-t interval over trials (`t_interval`), the trials in
     which they differ (a better, b better), split by whether a's belief was ever not the
     Leader's goal in the trial (`wrong_belief_steps` > 0)."""
-    sa, sb = np.asarray(a["success"], np.int64), np.asarray(b["success"], np.int64)
-    if sa.shape != sb.shape:
-        raise ValueError(f"the records have {sa.size} and {sb.size} trials")
-    d = sa - sb
+    core = paired_success(a["success"], b["success"])
+    differ = np.asarray(a["success"]) != np.asarray(b["success"])
     wrong = np.asarray(a["wrong_belief_steps"]) > 0
-    differ = d != 0
-    t = t_interval(d.tolist())
     return {
-        "mean": t["mean"],
-        "std": t["std"],
-        "ci_low": t["ci_low"],
-        "ci_high": t["ci_high"],
-        "n": t["n"],
-        "differ": int(differ.sum()),
-        "a_better": int((d > 0).sum()),
-        "b_better": int((d < 0).sum()),
+        **{k: core[k] for k in ("mean", "std", "ci_low", "ci_high", "n")},
+        **{k: core[k] for k in ("differ", "a_better", "b_better")},
         "belief_wrong_trials": int(wrong.sum()),
         "differ_belief_wrong": int((differ & wrong).sum()),
         "belief_never_wrong_trials": int((~wrong).sum()),
