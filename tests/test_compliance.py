@@ -150,6 +150,10 @@ def test_summary_command_reprints_and_redraws(tmp_path, capsys):
         ({"evaluated": ("nobody",)}, "unknown follower 'nobody'"),
         ({"train_at": {"grip": (1.0,)}}, "'grip' is not one of the sweeps"),
         ({"train_at": {"authority": (0.3,)}}, "0.3 is not one of the sweep's values"),
+        ({"base": {"grip": 1.0}}, "base: unknown condition 'grip'"),
+        ({"base": {"authority": 0.3}}, "'authority' is also swept"),
+        ({"base": {"yaw_rate_noise": -1.0}}, "yaw_rate_noise"),
+        ({"base": [("release_after", 2.0)]}, "base must be a mapping"),
     ],
 )
 def test_config_refuses_bad_values(kwargs, match):
@@ -163,6 +167,45 @@ def test_default_values_share_the_papers_task():
     assert kwargs[("release_after", None)] == {}
     assert kwargs[("leader_duty", 1.0)] == {} == kwargs[("authority", 0.5)]
     assert kwargs[("release_after", 2.0)] == {"release_after": 2.0}
+
+
+def test_a_held_condition_is_under_every_point_and_named_in_the_table(tmp_path, capsys):
+    """--base holds a condition under every point (sensor noise swept under show and release);
+    --train-at none plays only the Followers that need no training."""
+    from ssrl.studies.compliance import main as compliance_main
+
+    config = ComplianceConfig(
+        sweeps={"yaw_rate_noise": (0.0, 0.01)}, base={"release_after": 2.0}, train_at={}
+    )
+    assert [kw for _, _, kw in config.points()] == [
+        {"release_after": 2.0},
+        {"release_after": 2.0, "yaw_rate_noise": 0.01},
+    ]
+    assert not any(trained for _, trained in config.plan().values())
+    args = ["--sweep", "yaw_rate_noise=0,0.01", "--base", "release_after=2", "--train-at"]
+    args += ["none", "--trials-per-k", "1", "--seeds", "0", "--workers", "1"]
+    out = tmp_path / "runs"
+    results, figures = tmp_path / "results", tmp_path / "figures"
+    assert (
+        compliance_main(
+            [*args, "--out", str(out), "--results", str(results), "--figures", str(figures)]
+        )
+        == 0
+    )
+    summary = json.loads((results / "summary.json").read_text())
+    assert summary["base"] == {"release_after": 2.0}
+    assert "--base release_after=2 --seeds 0 --train-at none" in summary["provenance"]["command"]
+    assert [p["task_kwargs"] for p in summary["points"]] == [
+        {"release_after": 2.0},
+        {"release_after": 2.0, "yaw_rate_noise": 0.01},
+    ]
+    assert set(summary["points"][0]["success"]) == set(config.untrained())
+    assert "every point under release_after 2." in capsys.readouterr().out
+    assert [p.name for p in figures.iterdir()] == [
+        "compliance_yaw_rate_noise_under_release_after-2.png"
+    ]
+    with pytest.raises(ConfigError, match="--base takes KEY=V, one value"):
+        compliance_main([*args[:2], "--base", "release_after=1,2", "--out", str(out)])
 
 
 def test_two_trials_end_to_end(tmp_path):

@@ -100,6 +100,9 @@ class ComplianceConfig:
     that drive by the Leader's own PD law instead of a learned table, so that what they show
     is the goal's worth, not a learner's driving: `told_copy` (told the goal: is it reachable?)
     and `ideal_copy` (the ideal observer's MAP goal: is it identifiable in time?)."""
+    base: dict[str, Any] = field(default_factory=dict)
+    """Conditions held at these values at every point, the swept one varied on top of them
+    (say sensor noise under show and release); empty: each sweep from the paper's task."""
     train_at: dict[str, tuple] | None = field(
         default_factory=lambda: {"release_after": (0.0, 1.0, 4.0)}
     )
@@ -117,6 +120,7 @@ class ComplianceConfig:
 
         o = type(self).__name__
         object.__setattr__(self, "sweeps", _check_sweeps(o, self.sweeps))
+        object.__setattr__(self, "base", _check_base(o, self.base, self.sweeps))
         for name in ("seeds", "trained", "evaluated"):
             value = getattr(self, name)
             if isinstance(value, str) or not isinstance(value, Sequence) or not value:
@@ -191,7 +195,7 @@ class ComplianceConfig:
 
         default = Conditions()
         return [
-            (key, v, {} if v == getattr(default, key) else {key: v})
+            (key, v, {**self.base, **({} if v == getattr(default, key) else {key: v})})
             for key, values in self.sweeps.items()
             for v in values
         ]
@@ -259,6 +263,23 @@ def _check_sweeps(owner: str, sweeps: Any) -> dict[str, tuple]:
             raise ConfigError(f"{owner}.sweeps[{key!r}] lists a value twice: {list(values)}")
         out[key] = tuple(values)
     return out
+
+
+def _check_base(owner: str, base: Any, sweeps: Mapping[str, tuple]) -> dict[str, Any]:
+    from ssrl.tasks.conditions import NAMES, conditions_from
+
+    if not isinstance(base, Mapping):
+        raise ConfigError(f"{owner}.base must be a mapping of condition -> value, got {base!r}")
+    for key in base:
+        if key not in NAMES:
+            raise ConfigError(f"{owner}.base: unknown condition {key!r}; choose from {NAMES}")
+        if key in sweeps:
+            raise ConfigError(f"{owner}.base: {key!r} is also swept; hold it or sweep it")
+    try:
+        conditions_from(dict(base))
+    except ValueError as e:
+        raise ConfigError(f"{owner}.base: {e}") from None
+    return dict(base)
 
 
 # -- the runs ------------------------------------------------------------------------------
@@ -390,9 +411,13 @@ def command_line(config: ComplianceConfig, results: str, figures: str) -> str:
     parts = ["ssrl", "compliance"]
     for key, values in config.sweeps.items():
         parts += ["--sweep", f"{key}={','.join(value_label(v) for v in values)}"]
+    for key, value in config.base.items():
+        parts += ["--base", f"{key}={value_label(value)}"]
     parts += ["--seeds", ",".join(map(str, config.seeds))]
     if config.train_at is None:
         parts += ["--train-at", "all"]
+    elif not config.train_at:
+        parts += ["--train-at", "none"]
     for key, values in (config.train_at or {}).items():
         parts += ["--train-at", f"{key}={','.join(value_label(v) for v in values)}"]
     parts += ["--trials-per-phase", str(config.trials_per_phase)]
@@ -490,6 +515,7 @@ def build_summary(config: ComplianceConfig, command: str = "") -> dict:
             "goal_match: share of the block's trials whose Follower ends on the Leader's goal "
             "(the told and inferring Followers' belief; the reactive ones have none)."
         ),
+        "base": dict(config.base),
         "trained": list(config.trained),
         "train_at": None
         if config.train_at is None
@@ -502,10 +528,10 @@ def build_summary(config: ComplianceConfig, command: str = "") -> dict:
 # -- the command -----------------------------------------------------------------------------
 
 
-def _parse_sweep(text: str) -> tuple[str, tuple]:
+def _parse_sweep(text: str, flag: str = "--sweep") -> tuple[str, tuple]:
     key, sep, values = text.partition("=")
     if not sep or not values:
-        raise ConfigError(f"--sweep takes KEY=V1,V2,... got {text!r}")
+        raise ConfigError(f"{flag} takes KEY=V1,V2,... got {text!r}")
     out: list[Any] = []
     for raw in values.split(","):
         raw = raw.strip()
@@ -515,7 +541,7 @@ def _parse_sweep(text: str) -> tuple[str, tuple]:
         try:
             out.append(int(raw) if key.strip() == "leader_delay" else float(raw))
         except ValueError:
-            raise ConfigError(f"--sweep {key}: {raw!r} is not a number") from None
+            raise ConfigError(f"{flag} {key}: {raw!r} is not a number") from None
     return key.strip(), tuple(out)
 
 
@@ -539,12 +565,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         + "; ".join(f"{k}={','.join(value_label(v) for v in vs)}" for k, vs in d.sweeps.items())
         + ")",
     )
+    p.add_argument(
+        "--base",
+        action="append",
+        help="KEY=V: a condition held at V at every point, the swept ones varied on top "
+        "(repeat for more; default: none, each sweep from the paper's task)",
+    )
     p.add_argument("--seeds", help="comma list (default 0)")
     p.add_argument(
         "--train-at",
         action="append",
         help="KEY=V1,V2,... the values of a sweep at which the learners are trained, repeat "
-        "per sweep, or 'all' (default: "
+        "per sweep, 'all' or 'none' (default: "
         + "; ".join(f"{k}={','.join(value_label(v) for v in vs)}" for k, vs in d.train_at.items())
         + "; with --sweep: all); elsewhere only the Followers that need no training play",
     )
@@ -588,10 +620,19 @@ def run_from_args(args: argparse.Namespace) -> int:
     train_at: dict | None = None if args.sweep else ComplianceConfig().train_at
     if args.train_at == ["all"]:
         train_at = None
+    elif args.train_at == ["none"]:
+        train_at = {}
     elif args.train_at:
         train_at = dict(_parse_sweep(t) for t in args.train_at)
+    base = {}
+    for text in args.base or ():
+        key, values = _parse_sweep(text, "--base")
+        if len(values) != 1:
+            raise ConfigError(f"--base takes KEY=V, one value, got {text!r}")
+        base[key] = values[0]
     config = ComplianceConfig(
         sweeps=sweeps,
+        base=base,
         seeds=seeds,
         train_at=train_at,
         trials_per_phase=args.trials_per_phase,

@@ -124,7 +124,8 @@ def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) 
     lines = [
         f"Compliance study: success in the k = 1 block ({scale['trials_per_k']} trials), "
         f"{how}; seeds {', '.join(map(str, seeds))}; learners trained "
-        f"{scale['trials_per_phase']} trials per phase of {','.join(scale['schedule'])}.",
+        f"{scale['trials_per_phase']} trials per phase of {','.join(scale['schedule'])}"
+        f"{held(summary)}.",
     ]
     refs = {what: r for what, r in REFERENCES.items() if all(n in names for n in r)}
     for key, points in groups.items():
@@ -173,6 +174,22 @@ def headline_table(summary: Mapping, condition: str = "release_after") -> str:
         cells = [value_label(p["value"]), best, *(_cell(p["success"].get(n)) for n in names)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def held(summary: Mapping) -> str:
+    """The conditions every point holds ("; every point under release_after 2"), or ""."""
+    base = summary.get("base") or {}
+    if not base:
+        return ""
+    return "; every point under " + ", ".join(f"{k} {value_label(v)}" for k, v in base.items())
+
+
+def figure_name(summary: Mapping, key: str) -> str:
+    """compliance_<condition>.png, with the held conditions after "_under_" where there are
+    any, so a grid under show and release never overwrites the one from the paper's task."""
+    base = summary.get("base") or {}
+    under = f"_under_{point_label(base).replace('=', '-')}" if base else ""
+    return f"compliance_{key}{under}.png"
 
 
 def _positions(values: Sequence[Any]) -> tuple[list[float], list[str]]:
@@ -240,11 +257,11 @@ def draw_figures(summary: Mapping, folder: str | os.PathLike) -> list[Path]:
         scale = summary["scale"]
         ax.set_title(
             f"{key}: {scale['trials_per_phase']}/phase, {scale['trials_per_k']} k=1 trials, "
-            f"seeds {','.join(map(str, scale['seeds']))}",
+            f"seeds {','.join(map(str, scale['seeds']))}{held(summary)}",
             fontsize=9,
         )
         fig.tight_layout()
-        path = folder / f"compliance_{key}.png"
+        path = folder / figure_name(summary, key)
         fig.savefig(path, dpi=110)
         written.append(path)
     return written
