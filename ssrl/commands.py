@@ -466,8 +466,9 @@ def _add_report(sub) -> None:
     p.add_argument(
         "--headline",
         action="store_true",
-        help="Experiment 1 sweeps only: one table of success per k, paired differences to the "
-        "best reactive Follower and to oracle, detection delay and false switches",
+        help="sweep folders only: one table of success (Exp1: per k; Exp2: over the last 100 "
+        "episodes), paired differences to the best reactive Follower and to oracle, detection "
+        "delay and false switches",
     )
     p.add_argument(
         "--merge",

@@ -496,7 +496,6 @@ def test_the_headline_refuses_what_it_cannot_summarise(capsys):
     for args, message in [
         ([str(RESULTS / "first-experiment")], "--headline takes sweep folders"),
         (["--per-seed", str(RESULTS / "sweep-exp1-switch")], "two views"),
-        ([str(RESULTS / "sweep-exp2")], "Experiment 1 sweeps: .* is 'exp2'"),
     ]:
         assert main(["report", "--headline", *args]) == 2
         assert re.search(message, capsys.readouterr().err), message
@@ -556,3 +555,38 @@ def test_merging_refuses_sweeps_that_differ_in_more_than_their_followers():
         merge_sweeps([a, {**b, "experiment": "exp2"}], ["A", "B"])
     with pytest.raises(ValueError, match="two or more"):
         merge_sweeps([a])
+
+
+def test_the_exp2_headline_pairs_the_last_100_episodes_with_the_best_reactive_and_oracle():
+    from ssrl.experiments.report import exp2_headline_table
+
+    last100 = {
+        "reactive": {"0": 0.1, "1": 0.2, "2": 0.0},
+        "oracle": {"0": 0.9, "1": 1.0, "2": 0.8},
+        "ssrl": {"0": 0.3, "1": 0.5, "2": 0.4},
+    }
+    followers = {}
+    for name, values in last100.items():
+        overall = {"success_last100": _block_stat(values), "success_rate": _block_stat(values)}
+        if name == "ssrl":
+            overall.update(
+                n_switches=_block_stat({"0": 5.0, "1": 5.0, "2": 5.0}),
+                detection_delay_median={**_block_stat({"0": 3.0, "1": 5.0}), "undetected": 1},
+                false_switch_rate=_block_stat({"0": 1.0, "1": 2.0, "2": 3.0}),
+            )
+        followers[name] = {"overall": overall}
+    sweep = {
+        "experiment": "exp2",
+        "completed_seeds": [0, 1, 2],
+        "config": {"exp2": {"episodes": 300, "task_kwargs": {"release_after": 2.0}}},
+        "followers": followers,
+    }
+    head, table, best = exp2_headline_table(sweep).split("\n\n")
+    assert head.startswith("Experiment 2, 300 Leader episodes per seed under release_after 2.0")
+    assert best == "Best reactive Follower over the last 100 episodes: `reactive`."
+    rows = {r.split(" | ")[0]: r.split(" | ")[1:] for r in table.splitlines()[2:]}
+    # ssrl - reactive: 0.2, 0.3, 0.4 -> +0.30; ssrl - oracle: -0.6, -0.5, -0.4 -> -0.50
+    assert rows["| `ssrl`"][2].startswith("+0.30 [") and rows["| `ssrl`"][3].startswith("-0.50 [")
+    assert rows["| `ssrl`"][4] == "— in 1 of 3"  # one seed's median switch never detected
+    assert rows["| `ssrl`"][5] == "2.00 [-0.48, 4.48] |"
+    assert rows["| `oracle`"][3] == "0" and rows["| `oracle`"][4:] == ["-", "- |"]

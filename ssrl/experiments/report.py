@@ -504,18 +504,61 @@ def exp1_headline_table(sweep: Mapping) -> str:
     return "\n".join(lines)
 
 
+def exp2_headline_table(sweep: Mapping) -> str:
+    """One row per Follower of an Experiment 2 sweep: success over the last 100 Leader episodes
+    and over all of them (mean [95 % t interval] over seeds), the paired difference of the
+    first to the best reactive Follower's and to `oracle`'s, and the detection delay and false
+    switches. The best reactive Follower is chosen as in `exp1_headline_table`."""
+    followers = {n: f["overall"] for n, f in sweep["followers"].items() if "overall" in f}
+
+    def success(name: str) -> Mapping | None:
+        return followers[name].get("success_last100")
+
+    reactive = [n for n in followers if n.startswith(REACTIVE_PREFIX) and success(n)]
+    best = max(reactive, key=lambda n: success(n)["mean"], default=None)
+    refs = [r for r in (best, "oracle") if r is not None and r in followers]
+    n = len(sweep["completed_seeds"])
+    lines = [
+        _header(
+            sweep,
+            _exp2_what(sweep),
+            "success over the last 100 Leader episodes and over all, mean [95 % Student-t "
+            "interval] over seeds; a difference is paired seed by seed",
+        ),
+        "",
+        "| follower | success, last 100 | success, all episodes"
+        + "".join(f" | minus `{r}`, last 100" for r in refs)
+        + " | detection delay median (steps) | false switches / 100 steps |",
+        "|---|" + "---|" * (len(refs) + 4),
+    ]
+    for name, o in followers.items():
+        recognizes = o.get("n_switches") is not None  # its belief is timed, as in the tables
+        cells = [_interval(success(name)), _interval(o.get("success_rate"))]
+        cells += ["0" if r == name else _signed(_paired(success(name), success(r))) for r in refs]
+        delay = o.get("detection_delay_median") if recognizes else None
+        if delay is not None and delay.get(UND):
+            cells.append(_stat(delay, 0, n, UND))
+        else:
+            cells.append(_interval(delay, 0))
+        rate = o.get("false_switch_rate") if recognizes else None
+        cells.append(_interval(rate) if rate and rate.get("mean") is not None else "-")
+        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    if best is not None:
+        lines += ["", f"Best reactive Follower over the last 100 episodes: `{best}`."]
+    return "\n".join(lines)
+
+
 def headline_report(sweep_dirs: Sequence[str | os.PathLike], merge: bool = False) -> str:
-    """`ssrl report --headline`: each Experiment 1 sweep's one-table summary (with `merge`, one
-    table of the sweeps merged: `merge_sweeps`)."""
+    """`ssrl report --headline`: each sweep's one-table summary, Experiment 1's or 2's (with
+    `merge`, one table of the sweeps merged: `merge_sweeps`)."""
     out = []
     sweeps = _loaded_sweeps(sweep_dirs, "--headline", merge)
     labels = [" + ".join(map(str, sweep_dirs))] if merge else list(map(str, sweep_dirs))
+    tables = {"exp1": exp1_headline_table, "exp2": exp2_headline_table}
     for d, sweep in zip(labels, sweeps, strict=True):
-        if sweep.get("experiment") != "exp1":
-            raise ValueError(
-                f"--headline takes Experiment 1 sweeps: {d} is {sweep.get('experiment')!r}"
-            )
-        out.append(exp1_headline_table(sweep))
+        if sweep.get("experiment") not in tables:
+            raise ValueError(f"--headline takes sweeps: {d} is {sweep.get('experiment')!r}")
+        out.append(tables[sweep["experiment"]](sweep))
     return "\n\n".join(out)
 
 
