@@ -115,3 +115,27 @@ def test_exp2_ideal_observer_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_pat
     assert exp2.exp2_main(str(tmp_path), 0, str(out), 2, "ideal-observer", 1, False) == 0
     s = read_json(out / "summary.json")["followers"]["ideal-observer"]
     assert "identifiability_delay_median" in s and "excess_delay_median" in s
+
+
+def test_exp2_ideal_observer_own_acts_with_the_tables_of_its_own_exp1_run(tmp_path):
+    """ideal-observer-own is to ideal-observer what oracle-own is to oracle: the tables it
+    learned itself, for where the trained SSRL's cannot drive."""
+    from ssrl.config import FollowerConfig
+    from ssrl.experiments import exp2
+    from ssrl.storage import atomic_savez, read_json
+
+    goals = dict(truck.DEFAULT_GOALS)
+    own = build_follower("ideal-observer", goals, FollowerConfig(), 0)
+    for i, q in enumerate(own.q):
+        q._values[:] = np.arange(q._values.size).reshape(q._values.shape) * (i + 2)
+    atomic_savez(tmp_path / "follower_ideal-observer.npz", own.state_dict())
+    names = ("ideal-observer-own",)
+    config = exp2.Exp2Config(followers=names, from_dir=str(tmp_path), episodes=2)
+    exp2.check_from_dir(config)  # its file is the Exp1 ideal observer's
+    f = exp2.follower_from_exp1("ideal-observer-own", tmp_path, config)
+    assert isinstance(f, IdealObserverFollower) and not f.listens
+    for a, b in zip(f.q, own.q, strict=True):
+        np.testing.assert_array_equal(a.values, b.values)
+    out = tmp_path / "run"
+    assert exp2.exp2_main(str(tmp_path), 0, str(out), 2, "ideal-observer-own", 1, False) == 0
+    assert "ideal-observer-own" in read_json(out / "summary.json")["followers"]

@@ -42,11 +42,15 @@ BASE_FILE = {  # the Exp1 file each of our Exp2 Followers starts from
     # The implicit bound: the exact posterior over moves from the physics, acting with a copy
     # of the trained SSRL's Q-tables as `oracle` does (followers.ideal).
     "ideal-observer": "ssrl",
+    # The same observer acting with the tables it learned in its own Exp1 run, as oracle-own
+    # does: the implicit bound where the trained SSRL's tables cannot drive (under show and
+    # release, a Follower must learn to drive alone, and SSRL's do not at the paper's scale).
+    "ideal-observer-own": "ideal-observer",
 }
 
 
 # Names only Experiment 2 knows, and the kind of Follower each is.
-EXP2_FOLLOWERS = {"oracle-own": "oracle"}
+EXP2_FOLLOWERS = {"oracle-own": "oracle", "ideal-observer-own": "ideal-observer"}
 
 
 RECOGNIZERS = ("ssrl", "ssrl-cusum", "ssrl-bocpd", "mmrl")  # ours that recognise situations

@@ -79,7 +79,7 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
         follower = MMRLFollower.from_ssrl(base, config.mmrl)
     elif name == "oracle":
         follower = told_oracle_from(base)
-    elif name == "ideal-observer":
+    elif name in ("ideal-observer", "ideal-observer-own"):  # SSRL's tables, or its own
         follower = IdealObserverFollower.from_trained(base)
     else:
         follower = base
