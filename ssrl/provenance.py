@@ -91,11 +91,13 @@ def _looks_absolute(text: str) -> bool:
 
 def portable_argv(argv: Sequence[str], base: str | os.PathLike) -> list[str]:
     """The command line with every absolute path (a whole argument or the value of
-    `--opt=PATH`) made relative to `base`, and the program by its name only."""
+    `--opt=PATH`) made relative to `base`, and the program by its name only: `ssrl` also
+    where it ran as `python -m ssrl.cli`, so the command reads as the one to type."""
     out = []
     for i, arg in enumerate(argv):
         if i == 0:
-            out.append(Path(arg).name)
+            name = Path(arg).name
+            out.append("ssrl" if Path(arg).parts[-2:] == ("ssrl", "cli.py") else name)
             continue
         head, sep, value = arg.partition("=") if arg.startswith("-") else ("", "", arg)
         if value and _looks_absolute(value):

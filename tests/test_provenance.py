@@ -76,6 +76,10 @@ def test_argv_loses_absolute_paths_and_the_program_folder(tmp_path):
     ]
     got = prov.portable_argv(argv, tmp_path)
     assert got == ["ssrl", "exp2", "--from", "a", "--out=b", "--seed", "3"]
+    # `python -m ssrl.cli ...` is the same command.
+    module = prov.portable_argv([str(tmp_path / "ssrl" / "cli.py"), *argv[1:]], tmp_path)
+    assert module == got
+    assert prov.portable_argv(["/x/other/cli.py"], tmp_path) == ["cli.py"]
 
 
 def test_provenance_names_this_checkout_and_the_versions(tmp_path):
