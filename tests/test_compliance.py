@@ -200,7 +200,11 @@ def test_a_held_condition_is_under_every_point_and_named_in_the_table(tmp_path, 
         {"release_after": 2.0, "yaw_rate_noise": 0.01},
     ]
     assert set(summary["points"][0]["success"]) == set(config.untrained())
-    assert "every point under release_after 2." in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "learners trained none (only the Followers that need no training play)" in printed
+    assert "every point under release_after 2." in printed
+    # No learner played, so no learner's column and no line about the learned references.
+    assert "`oracle`" not in printed and "learned:" not in printed and "`told-copy`" in printed
     assert [p.name for p in figures.iterdir()] == [
         "compliance_yaw_rate_noise_under_release_after-2.png"
     ]

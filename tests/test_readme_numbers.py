@@ -241,13 +241,19 @@ def test_the_science_pages_prose_quotes_only_numbers_a_held_command_prints():
         assert not missing, f"docs/{page}.md quotes numbers no held command prints: {missing}"
 
 
-def test_the_compliance_tables_are_what_ssrl_compliance_summary_prints():
-    """docs/compliance.md: `ssrl compliance --summary docs/results/compliance/summary.json`."""
+COMPLIANCE = sorted(RESULTS.glob("compliance*/summary.json"))
+
+
+@pytest.mark.parametrize("path", COMPLIANCE, ids=[p.parent.name for p in COMPLIANCE])
+def test_the_compliance_tables_are_what_ssrl_compliance_summary_prints(path):
+    """docs/compliance.md: `ssrl compliance --summary docs/results/<grid>/summary.json` for
+    each committed grid (the conditions; sensor noise)."""
     from ssrl.storage import read_json
     from ssrl.studies.compliance_report import summary_table
 
-    printed = summary_table(read_json(RESULTS / "compliance" / "summary.json"))
+    printed = summary_table(read_json(path))
     assert printed in docs_text(), printed
+    assert f"ssrl compliance --summary {path.relative_to(README.parent)}" in docs_text()
 
 
 def test_the_readme_headline_is_what_ssrl_report_headline_prints():

@@ -117,15 +117,20 @@ def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) 
     lower of a reference pair (`REFERENCES`) minus the best reactive Follower; "goal match":
     the share of trials at whose end the ideal copy believes the Leader's goal."""
     groups = conditions(summary)
-    names = list(summary["followers"])
+    # Only the Followers that played somewhere: a grid that trains no learner shows none.
+    played = {n for p in summary["points"] for n in p["success"]}
+    names = [n for n in summary["followers"] if n in played]
     scale = summary["scale"]
     seeds = scale["seeds"]
     how = "mean [95 % t-interval]" if len(seeds) > 1 else "success rate"
+    trained = (
+        f"{scale['trials_per_phase']} trials per phase of {','.join(scale['schedule'])}"
+        if any(p.get("learners_trained", True) for p in summary["points"])
+        else "none (only the Followers that need no training play)"
+    )
     lines = [
         f"Compliance study: success in the k = 1 block ({scale['trials_per_k']} trials), "
-        f"{how}; seeds {', '.join(map(str, seeds))}; learners trained "
-        f"{scale['trials_per_phase']} trials per phase of {','.join(scale['schedule'])}"
-        f"{held(summary)}.",
+        f"{how}; seeds {', '.join(map(str, seeds))}; learners trained {trained}{held(summary)}.",
     ]
     refs = {what: r for what, r in REFERENCES.items() if all(n in names for n in r)}
     for key, points in groups.items():
