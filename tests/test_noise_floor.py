@@ -98,3 +98,43 @@ def test_the_command_on_a_run_uses_the_exact_models(tmp_path):
         assert len(r["floor_per_switch"]) == r["switches"]
         e = r["excess"]
         assert {"detection", "excess_over_noise_aware", "excess_over_full_state"} <= set(e)
+
+
+def _saved(run: str, median: float | None, share: float) -> dict:
+    floor = {"threshold": 2.0, "delay_median": median, "delay_p90": None}
+    floor.update(undetected_share=share, false_switch_rate=0.4)
+    return {
+        "block": "k=1",
+        "sensor": "yaw rate + N(0, 0.06^2) rad/s per control step",
+        "max_false_per_100": 0.5,
+        "reps": 20,
+        "from": f"../runs/sweep/{run}",
+        "trials": 150,
+        "switches": 100,
+        "floor": floor,
+        "full_state_noise_free_median": 1.0,
+        "follower": "ssrl",
+        "excess": {
+            "detection": {"median": None, "p90": None, "n_switches": 100, "undetected": 60},
+            "false_switch_rate": 0.2,
+        },
+    }
+
+
+def test_the_summary_puts_each_runs_floor_beside_the_followers_detection(tmp_path, capsys):
+    from ssrl.storage import atomic_write_json
+
+    files = []
+    for i, (median, share) in enumerate([(4.0, 0.1), (6.0, 0.2), (5.0, 0.15)]):
+        files.append(tmp_path / f"seed-{i}.json")
+        atomic_write_json(files[-1], _saved(f"seed{i}", median, share))
+    assert nf.main(["--summary", *map(str, files)]) == 0
+    out = capsys.readouterr().out
+    rows = [r for r in out.splitlines() if r.startswith("| seed")]
+    assert rows[0] == (
+        "| seed0 | 150 | 100 | 4 | never | 0.10 | 0.40 | 1 | `ssrl` | never | 60 of 100 | 0.20 |"
+    )
+    # 4, 6, 5: mean 5, sd 1, t(0.975, 2) = 4.303: half width 2.48
+    assert "The floor's median over the 3 runs: 5.0 [2.5, 7.5]." in out
+    with pytest.raises(SystemExit):
+        nf.main([])  # neither --from nor --summary

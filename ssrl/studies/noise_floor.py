@@ -46,10 +46,10 @@ from ssrl.engine.records import with_identified
 from ssrl.engine.replay import RunData, replay_trial
 from ssrl.experiments.detection import detect
 from ssrl.experiments.exp1 import EXP1, make_env
-from ssrl.experiments.metrics import delay_stats
+from ssrl.experiments.metrics import delay_stats, t_interval
 from ssrl.followers.registry import file_label
 from ssrl.provenance import stamp
-from ssrl.storage import atomic_write_json
+from ssrl.storage import atomic_write_json, read_json
 from ssrl.studies.detect_sweep import block_trials, identifiability_floor
 
 SIGMA = 0.06  # rad/s: the trained predictors' RMS yaw-rate residual
@@ -316,11 +316,65 @@ def format_floor(r: Mapping) -> str:
     return "\n".join(lines)
 
 
+def _cell(x: float | None, digits: int = 0) -> str:
+    return "never" if x is None else f"{x:.{digits}f}"
+
+
+def summary_table(results: Sequence[Mapping]) -> str:
+    """One row per saved floor (`--json`, one run each, say each seed of a sweep): the
+    noise-aware floor and the full-state, noise-free bound beside the replayed Follower's own
+    detection, then the floor's median and undetected share over the runs (mean [95 %
+    t-interval])."""
+    if not results:
+        raise ValueError("--summary takes one or more saved floors (--json files)")
+    r0 = results[0]
+    lines = [
+        f"Detection floors of the {r0['block']} block, {r0['sensor']}, at <= "
+        f"{r0['max_false_per_100']} false switches / 100 steps ({r0['reps']} noise draws), "
+        f"beside the replayed Follower's own detection; delays in control steps.",
+        "",
+        "| run | trials | switches | floor: median | p90 | undetected | false / 100 "
+        "| full-state, noise-free: median | Follower | its detection: median | undetected "
+        "| false / 100 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    medians, shares = [], []
+    for r in results:
+        f = r["floor"] or {}
+        e = r.get("excess") or {}
+        d = e.get("detection", {})
+        undetected = f"{d['undetected']} of {d['n_switches']}" if d else "-"
+        lines.append(
+            f"| {Path(r['from']).name} | {r['trials']} | {r['switches']} "
+            f"| {_cell(f.get('delay_median'))} | {_cell(f.get('delay_p90'))} "
+            f"| {_cell(f.get('undetected_share'), 2)} | {_cell(f.get('false_switch_rate'), 2)} "
+            f"| {_cell(r['full_state_noise_free_median'])} | `{r['follower']}` "
+            f"| {_cell(d.get('median')) if d else '-'} | {undetected} "
+            f"| {_cell(e.get('false_switch_rate'), 2) if e else '-'} |"
+        )
+        medians.append(f.get("delay_median"))
+        shares.append(f.get("undetected_share"))
+    for what, values, digits in (("median", medians, 1), ("undetected share", shares, 2)):
+        t = t_interval(values)
+        if t["ci_low"] is not None:
+            lines.append(
+                f"\nThe floor's {what} over the {t['n']} runs: {t['mean']:.{digits}f} "
+                f"[{t['ci_low']:.{digits}f}, {t['ci_high']:.{digits}f}]."
+            )
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
     p = argparse.ArgumentParser(prog="ssrl noise-floor", description=__doc__.split("\n")[0])
-    p.add_argument("--from", dest="run", required=True, help="a finished Exp1 run folder")
+    p.add_argument(
+        "--summary",
+        nargs="+",
+        metavar="FILE",
+        help="print the table of saved floors (--json files) and run nothing",
+    )
+    p.add_argument("--from", dest="run", help="a finished Exp1 run folder")
     p.add_argument("--follower", default="ssrl", help="whose recorded path (default ssrl)")
     p.add_argument("--block", default="k=1", help="which block (default k=1)")
     p.add_argument("--trials", type=int, default=None, help="the block's first N trials only")
@@ -328,6 +382,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--reps", type=int, default=20, help="noise draws (default 20)")
     p.add_argument("--json", metavar="FILE", help="write the result here")
     args = p.parse_args(argv)
+    if args.summary:
+        print(summary_table([read_json(f) for f in args.summary]))
+        return 0
+    if args.run is None:
+        p.error("--from RUN is required (or --summary FILE...)")
     r = noise_floor(args.run, args.follower, args.block, args.trials, args.sigma, args.reps)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
