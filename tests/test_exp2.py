@@ -368,3 +368,25 @@ def test_a_follower_that_keeps_no_state_needs_no_exp1_file(tmp_path):
     assert isinstance(f, StraightFollower)
     with pytest.raises(FileNotFoundError, match="no trained follower_reactive.npz"):
         exp2.check_from_dir(replace(config, followers=("straight", "reactive")))
+
+
+def test_the_reactive_and_random_followers_start_from_their_exp1_state(tmp_path):
+    """Ours that are not modular learners are built as Exp1 built them and given the state
+    they saved there, as a user's Follower is (they are not in the learners' file format)."""
+    from ssrl.followers.reactive import HoldReactiveFollower
+
+    hold = build_follower("reactive-hold", GOALS, FollowerConfig(), 0)
+    rand = build_follower("random", GOALS, FollowerConfig(), 0)
+    rand.rng.random(5)  # a stream moved on from its seed
+    atomic_savez(tmp_path / "follower_reactive-hold.npz", hold.state_dict())
+    atomic_savez(tmp_path / "follower_random.npz", rand.state_dict())
+    config = exp2.Exp2Config(followers=("reactive-hold", "random"), from_dir=str(tmp_path))
+    exp2.check_from_dir(config)
+    f = exp2.follower_from_exp1("reactive-hold", tmp_path, config)
+    assert isinstance(f, HoldReactiveFollower)
+    for k, v in hold.state_dict().items():
+        np.testing.assert_array_equal(f.state_dict()[k], v)
+    r = exp2.follower_from_exp1("random", tmp_path, config)
+    assert r.rng.random() == rand.rng.random()
+    out = tmp_path / "run"
+    assert exp2.exp2_main(str(tmp_path), 0, str(out), 1, "reactive-hold,random", 1, False) == 0

@@ -36,6 +36,13 @@ def _exp1_follower_config(exp1_dir: Path) -> FollowerConfig:
     return EXP1.load_config(exp1_dir).follower
 
 
+def _modular(name: str) -> bool:
+    """One of ours saved in the modular learners' format (`load_follower` reads it)."""
+    if name in EXP2_FOLLOWERS:
+        return True
+    return name in FOLLOWERS and issubclass(FOLLOWERS[name], ModularFollower)
+
+
 def stateless(name: str) -> bool:
     """One of ours that keeps no state (`straight`): an Exp1 run saves no file for it."""
     return name in FOLLOWERS and not hasattr(FOLLOWERS[name], "state_dict")
@@ -64,7 +71,9 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
     rng = np.random.default_rng(
         np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
     )
-    if name not in FOLLOWERS and name not in EXP2_FOLLOWERS:
+    # A user's Follower, or one of ours that is not a modular learner (the reactive ones,
+    # random): built as Exp1 built it, then given the state it saved there.
+    if not _modular(name):
         seed = np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
         follower = build_follower(name, truck.DEFAULT_GOALS, _exp1_follower_config(exp1_dir), seed)
         if hasattr(follower, "load_state_dict"):
