@@ -4,6 +4,7 @@ and compared."""
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 from docs_text import README, docs_text
@@ -54,6 +55,17 @@ def test_the_short_cusum_calibration_puts_the_student_t_below_the_bound():
 # Committed sweeps (docs/results/<sweep>/sweep.json): each one's `ssrl report` is in the README
 # verbatim, and the file stays small enough to commit (aggregates and per-seed values only).
 SWEEPS = sorted(RESULTS.glob("*/sweep.json"))
+# Sweeps of other Followers on the same seeds and conditions, shown as one (`ssrl report
+# --merge`): the benchmark's own Followers, then the simplest baselines beside them.
+MERGED: list[tuple[str, ...]] = []
+BENCHMARK = [RESULTS / "sweep-exp1-release"]
+
+
+def _group(path: Path) -> list[Path]:
+    for group in MERGED:
+        if path.parent.name in group:
+            return [RESULTS / name for name in group]
+    return [path.parent]
 
 
 @pytest.mark.parametrize("path", SWEEPS, ids=[p.parent.name for p in SWEEPS])
@@ -62,10 +74,11 @@ def test_each_sweep_table_is_what_ssrl_report_prints(path):
 
     # Aggregates and per-seed values only: about 50 kB per Follower at 4 seeds.
     assert path.stat().st_size < 600_000, f"{path} is too large to be aggregates only"
-    printed = report([path.parent])
+    group = _group(path)
+    printed = report(group, merge=len(group) > 1)
     assert printed in docs_text(), (
         f"the README's tables of {path.parent.name} differ from `ssrl report "
-        f"{path.parent.relative_to(README.parent)}`:\n" + printed
+        f"{' '.join(str(p.relative_to(README.parent)) for p in group)}`:\n" + printed
     )
 
 
@@ -209,6 +222,7 @@ def _held_outputs() -> str:
     from ssrl.studies.calibrate_cusum import format_summary
     from ssrl.studies.deeprl import table
     from ssrl.studies.identifiability import format_tolerance, paired_table, summary_table
+    from ssrl.studies.noise_floor import summary_table as nf_summary
 
     ident = sorted(
         (read_json(f) for f in IDENT_COMPARE.glob("seed-*.json")), key=lambda r: r["seed"]
@@ -219,7 +233,8 @@ def _held_outputs() -> str:
         [
             paired_table(paired),
             *(report([p.parent]) for p in SWEEPS),
-            headline_report([RESULTS / "sweep-exp1-release"]),
+            headline_report(BENCHMARK, merge=len(BENCHMARK) > 1),
+            nf_summary([read_json(f) for f in sorted(NOISE_FLOOR.glob("seed-*.json"))]),
             summary_table(ident),
             table(read_json(RESULTS / "deeprl.json")),
             format_summary(read_json(RESULTS / "cusum-calibration.json")),
@@ -257,11 +272,11 @@ def test_the_compliance_tables_are_what_ssrl_compliance_summary_prints(path):
 
 
 def test_the_readme_headline_is_what_ssrl_report_headline_prints():
-    """README.md's results table: `ssrl report --headline docs/results/sweep-exp1-release`,
-    the benchmark under show and release, also on docs/benchmark.md."""
+    """README.md's results table: `ssrl report --headline --merge` of the benchmark's sweeps
+    under show and release, also on docs/benchmark.md with Experiment 2's."""
     from ssrl.experiments.report import headline_report
 
-    printed = headline_report([RESULTS / "sweep-exp1-release"])
+    printed = headline_report(BENCHMARK, merge=len(BENCHMARK) > 1)
     assert printed in README.read_text(), printed
     assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
 
@@ -291,3 +306,17 @@ def test_the_paired_ideal_observer_table_is_what_ssrl_identifiability_paired_sum
         + "`:\n"
         + printed
     )
+
+
+NOISE_FLOOR = RESULTS / "noise-floor-release"
+
+
+def test_the_noise_floor_table_is_what_ssrl_noise_floor_summary_prints():
+    """docs/benchmark.md: `ssrl noise-floor --summary` over the benchmark's seeds."""
+    from ssrl.storage import read_json
+    from ssrl.studies.noise_floor import summary_table
+
+    files = sorted(NOISE_FLOOR.glob("seed-*.json"))
+    assert len(files) == 8
+    printed = summary_table([read_json(f) for f in files])
+    assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
