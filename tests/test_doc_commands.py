@@ -14,7 +14,7 @@ from ssrl.cli import PASSTHROUGH, build_parser
 
 SHELL = {"", "bash", "sh", "console", "shell"}  # a bare block counts; a python one does not
 ENV = re.compile(r"^[A-Z_][A-Z0-9_]*=\S*$")
-ASSIGN = re.compile(r'^([A-Z_][A-Z0-9_]*)="([^"]*)"$')
+ASSIGN = re.compile(r"""^([A-Z_][A-Z0-9_]*)=(?:"([^"]*)"|'([^']*)')$""")
 VAR = re.compile(r"\$\{?([A-Za-z_]\w*)\}?|\$\{(\w+)\}")
 
 
@@ -44,6 +44,12 @@ def _shell_blocks(text: str) -> list[str]:
     return blocks
 
 
+def _split_words(value: str) -> str:
+    """An unquoted $X as the shell expands it: split on blanks, each word kept as it is (no
+    quote removal), so a JSON value's quotes survive into the argument."""
+    return " ".join(shlex.quote(w) for w in value.split())
+
+
 def _commands() -> list[tuple[str, str]]:
     """(page, command) for every `ssrl` invocation in a shell block."""
     out = []
@@ -52,7 +58,11 @@ def _commands() -> list[tuple[str, str]]:
             lines = block.replace("\\\n", " ").splitlines()
             # X="..." on a line of its own sets $X for the block; any other $NAME (a loop
             # variable the reader sets, "# S = 0, 1, 2") reads as 0.
-            values = dict(m.groups() for m in map(ASSIGN.match, lines) if m)
+            values = {
+                m.group(1): _split_words(m.group(2) if m.group(2) is not None else m.group(3))
+                for m in map(ASSIGN.match, lines)
+                if m
+            }
             for line in lines:
                 if "ssrl " not in line:
                     continue

@@ -57,8 +57,8 @@ def test_the_short_cusum_calibration_puts_the_student_t_below_the_bound():
 SWEEPS = sorted(RESULTS.glob("*/sweep.json"))
 # Sweeps of other Followers on the same seeds and conditions, shown as one (`ssrl report
 # --merge`): the benchmark's own Followers, then the simplest baselines beside them.
-MERGED: list[tuple[str, ...]] = []
-BENCHMARK = [RESULTS / "sweep-exp1-release"]
+MERGED = [("sweep-exp1-release", "sweep-exp1-release-baselines")]
+BENCHMARK = [RESULTS / name for name in MERGED[0]]
 
 
 def _group(path: Path) -> list[Path]:
