@@ -323,3 +323,12 @@ def test_the_noise_floor_table_is_what_ssrl_noise_floor_summary_prints():
     assert len(files) == 8
     printed = summary_table([read_json(f) for f in files])
     assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
+
+
+def test_the_decay_probe_table_is_what_ssrl_report_prints():
+    """docs/benchmark.md: `ssrl report` over the three runs of SSRL with a short window."""
+    from ssrl.experiments.report import report
+
+    runs = [RESULTS / "ssrl-decay-release" / f"seed{s}" for s in range(3)]
+    printed = report(runs)
+    assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
