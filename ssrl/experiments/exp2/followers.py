@@ -65,16 +65,11 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
     """
     exp1_dir = Path(exp1_dir)
     path = exp1_dir / f"follower_{base_file(name)}.npz"
-    if stateless(name):  # nothing learned in Exp1, so no file: built as Exp1 built it
-        seed = np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
-        return build_follower(name, truck.DEFAULT_GOALS, _exp1_follower_config(exp1_dir), seed)
-    rng = np.random.default_rng(
-        np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
-    )
+    seed = np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
     # A user's Follower, or one of ours that is not a modular learner (the reactive ones,
-    # random): built as Exp1 built it, then given the state it saved there.
+    # random, straight): built as Exp1 built it, then given the state it saved there, where
+    # it keeps any (`straight` keeps none, so Exp1 wrote no file for it).
     if not _modular(name):
-        seed = np.random.SeedSequence([config.seed, zlib.crc32(f"exp2:{name}".encode())])
         follower = build_follower(name, truck.DEFAULT_GOALS, _exp1_follower_config(exp1_dir), seed)
         if hasattr(follower, "load_state_dict"):
             follower.load_state_dict(load_npz(path))
@@ -93,5 +88,5 @@ def follower_from_exp1(name: str, exp1_dir: str | os.PathLike, config: Exp2Confi
     else:
         follower = base
     # Exp2's seed, not the saved stream: seeds must differ in the Follower's exploration too.
-    follower.rng = rng
+    follower.rng = np.random.default_rng(seed)
     return follower
