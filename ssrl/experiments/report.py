@@ -446,6 +446,27 @@ def _interval(s: Mapping | None, digits: int = 2) -> str:
 REACTIVE_PREFIX = "reactive"  # the compliance Followers' names (followers.reactive)
 
 
+def _references(
+    names: Sequence[str], success: Callable[[str], Mapping | None]
+) -> tuple[str | None, list[str]]:
+    """The headline's references among `names`: the best reactive Follower (the `reactive*`
+    one with the highest mean success) and `oracle`, each where present."""
+    reactive = [n for n in names if n.startswith(REACTIVE_PREFIX) and success(n)]
+    best = max(reactive, key=lambda n: success(n)["mean"], default=None)
+    return best, [r for r in (best, "oracle") if r is not None and r in names]
+
+
+def _versus(name: str, success: Callable[[str], Mapping | None], refs: Sequence[str]) -> list:
+    """`name`'s paired difference to each reference ("0" against itself)."""
+    return ["0" if r == name else _signed(_paired(success(name), success(r))) for r in refs]
+
+
+def _delay_cell(delay: Mapping | None, n: int) -> str:
+    if delay is not None and delay.get(UND):  # some seed's median switch never detected
+        return _stat(delay, 0, n, UND)
+    return _interval(delay, 0)
+
+
 def exp1_headline_table(sweep: Mapping) -> str:
     """One row per Follower of an Experiment 1 sweep's switching blocks: success at each k
     (mean [95 % t interval] over seeds), its paired difference to the best reactive Follower
@@ -467,9 +488,10 @@ def exp1_headline_table(sweep: Mapping) -> str:
     def success(name: str, k) -> Mapping | None:
         return blocks[name].get(k, {}).get("success_rate")
 
-    reactive = [n for n in followers if n.startswith(REACTIVE_PREFIX) and success(n, k0)]
-    best = max(reactive, key=lambda n: success(n, k0)["mean"], default=None)
-    refs = [r for r in (best, "oracle") if r is not None and r in followers]
+    def first(name: str) -> Mapping | None:
+        return success(name, k0)
+
+    best, refs = _references(list(followers), first)
     n = len(sweep["completed_seeds"])
     lines = [
         _header(
@@ -488,15 +510,8 @@ def exp1_headline_table(sweep: Mapping) -> str:
     for name in followers:
         e = blocks[name].get(k0, {})
         recognizes = "n_switches" in e
-        cells = [_interval(success(name, k)) for k in ks]
-        cells += [
-            "0" if r == name else _signed(_paired(success(name, k0), success(r, k0))) for r in refs
-        ]
-        delay = e.get("detection_delay_median") if recognizes else None
-        if delay is not None and delay.get(UND):  # some seed's median switch never detected
-            cells.append(_stat(delay, 0, n, UND))
-        else:
-            cells.append(_interval(delay, 0))
+        cells = [_interval(success(name, k)) for k in ks] + _versus(name, first, refs)
+        cells.append(_delay_cell(e.get("detection_delay_median") if recognizes else None, n))
         cells.append(_interval(e.get("false_switch_rate")) if recognizes else "-")
         lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
     if best is not None:
@@ -514,9 +529,7 @@ def exp2_headline_table(sweep: Mapping) -> str:
     def success(name: str) -> Mapping | None:
         return followers[name].get("success_last100")
 
-    reactive = [n for n in followers if n.startswith(REACTIVE_PREFIX) and success(n)]
-    best = max(reactive, key=lambda n: success(n)["mean"], default=None)
-    refs = [r for r in (best, "oracle") if r is not None and r in followers]
+    best, refs = _references(list(followers), success)
     n = len(sweep["completed_seeds"])
     lines = [
         _header(
@@ -534,12 +547,8 @@ def exp2_headline_table(sweep: Mapping) -> str:
     for name, o in followers.items():
         recognizes = o.get("n_switches") is not None  # its belief is timed, as in the tables
         cells = [_interval(success(name)), _interval(o.get("success_rate"))]
-        cells += ["0" if r == name else _signed(_paired(success(name), success(r))) for r in refs]
-        delay = o.get("detection_delay_median") if recognizes else None
-        if delay is not None and delay.get(UND):
-            cells.append(_stat(delay, 0, n, UND))
-        else:
-            cells.append(_interval(delay, 0))
+        cells += _versus(name, success, refs)
+        cells.append(_delay_cell(o.get("detection_delay_median") if recognizes else None, n))
         rate = o.get("false_switch_rate") if recognizes else None
         cells.append(_interval(rate) if rate and rate.get("mean") is not None else "-")
         lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
@@ -851,9 +860,9 @@ def report(run_dirs: Sequence[str | os.PathLike], merge: bool = False) -> str:
     """The tables of `ssrl report`: Experiment 1 or Experiment 2 runs, by their summary.json,
     or sweeps (a sweep folder or its sweep.json), one after the other, or with `merge` the
     sweeps' tables as one sweep's (`merge_sweeps`)."""
-    sweeps = [_sweep_file(d) for d in run_dirs]
     if merge:
         return "\n\n".join(sweep_report(s) for s in _loaded_sweeps(run_dirs, "--merge", True))
+    sweeps = [_sweep_file(d) for d in run_dirs]
     if any(sweeps):
         if not all(sweeps):
             raise ValueError("ssrl report takes run folders or sweep folders, not a mix")
