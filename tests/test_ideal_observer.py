@@ -96,16 +96,24 @@ def test_saves_and_loads():
             np.testing.assert_array_equal(v, b.state_dict()[k])
 
 
-def test_exp2_ideal_observer_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_path):
+def _saved_with_marked_tables(kind: str, folder, scale: int):
+    """A fresh `kind` whose Q-tables are told apart from fresh ones (table i holds its cell
+    indices times i + scale), saved as Exp1 saves it in `folder`."""
     from ssrl.config import FollowerConfig
-    from ssrl.experiments import exp2
-    from ssrl.storage import atomic_savez, read_json
+    from ssrl.storage import atomic_savez
 
-    goals = dict(truck.DEFAULT_GOALS)
-    ssrl = build_follower("ssrl", goals, FollowerConfig(), 0)
-    for i, q in enumerate(ssrl.q):
-        q._values[:] = np.arange(q._values.size).reshape(q._values.shape) * (i + 1)
-    atomic_savez(tmp_path / "follower_ssrl.npz", ssrl.state_dict())
+    f = build_follower(kind, dict(truck.DEFAULT_GOALS), FollowerConfig(), 0)
+    for i, q in enumerate(f.q):
+        q._values[:] = np.arange(q._values.size).reshape(q._values.shape) * (i + scale)
+    atomic_savez(folder / f"follower_{kind}.npz", f.state_dict())
+    return f
+
+
+def test_exp2_ideal_observer_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_path):
+    from ssrl.experiments import exp2
+    from ssrl.storage import read_json
+
+    ssrl = _saved_with_marked_tables("ssrl", tmp_path, scale=1)
     config = exp2.Exp2Config(followers=("ideal-observer",), from_dir=str(tmp_path), episodes=2)
     f = exp2.follower_from_exp1("ideal-observer", tmp_path, config)
     assert isinstance(f, IdealObserverFollower) and not f.listens
@@ -120,15 +128,10 @@ def test_exp2_ideal_observer_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_pat
 def test_exp2_ideal_observer_own_acts_with_the_tables_of_its_own_exp1_run(tmp_path):
     """ideal-observer-own is to ideal-observer what oracle-own is to oracle: the tables it
     learned itself, for where the trained SSRL's cannot drive."""
-    from ssrl.config import FollowerConfig
     from ssrl.experiments import exp2
-    from ssrl.storage import atomic_savez, read_json
+    from ssrl.storage import read_json
 
-    goals = dict(truck.DEFAULT_GOALS)
-    own = build_follower("ideal-observer", goals, FollowerConfig(), 0)
-    for i, q in enumerate(own.q):
-        q._values[:] = np.arange(q._values.size).reshape(q._values.shape) * (i + 2)
-    atomic_savez(tmp_path / "follower_ideal-observer.npz", own.state_dict())
+    own = _saved_with_marked_tables("ideal-observer", tmp_path, scale=2)
     names = ("ideal-observer-own",)
     config = exp2.Exp2Config(followers=names, from_dir=str(tmp_path), episodes=2)
     exp2.check_from_dir(config)  # its file is the Exp1 ideal observer's
