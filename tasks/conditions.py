@@ -186,6 +186,19 @@ class ConditionState:
             self._set_grip(physics, self.holding(float(physics.data.time)))
         return action
 
+    def save(self) -> tuple:
+        """What `apply` changes, for `restore`: a fork of the physics (`engine.identifiability`)
+        runs the task's `before_step` on its copy and must leave the run's conditions as they
+        were (the Leader's delayed commands above all; the grip is on the shared model)."""
+        return (tuple(self._queue), self._holding)
+
+    def restore(self, saved: tuple, physics) -> None:
+        queue, holding = saved
+        self._queue.clear()
+        self._queue.extend(queue)
+        if self.c.intermittent:
+            self._set_grip(physics, holding)
+
     def _set_grip(self, physics, holding: bool) -> None:
         opt = physics.model.ptr.opt
         bit = 1 << LEADER_GROUP

@@ -48,8 +48,18 @@ class _Watcher(ConstantFollower):
         return super().act(obs)
 
 
-def test_fork_reproduces_the_real_step_and_leaves_the_run_alone():
-    env = _env()
+@pytest.mark.parametrize(
+    "conditions",
+    [
+        {},
+        {"leader_delay": 2},  # the Leader's commands queue in the task's state
+        {"release_after": 1.0},  # the grip, on the shared model
+        {"leader_duty": 0.5, "dropout_window": 0.5},
+    ],
+    ids=["paper", "delay", "release", "dropouts"],
+)
+def test_fork_reproduces_the_real_step_and_leaves_the_run_alone(conditions):
+    env = _env(**conditions)
     fork = PhysicsFork(env)
     env.task.set_goal("right")
     ts = env.reset()
@@ -62,6 +72,8 @@ def test_fork_reproduces_the_real_step_and_leaves_the_run_alone():
         fork.predict([-0.7, 3.0, 0.7, -3.0])  # another branch: must not touch the run
         ts = env.step(action)
         np.testing.assert_array_equal(predicted, sense_timestep(ts))
+    if conditions:
+        return
     # The run with a probe is the run without one, bit for bit.
     plain = run_trial(_env(), PDLeader(GOALS), ConstantFollower(0.2, 3.0), "right", record=True)
     env = _env()

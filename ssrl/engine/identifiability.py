@@ -84,11 +84,16 @@ class PhysicsFork:
         self.calls += 1
         src, dst = self.physics._raw_data, self.copy._raw_data
         mujoco.mj_copyData(dst, self.physics._raw_model, src)
+        conditions = getattr(self.env.task, "_conditions", None)
+        saved = None if conditions is None else conditions.save()
         try:
             self.env.task.before_step(np.asarray(action, np.float64), self.copy)
             self.copy.step(self.n_sub)
         except PHYSICS_FAULTS:
             return None
+        finally:  # the task's conditions as the run left them (the delayed commands, the grip)
+            if saved is not None:
+                conditions.restore(saved, self.physics)
         # The task's own observation of the fork: the same arithmetic as the run's.
         out = sense_observation(self.env.task.get_observation(self.copy))
         return out if np.all(np.isfinite(out)) else None
