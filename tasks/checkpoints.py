@@ -312,6 +312,7 @@ class Checkpoints(base.Task):
         self.subgoal = int(node)
         self.reached = None
         self._segment_start = self._time
+        self._conditions.new_goal()  # a segment: with release_clock "goal" the Leader shows it
 
     def initialize_episode(self, physics: Physics) -> None:
         r = self.random

@@ -16,6 +16,11 @@ paper's task, and with every default the task is bit for bit the paper's.
   then lets go ("show and release"). ``leader_duty`` d in (0, 1] with ``dropout_window`` w
   (s): each w-second window of the trial it holds with probability d, drawn per trial from the
   task's random state (d = 1: always). Both together: it holds only while both say so.
+  ``release_clock`` says where their time counts from: ``"episode"`` (default) from the
+  episode's start, ``"goal"`` from the Leader's latest new goal (each Experiment 2 segment's
+  sub-goal, an Experiment 1 mid-trial switch), so it shows every new goal for T s and then
+  lets go again ("show each move, then release"). Where the goal changes only between
+  episodes (Experiment 1's trials without a mid-trial switch) the two clocks are one.
 - Follower sensor noise, Gaussian, independent per reading, drawn per trial from the task's
   random state: ``yaw_rate_noise`` (rad/s), ``heading_reading_noise`` (rad) and
   ``position_reading_noise`` (m, per axis), standard deviations. `TYPICAL_NOISE` gives levels
@@ -61,12 +66,16 @@ TYPICAL_NOISE = {
 }
 
 
+CLOCKS = ("episode", "goal")  # release_clock's values
+
+
 @dataclass(frozen=True)
 class Conditions:
     """The task's conditions; every default is the paper's task (see the module's doc)."""
 
     authority: float = 0.5
     release_after: float | None = None  # s
+    release_clock: str = "episode"  # or "goal"
     leader_duty: float = 1.0
     dropout_window: float = 1.0  # s
     yaw_rate_noise: float = 0.0  # rad/s
@@ -78,6 +87,8 @@ class Conditions:
         _number("authority", self.authority, 0.0, 1.0)
         if self.release_after is not None:
             _number("release_after", self.release_after, 0.0, math.inf)
+        if self.release_clock not in CLOCKS:
+            raise ValueError(f"release_clock must be one of {CLOCKS}, got {self.release_clock!r}")
         _number("leader_duty", self.leader_duty, 0.0, 1.0, low_open=True)
         _number("dropout_window", self.dropout_window, 0.0, math.inf, low_open=True)
         for key in TYPICAL_NOISE:
@@ -146,6 +157,8 @@ class ConditionState:
         self._noise = (0.0, 0.0, 0.0, 0.0)
         self._queue: collections.deque = collections.deque()
         self._drop_rng = self._noise_rng = None
+        self._origin = 0.0  # physics time the release clock counts from
+        self._restart = False
 
     def begin(self, random: np.random.RandomState, physics) -> None:
         c = self.c
@@ -156,11 +169,21 @@ class ConditionState:
             self._noise_rng = np.random.default_rng(noise)
         self._windows = []
         self._queue.clear()
+        self._origin = 0.0
+        self._restart = False
         if c.intermittent:
             self._set_grip(physics, True)
 
+    def new_goal(self) -> None:
+        """The Leader has a new goal: with ``release_clock="goal"`` the release clock restarts at
+        the next control step (the Leader takes the handle again and shows it), with fresh
+        drop-out windows; with the episode clock nothing changes."""
+        if self.c.release_clock == "goal":
+            self._restart = True
+
     def holding(self, time: float) -> bool:
-        """Whether the Leader holds the handle at `time` (s since the trial began)."""
+        """Whether the Leader holds the handle at `time` (s on the release clock: since the
+        trial began, or since its latest new goal)."""
         c = self.c
         if c.release_after is not None and time >= c.release_after - 1e-9:
             return False
@@ -183,17 +206,21 @@ class ConditionState:
                 late = (0.0, 0.0)  # nothing has reached the handle yet: the hand rests
             action = np.array([late[0], late[1], action[2], action[3]])
         if c.intermittent:
-            self._set_grip(physics, self.holding(float(physics.data.time)))
+            if self._restart:
+                self._origin = float(physics.data.time)
+                self._windows = []
+                self._restart = False
+            self._set_grip(physics, self.holding(float(physics.data.time) - self._origin))
         return action
 
     def save(self) -> tuple:
         """What `apply` changes, for `restore`: a fork of the physics (`engine.identifiability`)
         runs the task's `before_step` on its copy and must leave the run's conditions as they
         were (the Leader's delayed commands above all; the grip is on the shared model)."""
-        return (tuple(self._queue), self._holding)
+        return (tuple(self._queue), self._holding, self._origin, self._restart)
 
     def restore(self, saved: tuple, physics) -> None:
-        queue, holding = saved
+        queue, holding, self._origin, self._restart = saved
         self._queue.clear()
         self._queue.extend(queue)
         if self.c.intermittent:
@@ -239,6 +266,7 @@ def conditions_from(kwargs: Mapping) -> Conditions:
 
 
 __all__ = [
+    "CLOCKS",
     "ConditionState",
     "Conditions",
     "LEADER_GROUP",

@@ -312,7 +312,7 @@ class Push(base.Task):
         arena_half_size: leaving the square |x|, |y| < this (m) ends the episode.
         random: seed or RandomState for the start-pose noise (and the conditions' draws).
         conditions: `tasks.conditions.Conditions` by keyword (authority, release_after,
-          leader_duty, dropout_window, yaw_rate_noise, heading_reading_noise,
+          release_clock, leader_duty, dropout_window, yaw_rate_noise, heading_reading_noise,
           position_reading_noise, leader_delay); the defaults are the paper's task.
         """
         self.goals = validate_goals(DEFAULT_GOALS if goals is None else goals)
@@ -356,7 +356,10 @@ class Push(base.Task):
     def set_goal(self, name: str) -> None:
         if name not in self.goals:
             raise ValueError(f"unknown goal {name!r}; this arena has {list(self._goal_names)}")
-        self._goal_index = self._goal_names.index(name)
+        index = self._goal_names.index(name)
+        if index != self._goal_index:
+            self._conditions.new_goal()
+        self._goal_index = index
 
     def initialize_episode(self, physics: Physics) -> None:
         r = self.random

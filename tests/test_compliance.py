@@ -210,6 +210,13 @@ def test_a_held_condition_is_under_every_point_and_named_in_the_table(tmp_path, 
     ]
     with pytest.raises(ConfigError, match="--base takes KEY=V, one value"):
         compliance_main([*args[:2], "--base", "release_after=1,2", "--out", str(out)])
+    # The release clock is a name; the others are numbers, and a word among them is refused.
+    assert compliance._parse_sweep("release_clock=goal,episode") == (
+        "release_clock",
+        ("goal", "episode"),
+    )
+    with pytest.raises(ConfigError, match="'goal' is not a number"):
+        compliance._parse_sweep("release_after=goal")
 
 
 def test_two_trials_end_to_end(tmp_path):

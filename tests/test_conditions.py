@@ -25,6 +25,8 @@ def settle(physics, action, seconds=3.0):
         ("authority", -0.1),
         ("authority", math.nan),
         ("release_after", -1.0),
+        ("release_clock", "segment"),
+        ("release_clock", None),
         ("leader_duty", 0.0),
         ("leader_duty", 1.2),
         ("dropout_window", 0.0),
@@ -123,6 +125,52 @@ def test_show_and_release_leaves_the_follower_alone(load):
     # The next trial starts held again.
     env.reset()
     assert _run(env, [theta_l, 0.0, theta_f, omega_f], 1)[0][0]
+
+
+def test_goal_clock_shows_each_new_goal_then_releases():
+    """With release_clock "goal" the Leader takes the handle again whenever its goal changes
+    (an Exp2 segment, an Exp1 mid-trial switch) and lets go T s later; the episode clock
+    lets go once. Setting the goal it already has restarts nothing."""
+    per = round(1.0 / truck.CONTROL_TIMESTEP)  # T = 1 s in control steps
+    for clock in ("episode", "goal"):
+        env = truck.load(
+            "push", task_kwargs={"random": 0, "release_after": 1.0, "release_clock": clock}
+        )
+        env.reset()
+        holds = [h for h, _ in _run(env, [0.3, 3.0, 0.0, 3.0], 15)]
+        env.task.set_goal(env.task.goal)  # the same goal: not new
+        holds += [h for h, _ in _run(env, [0.3, 3.0, 0.0, 3.0], 5)]
+        env.task.set_goal("right")
+        holds += [h for h, _ in _run(env, [0.3, 3.0, 0.0, 3.0], 15)]
+        expected = [True] * per + [False] * (20 - per)
+        expected += ([True] * per if clock == "goal" else [False] * per) + [False] * (15 - per)
+        assert holds == expected, clock
+    env = checkpoints.load(task_kwargs={"random": 0, "release_after": 0.5, "release_clock": "goal"})
+    env.reset()
+    env.task.set_subgoal(1)
+    first = [h for h, _ in _run(env, [0.0, 2.0, 0.0, 2.0], 8)]
+    env.task.set_subgoal(2)  # every segment is a new goal, and is shown
+    second = [h for h, _ in _run(env, [0.0, 2.0, 0.0, 2.0], 8)]
+    assert first == second == [True] * 5 + [False] * 3
+
+
+def test_goal_clock_is_the_episode_clock_without_mid_trial_switches():
+    """Goals that change only between trials give the same run under either clock, bit for
+    bit: an Exp1 trained under one may meet an Exp2 under the other."""
+    paths = []
+    for clock in ("episode", "goal"):
+        env = truck.load(
+            "push", task_kwargs={"random": 3, "release_after": 0.7, "release_clock": clock}
+        )
+        path = []
+        for goal in ("up", "right", "right", "upper_right"):
+            env.task.set_goal(goal)
+            env.reset()
+            for i in range(20):
+                env.step([0.4, 3.0, 0.1 * math.sin(i), 2.5])
+                path.append(env.physics.data.qpos.copy())
+        paths.append(np.array(path))
+    np.testing.assert_array_equal(*paths)
 
 
 def test_dropouts_follow_the_duty_cycle_and_the_trial_seed():

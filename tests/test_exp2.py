@@ -355,6 +355,19 @@ def test_the_fair_oracle_acts_with_a_copy_of_the_trained_ssrl_tables(tmp_path):
         ConfigError, match=r'trained under task_kwargs \{\}, .*"release_after": 2.0'
     ):
         exp2.check_from_dir(released)
+    # The release clock: the same task where no Exp1 trial switched midway, not otherwise.
+    trained = {"release_after": 2.0}
+    shown = replace(config, task_kwargs={"release_after": 2.0, "release_clock": "goal"})
+    for mid, refused in ((0, False), (150, True)):
+        atomic_write_json(
+            tmp_path / "config.json",
+            {"experiment": "exp1", "config": {"task_kwargs": trained, "mid_trial_trials": mid}},
+        )
+        if refused:
+            with pytest.raises(ConfigError, match="release_clock"):
+                exp2.check_from_dir(shown)
+        else:
+            exp2.check_from_dir(shown)
 
 
 def test_a_follower_that_keeps_no_state_needs_no_exp1_file(tmp_path):

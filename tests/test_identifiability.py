@@ -53,7 +53,7 @@ class _Watcher(ConstantFollower):
     [
         {},
         {"leader_delay": 2},  # the Leader's commands queue in the task's state
-        {"release_after": 1.0},  # the grip, on the shared model
+        {"release_after": 1.0, "release_clock": "goal"},  # the grip, on the shared model
         {"leader_duty": 0.5, "dropout_window": 0.5},
     ],
     ids=["paper", "delay", "release", "dropouts"],

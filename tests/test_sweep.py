@@ -555,6 +555,39 @@ def test_an_exp2_sweep_on_an_exp1_sweep_reuses_its_seeds_without_training(exp2_s
             "exp2", "0", root / "other", exp1_sweep=root / "e1", trials_per_phase=3, **EXP2_TINY
         )
     assert not (root / "other").exists()
+    # Exp2's conditions must be those its seeds were trained under; the release clock alone
+    # differs from none where no Exp1 trial switched midway (run below: trained alike).
+    with pytest.raises(SweepError, match=r'trained under task_kwargs \{\}.*"release_after"'):
+        run_sweep(
+            "exp2", "0", root / "other", exp1_sweep=root / "e1",
+            task_kwargs={"release_after": 2.0}, **EXP2_TINY,
+        )  # fmt: skip
+    assert not (root / "other").exists()
+
+
+def test_an_exp2_sweep_may_show_each_move_to_followers_trained_under_release(exp2_sweeps, tmp_path):
+    """An Exp1 with no mid-trial switch ran the goal clock's task, so an Exp2 under
+    release_clock "goal" reuses its seeds as they are (not one file written again); one with
+    mid-trial switches did not, and is refused before anything runs."""
+    root = exp2_sweeps[0]
+    shown = dict(task_kwargs={"release_after": 2.0, "release_clock": "goal"}, **EXP2_TINY)
+    with pytest.raises(SweepError, match=r'under task_kwargs \{\}.*"release_clock"'):
+        run_sweep("exp2", "0", tmp_path / "refused", exp1_sweep=root / "e1", **shown)
+    assert not (tmp_path / "refused").exists()
+    released = {"release_after": 2.0}
+    run_sweep(
+        "exp1", "0", tmp_path / "e1", workers=1, quiet=True, figures=False,
+        followers=("ssrl", "single"), task_kwargs=released,
+        **{**EXP1_TINY, "mid_trial_trials": 0},
+    )  # fmt: skip
+    before = _files(tmp_path / "e1")
+    sweep = run_sweep(
+        "exp2", "0", tmp_path / "shown", exp1_sweep=tmp_path / "e1", workers=1, quiet=True,
+        figures=False, **shown,
+    )  # fmt: skip
+    assert _files(tmp_path / "e1") == before
+    assert sweep["config"]["exp2"]["task_kwargs"] == shown["task_kwargs"]
+    assert sweep["config"]["exp1"]["task_kwargs"] == released
 
 
 def test_the_same_exp2_sweep_again_re_summarizes_its_finished_seeds(exp2_sweeps, tmp_path):

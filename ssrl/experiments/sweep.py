@@ -66,6 +66,7 @@ from ssrl.experiments.exp2 import (
     base_file,
     check_from_dir,
     run_exp2,
+    trained_alike,
 )
 from ssrl.experiments.metrics import CONFIDENCE, merged_order, moving_average, t_interval
 from ssrl.experiments.report import sweep_report
@@ -305,7 +306,10 @@ def _exp2_build(seed: int, options: Mapping[str, Any], run_dir: Path) -> Exp2See
         kwargs["task_kwargs"] = dict(options["task_kwargs"])
     if "from_dir" in options:
         return Exp2Seed(Exp2Config(from_dir=str(Path(options["from_dir"]).resolve()), **kwargs))
-    exp1 = _exp1_config(seed, options, "exp1_followers")
+    exp1_options = dict(options)
+    if "exp1_task_kwargs" in options:
+        exp1_options["task_kwargs"] = options["exp1_task_kwargs"]
+    exp1 = _exp1_config(seed, exp1_options, "exp1_followers")
     if "exp1_sweep" in options:
         exp1_dir = Path(options["exp1_sweep"]) / f"seed{seed}"
     else:
@@ -348,6 +352,16 @@ def _exp2_check(config: Exp2Seed) -> None:
         except FileNotFoundError as e:
             raise SweepError(f"--from {e}") from None
         return
+    exp1 = {
+        "task_kwargs": config.exp1.task_kwargs,
+        "mid_trial_trials": config.exp1.mid_trial_trials,
+    }
+    if not trained_alike(exp1, config.exp2.task_kwargs):
+        raise SweepError(
+            f"the Exp1 was trained under task_kwargs {json.dumps(config.exp1.task_kwargs)}, "
+            f"Experiment 2 runs under {json.dumps(config.exp2.task_kwargs)}: train an Exp1 "
+            "under these"
+        )
     trained = {file_label(n) for n in config.exp1.followers}
     needed = [n for n in config.exp2.followers if (n in FOLLOWERS or n in EXP2_FOLLOWERS)]
     missing = sorted({base_file(n) for n in needed} - trained)
@@ -780,6 +794,9 @@ def _exp1_sweep_defaults(exp1_sweep: Path) -> dict[str, Any]:
     out = {k: config[k] for k in EXP1_OPTIONS if k in config}
     if "followers" in config:
         out["exp1_followers"] = tuple(config["followers"])
+    # Its seeds were trained under these conditions, whatever --task-kwargs gives Exp2 (whose
+    # run checks that the two agree: `exp2.run.check_from_dir`).
+    out["exp1_task_kwargs"] = dict(config.get("task_kwargs") or {})
     return out
 
 

@@ -538,6 +538,9 @@ def _parse_sweep(text: str, flag: str = "--sweep") -> tuple[str, tuple]:
         if raw == "never":
             out.append(None)
             continue
+        if key.strip() == "release_clock":  # a name, not a number
+            out.append(raw)
+            continue
         try:
             out.append(int(raw) if key.strip() == "leader_delay" else float(raw))
         except ValueError:

@@ -78,6 +78,7 @@ from ssrl.experiments.exp2.run import (
     read_trials,
     run_exp2,
     train_exp1,
+    trained_alike,
 )
 from ssrl.followers.lattice import LatticeFollower
 
@@ -108,6 +109,7 @@ __all__ = [
     "planner_seed",
     "read_trials",
     "run_episode",
+    "trained_alike",
     "run_exp2",
     "summarize_exp2",
     "switch_metrics",

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import zlib
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 
@@ -152,6 +153,22 @@ def train_exp1(config: Exp2Config, run_dir: Path, workers: int | None, quiet: bo
     return exp1_dir
 
 
+def trained_alike(exp1: Mapping, task_kwargs: Mapping) -> bool:
+    """Whether Followers trained by an Experiment 1 of config `exp1` (its config.json's
+    "config") met the task conditions `task_kwargs` in training. Where no trial switched its
+    goal midway the goal changed only between trials, where the release clocks agree
+    (`tasks.conditions`), so ``release_clock`` is set aside: Followers trained under show and
+    release may meet an Exp2 Leader who shows each segment's move."""
+
+    def as_trained(kwargs: Mapping) -> dict:
+        kwargs = dict(kwargs)
+        if not exp1.get("mid_trial_trials", 0):
+            kwargs.pop("release_clock", None)
+        return kwargs
+
+    return as_trained(exp1.get("task_kwargs", {})) == as_trained(task_kwargs)
+
+
 def check_from_dir(config: Exp2Config) -> None:
     """Refuses, before any work, an Exp1 folder that lacks a trained Follower we need, or
     whose Followers were trained under other task conditions than this Experiment 2's (a
@@ -160,8 +177,9 @@ def check_from_dir(config: Exp2Config) -> None:
         return
     from_dir = Path(config.from_dir)
     if (from_dir / "config.json").exists():
-        trained = read_json(from_dir / "config.json").get("config", {}).get("task_kwargs", {})
-        if dict(trained) != dict(config.task_kwargs):
+        exp1 = read_json(from_dir / "config.json").get("config", {})
+        trained = exp1.get("task_kwargs", {})
+        if not trained_alike(exp1, config.task_kwargs):
             raise ConfigError(
                 f"{from_dir} was trained under task_kwargs {json.dumps(trained)}, this "
                 f"Experiment 2 runs under {json.dumps(config.task_kwargs)}: give Exp2 the same "
