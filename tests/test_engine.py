@@ -359,7 +359,9 @@ def test_a_users_follower_runs_in_exp2_by_name(trained, tmp_path, monkeypatch):
     spec = "examples.custom_follower:make"
     config = tiny2(trained, episodes=2, followers=(spec, "single"))
     summary = run_exp2(config, tmp_path, workers=1, quiet=True, figures=False)
-    assert summary["followers"][spec]["belief"] == "selected goal"
+    # A user's Follower that does not say it believes its goal has no belief to time.
+    assert summary["followers"][spec]["belief"] is None
+    assert "detection_delay_median" not in summary["followers"][spec]
     assert len(exp2.read_trials(tmp_path / "trials.csv")[spec]) == 2
 
 

@@ -269,15 +269,13 @@ def test_exp2_runs_end_to_end(tmp_path):
     summary = read_json(out / "summary.json")
     for name in exp2.ALL_FOLLOWERS:
         f = summary["followers"][name]
-        for key in (
-            "success_rate",
-            "success_last100",
-            "detection_delay_median",
-            "detection_delay_p90",
-            "false_switch_rate",
-            "learning_curve",
-        ):
+        for key in ("success_rate", "success_last100", "learning_curve"):
             assert key in f
+        # The belief is timed only where it is inferred (as in Exp1): a recognizer's situation
+        # or the ideal observer's posterior; told and single Followers have none to time.
+        timed = name in exp2.RECOGNIZERS or name.startswith("ideal-observer")
+        for key in ("detection_delay_median", "detection_delay_p90", "false_switch_rate"):
+            assert (key in f) == timed, (name, key)
         assert (out / f"follower_{name}.npz").exists()
     assert (out / "trajectories.png").stat().st_size > 0
     assert (out / "success.png").stat().st_size > 0

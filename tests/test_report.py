@@ -20,12 +20,20 @@ def _exp2_summary(seed: int, success: float, delay: float | None) -> dict:
         "success_rate": success / 2,
         "detection_delay_median": delay,
         "detection_delay_p90": None,
+        "n_switches": 3,
         "false_switch_rate": 1.0,
         "situation_purity": success,
         "status_counts": {"final_goal": 3, "cliff": 1},
         "paths_last100": {"U+R+R": 3, "R+U+R": 1},
     }
-    return {"experiment": "exp2", "seed": seed, "episodes": 4, "followers": {"ssrl": follower}}
+    # A Follower with no inferred belief: its summary has no delays at all.
+    untimed = {k: v for k, v in follower.items() if "delay" not in k and "switch" not in k}
+    return {
+        "experiment": "exp2",
+        "seed": seed,
+        "episodes": 4,
+        "followers": {"ssrl": follower, "reactive": untimed},
+    }
 
 
 def _write(tmp_path, name: str, summary: dict):
@@ -50,6 +58,8 @@ def test_exp2_report_gives_mean_sample_sd_t_interval_and_seed_values(tmp_path):
     assert "| — in 1 of 2 (4, —) |" in text  # one seed's median undetected: no mean over the rest
     assert "— in 2 of 2 (—, —)" in text  # p90 undetected in both seeds
     assert "final_goal 6, cliff 2" in text and "U+R+R 75 %, R+U+R 25 %" in text
+    reactive = next(line for line in text.splitlines() if line.startswith("| `reactive` |"))
+    assert reactive.split(" | ")[3:6] == ["-", "-", "-"]  # not "undetected": no belief
 
 
 def test_report_refuses_a_mix_of_experiments(tmp_path):

@@ -516,7 +516,9 @@ def test_an_exp2_sweep_trains_each_seed_s_own_exp1_then_runs_exp2(exp2_sweeps):
     per_seed = [json.loads((out / f"seed{s}/summary.json").read_text()) for s in (0, 1)]
     for name in EXP2_TINY["followers"]:
         o = own["followers"][name]["overall"]
-        for metric in ("success_rate", "false_switch_rate"):
+        timed = ("false_switch_rate",) if name == "ssrl" else ()  # `single` infers no belief
+        assert ("false_switch_rate" in o) == bool(timed)
+        for metric in ("success_rate", *timed):
             vals = [p["followers"][name][metric] for p in per_seed]
             assert o[metric]["values"] == {"0": vals[0], "1": vals[1]}
             assert o[metric]["mean"] == pytest.approx(np.mean(vals))

@@ -134,6 +134,14 @@ def exp1_report(run_dirs: Sequence[str | os.PathLike]) -> str:
     return "\n".join(lines)
 
 
+def _belief_cell(entries: Sequence[Mapping], key: str, digits: int = 2) -> str:
+    """`mean_sd` of a belief's timing over seeds; "-" for a Follower with no inferred belief
+    (no n_switches: told, reactive), whose delays are not undetected but do not apply."""
+    if not all("n_switches" in e for e in entries):
+        return "-"
+    return mean_sd([e.get(key) for e in entries], digits)
+
+
 def mean_sd(values: Sequence[float | None], digits: int = 2) -> str:
     """Mean ± sample standard deviation [95 % Student-t interval] over seeds, then the per-seed
     values in seed order. A seed whose value is None (an order statistic that falls on an
@@ -192,9 +200,9 @@ def exp2_report(run_dirs: Sequence[str | os.PathLike]) -> str:
         lines.append(
             f"| `{name}` | {mean_sd([g['success_last100'] for g in got])} "
             f"| {mean_sd([g['success_rate'] for g in got])} "
-            f"| {mean_sd([g['detection_delay_median'] for g in got], 0)} "
-            f"| {mean_sd([g['detection_delay_p90'] for g in got], 0)} "
-            f"| {mean_sd([g['false_switch_rate'] for g in got])} "
+            f"| {_belief_cell(got, 'detection_delay_median', 0)} "
+            f"| {_belief_cell(got, 'detection_delay_p90', 0)} "
+            f"| {_belief_cell(got, 'false_switch_rate')} "
             f"| {_nmi_cell([g.get('situation_purity') for g in got])} "
             f"| {_nmi_cell([g.get('situation_nmi') for g in got])} |" + extra
         )

@@ -11,7 +11,7 @@ import numpy as np
 from ssrl.engine.stepper import UNSTABLE
 from ssrl.experiments.detection import DEFINITION as DETECTION_DEFINITION
 from ssrl.experiments.detection import detect
-from ssrl.experiments.exp2.config import MOVE_LETTERS, RECOGNIZERS, Exp2Config
+from ssrl.experiments.exp2.config import EXP2_FOLLOWERS, MOVE_LETTERS, RECOGNIZERS, Exp2Config
 from ssrl.experiments.metrics import (
     SITUATION_USE_SHARE,
     delay_stats,
@@ -19,6 +19,7 @@ from ssrl.experiments.metrics import (
     situation_map,
     situations_used,
 )
+from ssrl.followers.registry import resolve_follower
 
 # summary.json's situation_definition. Purity here needs no fitted map: the belief is already
 # a goal (the switching network's), so it is scored against the move directly.
@@ -109,6 +110,26 @@ def switch_metrics(steps: Mapping[str, np.ndarray], recognizes: bool) -> dict:
     } | extra
 
 
+# What switch_metrics gives of the belief's timing (the identifiability delay is the physics'
+# and stays for every Follower).
+BELIEF_KEYS = (
+    "detection_delay_median",
+    "detection_delay_p90",
+    "n_switches",
+    "undetected_switches",
+    "false_switch_rate",
+    "excess_delay_median",
+    "excess_delay_p90",
+)
+
+
+def _believes_goal(name: str) -> bool:
+    """Whether the Follower's selected goal is its belief about the Leader's (`believes_goal`,
+    as Exp1's summary asks)."""
+    kind = EXP2_FOLLOWERS.get(name, name)
+    return bool(getattr(resolve_follower(kind), "believes_goal", False))
+
+
 def summarize_exp2(
     config: Exp2Config, rows: Mapping[str, list[dict]], steps: Mapping[str, dict]
 ) -> dict:
@@ -135,6 +156,10 @@ def summarize_exp2(
         for x in last:
             paths[x["moves"]] = paths.get(x["moves"], 0) + 1
         recognizes = name in RECOGNIZERS
+        # As in Exp1's tables, a belief is timed only where the Follower infers one: a
+        # recognizer's situation, or the goal of one that believes it (the ideal observer). A
+        # told Follower's goal is the move itself, a reactive one's is no belief at all.
+        believes = not recognizes and _believes_goal(name)
         f = {
             "success_rate": float(succ.mean()),
             "success_last100": float(succ[-100:].mean()),
@@ -143,8 +168,11 @@ def summarize_exp2(
             # Episodes a physics fault ended (stepper.UNSTABLE): counted, never hidden.
             "unstable_episodes": statuses.get(UNSTABLE, 0),
             "paths_last100": dict(sorted(paths.items(), key=lambda kv: -kv[1])),
-            "belief": "situation" if recognizes else "selected goal",
+            "belief": "situation" if recognizes else "selected goal" if believes else None,
         }
-        f.update(switch_metrics(steps[name], recognizes))
+        timed = switch_metrics(steps[name], recognizes)
+        if not (recognizes or believes):
+            timed = {k: v for k, v in timed.items() if k not in BELIEF_KEYS}
+        f.update(timed)
         out["followers"][name] = f
     return out

@@ -287,12 +287,14 @@ def format_exp2_summary(summary: dict) -> str:
         f"{'false/100':>10}  paths (last 100)"
     ]
     for name, f in summary["followers"].items():
-        med, p90 = f["detection_delay_median"], f["detection_delay_p90"]
+        # A Follower with no inferred belief has no delays (absent); an undetected one, None.
+        med, p90 = f.get("detection_delay_median"), f.get("detection_delay_p90")
+        rate = f.get("false_switch_rate")
         top = ", ".join(f"{k}:{v}" for k, v in list(f["paths_last100"].items())[:3])
         lines.append(
             f"{name:<13}{f['success_rate']:>8.2f}{f['success_last100']:>8.2f}"
             f"{'-' if med is None else f'{med:g}':>10}{'-' if p90 is None else f'{p90:g}':>10}"
-            f"{f['false_switch_rate']:>10.2f}  {top}"
+            f"{'-' if rate is None else f'{rate:.2f}':>10}  {top}"
         )
     return "\n".join(lines)
 
