@@ -57,6 +57,41 @@ def test_posterior_finds_the_leaders_goal_from_the_physics(goal):
     assert goals[10:] == [goal] * (len(goals) - 10)  # within 10 steps, and then for good
 
 
+def test_noise_aware_model_adds_the_sensor_noise_of_a_steps_difference():
+    from ssrl.followers.ideal import SIGMA, noise_sigma
+
+    np.testing.assert_array_equal(noise_sigma(None), SIGMA)
+    got = noise_sigma(
+        {"position_reading_noise": 0.05, "heading_reading_noise": 0.01, "yaw_rate_noise": 0.03}
+    )
+    # dx, dy and dheading are differences of two readings; the yaw rate is one reading.
+    want = np.sqrt(SIGMA**2 + np.array([2 * 0.05**2, 2 * 0.05**2, 2 * 0.01**2, 0.03**2]))
+    np.testing.assert_allclose(got, want, rtol=1e-15)
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_a_noise_aware_observer_takes_its_model_from_the_tasks_noise(noisy):
+    """The predictor carries the task's sensor noise; the noise-aware observer's model is
+    then `noise_sigma` of it, the plain one's stays SIGMA. Without noise the two play one
+    trial bit for bit."""
+    from ssrl.followers.ideal import SIGMA, noise_sigma
+
+    kwargs = {"position_reading_noise": 0.05} if noisy else {}
+    paths = []
+    for aware in (False, True):
+        env = truck.load("push", task_kwargs={"random": 0, **kwargs})
+        f = IdealObserverFollower(env.task.goals, seed=0, noise_aware=aware)
+        attach_physics(f, env)
+        assert f.predictor.reading_noise["position_reading_noise"] == kwargs.get(
+            "position_reading_noise", 0.0
+        )
+        expected = noise_sigma(f.predictor.reading_noise) if aware else SIGMA
+        np.testing.assert_array_equal(f.sigma, expected)
+        paths.append(run_trial(env, PDLeader(env.task.goals), f, "right", record=True).path)
+    if not noisy:
+        np.testing.assert_array_equal(*paths)
+
+
 def test_mid_trial_switch_is_followed_at_the_identifiability_delay():
     from ssrl.engine.identifiability import SwitchProbe
 

@@ -124,6 +124,12 @@ def observation_predictor(env):
         return out
 
     predict.fork = fork
+    # The Follower's sensor noise (sd per reading), for an observer that models it.
+    conditions = getattr(env.task, "conditions", None)
+    predict.reading_noise = {
+        key: float(getattr(conditions, key, 0.0))
+        for key in ("position_reading_noise", "heading_reading_noise", "yaw_rate_noise")
+    }
     return predict
 
 

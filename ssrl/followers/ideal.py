@@ -83,6 +83,24 @@ class GoalFilter:
         self.log_p = new - _logsumexp(new, 0)
 
 
+def noise_sigma(noise: Mapping[str, float] | None) -> np.ndarray:
+    """The observation model's standard deviations for a Follower whose readings carry
+    independent Gaussian noise of these standard deviations (`tasks.conditions` keys:
+    position_reading_noise per axis, heading_reading_noise, yaw_rate_noise; absent: 0).
+
+    A step's change of position and of heading is the difference of two noisy readings
+    (variance 2 sigma^2), the yaw rate one reading (sigma^2); each is added in quadrature to
+    `SIGMA`, the noise-free model's floor. Successive differences share a reading
+    (correlation -1/2), which the filter, taking steps as independent, ignores: it counts a
+    little more evidence per step than there is."""
+    noise = noise or {}
+    p = float(noise.get("position_reading_noise", 0.0))
+    h = float(noise.get("heading_reading_noise", 0.0))
+    w = float(noise.get("yaw_rate_noise", 0.0))
+    added = np.array([2 * p * p, 2 * p * p, 2 * h * h, w * w])
+    return np.sqrt(SIGMA**2 + added)
+
+
 def gaussian_log_likelihood(y: np.ndarray, prediction, sigma: np.ndarray = SIGMA) -> float:
     """log N(y; prediction, diag sigma^2) up to a constant shared by every hypothesis (the
     heading residual wrapped); -inf where there is no prediction."""
@@ -106,10 +124,15 @@ class IdealObserverFollower(ModularFollower):
         seed: int | np.random.SeedSequence = 0,
         hazard: float = HAZARD,
         sigma: Sequence[float] = tuple(SIGMA),
+        noise_aware: bool = False,
     ) -> None:
+        """`noise_aware`: take the observation model's sd from the Follower's sensor noise,
+        which the predictor carries (`noise_sigma`), instead of `sigma`; the default keeps
+        `sigma` (the noise-free model, which treats noisy readings as exact)."""
         super().__init__(goals, config, seed)
         self.filter = GoalFilter(len(self.goal_names), hazard)
         self.sigma = np.asarray(sigma, np.float64)
+        self.noise_aware = bool(noise_aware)
         self._pd = PDLeader(dict(zip(self.goal_names, self._goal_list, strict=True)))
         self.predictor: Predictor | None = None
         self.predictions = 0  # predicted control steps so far (the cost)
@@ -124,6 +147,8 @@ class IdealObserverFollower(ModularFollower):
 
     def attach_predictor(self, predictor: Predictor) -> None:
         self.predictor = predictor
+        if self.noise_aware:  # the task's sensor noise, as the predictor's physics has it
+            self.sigma = noise_sigma(getattr(predictor, "reading_noise", None))
 
     # -- the filter around the modular Follower's act ------------------------------------
     def _reset_filter_trial(self) -> None:

@@ -68,6 +68,7 @@ REACTIVE = ("reactive", "reactive-filtered", "reactive-hold", "reactive-admittan
 IDEAL = "ideal-observer"
 TOLD_COPY = "ssrl.studies.compliance:told_copy"
 IDEAL_COPY = "ssrl.studies.compliance:ideal_copy"
+IDEAL_COPY_AWARE = "ssrl.studies.compliance:ideal_copy_aware"
 DEFAULT_SWEEPS: dict[str, tuple] = {
     "release_after": (0.0, 1.0, 2.0, 4.0, None),
     "leader_duty": (0.3, 0.6, 1.0),
@@ -94,12 +95,14 @@ class ComplianceConfig:
     """Trials of the k = 1 block that every Follower plays after the schedule."""
     trained: tuple[str, ...] = ("oracle", "ssrl")
     """Followers trained over the schedule under the condition (`run_exp1`)."""
-    evaluated: tuple[str, ...] = (*REACTIVE, IDEAL, TOLD_COPY, IDEAL_COPY)
+    evaluated: tuple[str, ...] = (*REACTIVE, IDEAL, TOLD_COPY, IDEAL_COPY, IDEAL_COPY_AWARE)
     """Followers that play only the k = 1 block: the reactive ones (no learning), the ideal
     observer (the oracle's end-of-schedule Q-tables; needs `oracle` in `trained`), and two
     that drive by the Leader's own PD law instead of a learned table, so that what they show
     is the goal's worth, not a learner's driving: `told_copy` (told the goal: is it reachable?)
-    and `ideal_copy` (the ideal observer's MAP goal: is it identifiable in time?)."""
+    and `ideal_copy` (the ideal observer's MAP goal: is it identifiable in time?), with
+    `ideal_copy_aware` beside it, whose model knows the sensor noise (under noise the plain
+    one takes noisy readings as exact; without noise the two are one)."""
     base: dict[str, Any] = field(default_factory=dict)
     """Conditions held at these values at every point, the swept one varied on top of them
     (say sensor noise under show and release); empty: each sweep from the paper's task."""
@@ -215,6 +218,12 @@ def ideal_copy(goals, config, seed):
     return IdealCopyFollower(goals, config, seed)
 
 
+def ideal_copy_aware(goals, config, seed):
+    """`ideal_copy` whose observation model has the Follower's sensor noise
+    (`followers.ideal.noise_sigma`)."""
+    return IdealCopyFollower(goals, config, seed, noise_aware=True)
+
+
 class IdealCopyFollower(IdealObserverFollower):
     """Infers the goal as the ideal observer does (the same filter, fed its own action) and
     steers as the Leader would toward the goal it believes; it learns nothing. It tells the
@@ -223,8 +232,10 @@ class IdealCopyFollower(IdealObserverFollower):
 
     name = "ideal-copy"
 
-    def __init__(self, goals, config=None, seed=0) -> None:
-        super().__init__(goals, config, seed)
+    def __init__(self, goals, config=None, seed=0, noise_aware: bool = False) -> None:
+        super().__init__(goals, config, seed, noise_aware=noise_aware)
+        if noise_aware:
+            self.name = "ideal-copy-aware"
         self._drive = PDLeader(dict(zip(self.goal_names, self._goal_list, strict=True)))
 
     def begin_trial(self, trial: int) -> None:

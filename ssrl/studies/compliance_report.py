@@ -55,6 +55,8 @@ def point_label(task_kwargs: Mapping[str, Any]) -> str:
 
 
 def value_label(v: Any) -> str:
+    if isinstance(v, str):  # a name (release_clock)
+        return v
     return "never" if v is None else f"{v:g}"
 
 
