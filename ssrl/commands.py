@@ -102,17 +102,24 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _exp1(args: argparse.Namespace) -> int:
+def _read_follower_config(path: str):
+    """--follower-config FILE: a JSON object of FollowerConfig fields (the rest default)."""
     from ssrl.config import ConfigError, FollowerConfig, from_dict
-    from ssrl.experiments.exp1 import Exp1Config, run_exp1
     from ssrl.storage import read_json
+
+    try:
+        return from_dict(FollowerConfig, read_json(path))
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+
+
+def _exp1(args: argparse.Namespace) -> int:
+    from ssrl.config import FollowerConfig
+    from ssrl.experiments.exp1 import Exp1Config, run_exp1
 
     follower = FollowerConfig()
     if args.follower_config:
-        try:
-            follower = from_dict(FollowerConfig, read_json(args.follower_config))
-        except ConfigError as e:
-            raise ConfigError(f"{args.follower_config}: {e}") from None
+        follower = _read_follower_config(args.follower_config)
     (options,) = [o for o in options_of(args) if o.cls is Exp1Config]
     config = options.build(args, follower=follower)
     check_followers(config.followers, "--followers")
@@ -149,6 +156,8 @@ def _sweep(args: argparse.Namespace) -> int:
     options: dict = {}
     for o in options_of(args):
         options.update(o.given(args))
+    if args.follower_config:
+        options["follower"] = _read_follower_config(args.follower_config)
     out = out_folder(args.out, f"runs/sweep-{args.experiment}")
     sweep = run_sweep(
         args.experiment,
@@ -410,6 +419,11 @@ def _add_sweep(sub) -> None:
         "with --exp1-sweep that sweep's)"
     )
     add_options(g, Exp1Config, EXP1_OPTIONS, defaults=False)
+    g.add_argument(
+        "--follower-config",
+        metavar="JSON",
+        help="JSON file of FollowerConfig fields to override, for every seed's learners",
+    )
     g = p.add_argument_group("Experiment 2 (exp2 only)")
     add_options(g, Exp2Config, ("episodes",), defaults=False)
     g.add_argument(

@@ -454,11 +454,13 @@ def test_cli_reports_each_bad_option(argv, message, tmp_path, capsys):
         ("{not json", "not valid JSON"),
     ],
 )
-def test_cli_follower_config_file_errors_name_the_file(content, message, tmp_path, capsys):
+@pytest.mark.parametrize("command", [["exp1"], ["sweep", "exp1", "--seeds", "0"]])
+def test_cli_follower_config_file_errors_name_the_file(content, message, command, tmp_path, capsys):
     path = tmp_path / "follower.json"
     path.write_text(content if isinstance(content, str) else json.dumps(content))
-    argv = ["exp1", "--follower-config", str(path), "--out", str(tmp_path / "run")]
+    argv = [*command, "--follower-config", str(path), "--out", str(tmp_path / "run")]
     assert main(argv) == 2
+    assert not (tmp_path / "run").exists()
     err = capsys.readouterr().err
     assert str(path) in err and message in err, err
 

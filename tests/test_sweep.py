@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ssrl.config import FollowerConfig, to_dict
 from ssrl.engine.progress import SeedProgress, compact_seeds
 from ssrl.experiments.exp1 import Exp1Config, run_exp1
 from ssrl.experiments.sweep import (
@@ -565,6 +566,36 @@ def test_an_exp2_sweep_on_an_exp1_sweep_reuses_its_seeds_without_training(exp2_s
             task_kwargs={"release_after": 2.0}, **EXP2_TINY,
         )  # fmt: skip
     assert not (root / "other").exists()
+
+
+def test_a_sweep_gives_every_seed_the_follower_config_it_is_given(tmp_path):
+    """--follower-config: the learners' hyper-parameters for every seed, recorded in each
+    seed's config and the sweep's; an Exp2 sweep on that Exp1 sweep reuses it as it is."""
+    from ssrl.cli import main
+
+    path = tmp_path / "follower.json"
+    path.write_text(json.dumps({"decay": 0.2}))
+    out = tmp_path / "e1"
+    argv = ["sweep", "exp1", "--seeds", "0-1", "--out", str(out), "--workers", "1"]
+    argv += ["--followers", "ssrl", "--trials-per-phase", "2", "--schedule", "1,3"]
+    assert main([*argv, "--follower-config", str(path)]) == EXIT_OK
+    for s in (0, 1):
+        cfg = json.loads((out / f"seed{s}/config.json").read_text())["config"]
+        assert cfg["follower"] == to_dict(FollowerConfig(decay=0.2))
+    sweep = json.loads((out / "sweep.json").read_text())
+    assert sweep["config"]["follower"]["decay"] == 0.2
+    before = _files(out)
+    run_sweep(
+        "exp2", "0-1", tmp_path / "e2", exp1_sweep=out, followers=("ssrl",), episodes=1,
+        workers=1, quiet=True, figures=False,
+    )  # fmt: skip
+    assert _files(out) == before  # its seeds reused: the same follower config
+    # The same sweep with another config is another run, refused in that folder.
+    with pytest.raises(SweepError, match="different config"):
+        run_sweep(
+            "exp1", "0", out, followers=("ssrl",), trials_per_phase=2, schedule="1,3",
+            follower={"decay": 0.1}, workers=1, quiet=True, figures=False,
+        )  # fmt: skip
 
 
 def test_an_exp2_sweep_may_show_each_move_to_followers_trained_under_release(exp2_sweeps, tmp_path):

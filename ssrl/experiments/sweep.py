@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from ssrl.config import ConfigError, from_dict, parse_list, to_dict
+from ssrl.config import ConfigError, FollowerConfig, from_dict, parse_list, to_dict
 from ssrl.engine import runs
 from ssrl.engine.parallel import (
     LocalBackend,
@@ -227,8 +227,26 @@ EXP1_OPTIONS = (
 )
 
 
+# With the options above, the Followers' own config (FollowerConfig: the learners'
+# hyper-parameters, `--follower-config` FILE), the same for every seed.
+EXP1_KEYS = (*EXP1_OPTIONS, "follower")
+
+
+def _follower_config(value: Any) -> FollowerConfig:
+    if isinstance(value, FollowerConfig):
+        return value
+    if not isinstance(value, Mapping):
+        raise SweepError(f"follower must be a FollowerConfig or a mapping, got {value!r}")
+    try:
+        return from_dict(FollowerConfig, value)
+    except ConfigError as e:
+        raise SweepError(f"follower config: {e}") from None
+
+
 def _exp1_config(seed: int, options: Mapping[str, Any], followers_key: str):
-    kwargs: dict[str, Any] = {k: options[k] for k in EXP1_OPTIONS if k in options}
+    kwargs: dict[str, Any] = {k: options[k] for k in EXP1_KEYS if k in options}
+    if "follower" in kwargs:
+        kwargs["follower"] = _follower_config(kwargs["follower"])
     if followers_key in options:
         kwargs["followers"] = tuple(options[followers_key])
     return Exp1Config(seed=seed, **kwargs)
@@ -283,7 +301,7 @@ def _exp1_curves(run_dir: Path) -> dict[str, dict[str, list]]:
 # -- Experiment 2: each seed's own trained Experiment 1 (or one shared), then Experiment 2 ----
 
 EXP2_OPTIONS = frozenset(
-    {"episodes", "followers", "exp1_followers", "from_dir", "exp1_sweep", *EXP1_OPTIONS}
+    {"episodes", "followers", "exp1_followers", "from_dir", "exp1_sweep", *EXP1_KEYS}
 )
 
 
@@ -428,7 +446,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         run=_exp1_run,
         cells=_exp1_cells,
         curves=_exp1_curves,
-        options=frozenset({"followers", *EXP1_OPTIONS}),
+        options=frozenset({"followers", *EXP1_KEYS}),
         run_kind=_exp1_kind,
         tables=(
             Table(
@@ -791,7 +809,7 @@ def _exp1_sweep_defaults(exp1_sweep: Path) -> dict[str, Any]:
             "an exp1 sweep"
         )
     config = data.get("config", {})
-    out = {k: config[k] for k in EXP1_OPTIONS if k in config}
+    out = {k: config[k] for k in EXP1_KEYS if k in config}
     if "followers" in config:
         out["exp1_followers"] = tuple(config["followers"])
     # Its seeds were trained under these conditions, whatever --task-kwargs gives Exp2 (whose
@@ -832,6 +850,7 @@ def run_sweep(
     from_dir: str | os.PathLike | None = None,
     exp1_sweep: str | os.PathLike | None = None,
     task_kwargs: Mapping[str, Any] | None = None,
+    follower: FollowerConfig | Mapping[str, Any] | None = None,
 ) -> dict:
     """Runs `experiment` once per seed into ``<out>/seed<N>`` and aggregates over seeds.
 
@@ -842,8 +861,9 @@ def run_sweep(
     folder that is not such a sweep).
 
     Experiment 1 takes `schedule`, `trials_per_phase`, `followers`, `switch_every`,
-    `trials_per_k`, `mid_trial_trials` and `task_kwargs` (the task's conditions; in an
-    Experiment 2 sweep they hold for its per-seed Exp1 and for Exp2). Experiment 2 takes
+    `trials_per_k`, `mid_trial_trials`, `task_kwargs` (the task's conditions; in an
+    Experiment 2 sweep they hold for its per-seed Exp1 and for Exp2) and `follower` (the
+    learners' `FollowerConfig`, or a mapping of its fields). Experiment 2 takes
     `episodes` and `followers` (its own), and per seed first trains that seed's Experiment 1
     (`Exp1Config(seed=N)` with the Exp1 options above and `exp1_followers`: the same run an
     exp1 sweep of those options makes for seed N) into ``<out>/seed<N>/exp1``, or into
@@ -876,6 +896,7 @@ def run_sweep(
         "from_dir": None if from_dir is None else str(from_dir),
         "exp1_sweep": None if exp1_sweep is None else str(exp1_sweep),
         "task_kwargs": None if task_kwargs is None else dict(task_kwargs),
+        "follower": None if follower is None else _follower_config(follower),
     }
     options = {k: v for k, v in given.items() if v is not None}
     wrong = sorted(set(options) - exp.options)
@@ -885,7 +906,7 @@ def run_sweep(
         if "exp1_sweep" in options:
             raise SweepError("--from and --exp1-sweep both name the trained Exp1; give one")
         # task_kwargs are Experiment 2's conditions then; the rest would train an Exp1
-        exp1_given = sorted(set(options) & {"exp1_followers", *EXP1_OPTIONS} - {"task_kwargs"})
+        exp1_given = sorted(set(options) & {"exp1_followers", *EXP1_KEYS} - {"task_kwargs"})
         if exp1_given:
             raise SweepError(
                 f"--from shares a trained Exp1 run; {', '.join(exp1_given)} would train another"
