@@ -57,7 +57,14 @@ def test_the_short_cusum_calibration_puts_the_student_t_below_the_bound():
 SWEEPS = sorted(RESULTS.glob("*/sweep.json"))
 # Sweeps of other Followers on the same seeds and conditions, shown as one (`ssrl report
 # --merge`): the benchmark's own Followers, then the simplest baselines beside them.
-MERGED = [("sweep-exp1-release", "sweep-exp1-release-baselines", "sweep-exp1-release-detectors")]
+MERGED = [
+    (
+        "sweep-exp1-release",
+        "sweep-exp1-release-baselines",
+        "sweep-exp1-release-detectors",
+        "sweep-exp1-release-readings",
+    )
+]
 BENCHMARK = [RESULTS / name for name in MERGED[0]]
 
 
