@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
-import subprocess
 import sys
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -438,29 +437,18 @@ def command_line(config: ComplianceConfig, results: str, figures: str) -> str:
 
 
 def provenance(command: str) -> dict:
-    """The commit, whether the checkout had uncommitted changes, the version, the command."""
-    from importlib.metadata import PackageNotFoundError, version
+    """The commit, whether the checkout had uncommitted changes, the package and library
+    versions (`ssrl.provenance`), and the study's own command line (relative paths)."""
+    from ssrl.provenance import code_commit, versions
 
-    root = Path(__file__).resolve().parents[2]
-
-    def git(*args: str) -> str | None:
-        try:
-            r = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=30)
-        except (OSError, subprocess.TimeoutExpired):
-            return None
-        return r.stdout.strip() if r.returncode == 0 else None
-
-    commit = git("rev-parse", "HEAD")
-    status = git("status", "--porcelain", "--untracked-files=no")
-    try:
-        package = version("ssrl")
-    except PackageNotFoundError:
-        package = None
+    commit, dirty = code_commit()
+    v = versions()
     return {
         "commit": commit,
-        "dirty": None if status is None else bool(status),
-        "version": package,
+        "dirty": dirty,
+        "version": v["ssrl"],
         "command": command,
+        "versions": {k: val for k, val in v.items() if k != "ssrl"},
     }
 
 
