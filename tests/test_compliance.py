@@ -299,6 +299,24 @@ def test_pd_driven_pair_and_goal_match_in_the_table():
     assert "below both at: 2." in text.split("PD-driven:")[1]
 
 
+def test_the_noise_aware_pair_is_read_beside_the_plain_one():
+    s = _summary()
+    told, copy, aware = compliance.TOLD_COPY, compliance.IDEAL_COPY, compliance.IDEAL_COPY_AWARE
+    s["followers"] = [*FOLLOWERS, told, copy, aware]
+    for p, c in zip(s["points"], (0.35, 0.6, 1.0), strict=True):
+        p["success"][told] = _entry(1.0, 1.0)
+        p["success"][copy] = {**_entry(c, c), "goal_match_per_seed": {"0": c, "1": c}}
+        p["success"][aware] = {**_entry(1.0, 0.9), "goal_match_per_seed": {"0": 1.0, "1": 0.9}}
+    text = summary_table(s)
+    assert "| gap PD-driven | gap PD-driven, noise-aware | `ideal-copy` goal match |" in text
+    row = next(line for line in text.splitlines() if line.startswith("| 2 |"))
+    # plain: min(1.0, 0.6) - 0.55; aware: min(1.0, 0.95) - 0.55; then both goal matches
+    assert row.endswith("| `reactive-hold` | +0.35 | +0.05 | +0.40 | 0.60 | 0.95 |")
+    assert "release_after, PD-driven: told-copy and ideal-copy >= 0.80" in text
+    aware_line = text.split("PD-driven, noise-aware:")[1].splitlines()[0]
+    assert "told-copy and ideal-copy-aware >= 0.80" in aware_line and "at: 0, 2." in aware_line
+
+
 def test_committed_summary_reprints():
     """The committed study's summary loads and tabulates; its provenance is relative."""
     from pathlib import Path

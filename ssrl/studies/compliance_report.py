@@ -27,13 +27,20 @@ MARKERS = "osD^v<>ph*"
 # The pairs whose success must hold for the goal's knowledge to pay: the learners told and
 # inferring the goal (their driving is a learned table), and the same two driving by the
 # Leader's own PD law (`compliance.told_copy`, `compliance.ideal_copy`).
+# Under sensor noise the plain ideal copy's model takes the readings as exact; the noise-aware
+# one's has their noise (`followers.ideal.noise_sigma`), the pair a grid of noise is read by.
 REFERENCES = {
     "learned": ("oracle", "ideal-observer"),
     "PD-driven": ("ssrl.studies.compliance:told_copy", "ssrl.studies.compliance:ideal_copy"),
+    "PD-driven, noise-aware": (
+        "ssrl.studies.compliance:told_copy",
+        "ssrl.studies.compliance:ideal_copy_aware",
+    ),
 }
 
 
 IDEAL_COPY = REFERENCES["PD-driven"][1]
+IDEAL_COPIES = (IDEAL_COPY, REFERENCES["PD-driven, noise-aware"][1])
 
 
 def _goal_match(entry: Mapping | None) -> str:
@@ -117,7 +124,7 @@ def _cell(entry: Mapping | None) -> str:
 def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) -> str:
     """Markdown: per condition, success in the k = 1 block per Follower and value; "gap": the
     lower of a reference pair (`REFERENCES`) minus the best reactive Follower; "goal match":
-    the share of trials at whose end the ideal copy believes the Leader's goal."""
+    the share of trials at whose end each ideal copy believes the Leader's goal."""
     groups = conditions(summary)
     # Only the Followers that played somewhere: a grid that trains no learner shows none.
     played = {n for p in summary["points"] for n in p["success"]}
@@ -138,8 +145,8 @@ def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) 
     for key, points in groups.items():
         head = [key, *(f"`{display(n)}`" for n in names), "best reactive"]
         head += [f"gap {what}" for what in refs]
-        if IDEAL_COPY in names:
-            head.append(f"`{display(IDEAL_COPY)}` goal match")
+        copies = [n for n in IDEAL_COPIES if n in names]
+        head += [f"`{display(n)}` goal match" for n in copies]
         lines += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for p in points:
             best_name, best = reactive_best(p)
@@ -149,8 +156,7 @@ def summary_table(summary: Mapping, succeed: float = SUCCEED, gap: float = GAP) 
                 told = [_mean(p["success"].get(n)) for n in pair]
                 ok = best is not None and None not in told
                 cells.append(f"{min(told) - best:+.2f}" if ok else "-")
-            if IDEAL_COPY in names:
-                cells.append(_goal_match(p["success"].get(IDEAL_COPY)))
+            cells += [_goal_match(p["success"].get(n)) for n in copies]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         for what, pair in refs.items():
