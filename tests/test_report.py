@@ -567,6 +567,26 @@ def test_merging_refuses_sweeps_that_differ_in_more_than_their_followers():
         merge_sweeps([a])
 
 
+def test_exp2_sweeps_on_two_exp1_sweeps_of_the_same_seeds_merge():
+    """An Exp2 sweep's exp1_sweep folder may differ (Followers trained by two exp1 sweeps);
+    the per-seed Exp1 config beside it may not."""
+    from ssrl.experiments.report import merge_sweeps
+
+    def exp2(followers, exp1_sweep, trials=1000):
+        exp1 = {"trials_per_phase": trials, "followers": ["x"], "task_kwargs": {}}
+        return {
+            "experiment": "exp2",
+            "completed_seeds": [0, 1],
+            "config": {"exp2": {"episodes": 300}, "exp1": exp1, "exp1_sweep": exp1_sweep},
+            "followers": {f: {"overall": {}} for f in followers},
+        }
+
+    merged = merge_sweeps([exp2(["ssrl"], "../a"), exp2(["single-told"], "../b")], ["A", "B"])
+    assert list(merged["followers"]) == ["ssrl", "single-told"]
+    with pytest.raises(ValueError, match=r"config\.exp1\.trials_per_phase"):
+        merge_sweeps([exp2(["ssrl"], "../a"), exp2(["single-told"], "../b", 500)], ["A", "B"])
+
+
 def test_the_exp2_headline_pairs_the_last_100_episodes_with_the_best_reactive_and_oracle():
     from ssrl.experiments.report import exp2_headline_table
 

@@ -782,7 +782,10 @@ def _sweep_files(dirs: Sequence[str | os.PathLike], flag: str) -> list[Path]:
     return files
 
 
-_FOLLOWER_LISTS = ("followers", "exp1_followers")  # what sweeps to be merged may differ in
+# What sweeps to be merged may differ in: their Follower lists, and an Exp2 sweep's
+# exp1_sweep folder (Followers trained by two exp1 sweeps of the same seeds and conditions: the
+# per-seed Exp1 configs, compared as the rest, hold those).
+_FOLLOWER_LISTS = ("followers", "exp1_followers", "exp1_sweep")
 
 
 def _without_followers(config: Any) -> Any:
