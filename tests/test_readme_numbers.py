@@ -242,6 +242,7 @@ def _held_outputs() -> str:
             *(report([p.parent]) for p in SWEEPS),
             headline_report(BENCHMARK, merge=len(BENCHMARK) > 1),
             headline_report([RESULTS / "sweep-exp2-release"]),
+            headline_report([RESULTS / "sweep-exp2-release-shown"]),
             nf_summary([read_json(f) for f in sorted(NOISE_FLOOR.glob("seed-*.json"))]),
             summary_table(ident),
             table(read_json(RESULTS / "deeprl.json")),
@@ -287,8 +288,9 @@ def test_the_readme_headline_is_what_ssrl_report_headline_prints():
     printed = headline_report(BENCHMARK, merge=len(BENCHMARK) > 1)
     assert printed in README.read_text(), printed
     assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
-    exp2 = headline_report([RESULTS / "sweep-exp2-release"])
-    assert exp2 in (README.parent / "docs" / "benchmark.md").read_text(), exp2
+    for name in ("sweep-exp2-release", "sweep-exp2-release-shown"):
+        exp2 = headline_report([RESULTS / name])
+        assert exp2 in (README.parent / "docs" / "benchmark.md").read_text(), exp2
 
 
 # The paired, frozen reading beside the learning one: `ssrl identifiability --paired-summary`
