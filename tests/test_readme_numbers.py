@@ -63,8 +63,14 @@ MERGED = [
         "sweep-exp1-release-baselines",
         "sweep-exp1-release-detectors",
         "sweep-exp1-release-readings",
-    )
+    ),
+    (
+        "sweep-exp2-release-shown",
+        "sweep-exp2-release-shown-detectors",
+        "sweep-exp2-release-shown-readings",
+    ),
 ]
+EXP2_SHOWN = [RESULTS / name for name in MERGED[1]]
 BENCHMARK = [RESULTS / name for name in MERGED[0]]
 
 
@@ -242,7 +248,7 @@ def _held_outputs() -> str:
             *(report([p.parent]) for p in SWEEPS),
             headline_report(BENCHMARK, merge=len(BENCHMARK) > 1),
             headline_report([RESULTS / "sweep-exp2-release"]),
-            headline_report([RESULTS / "sweep-exp2-release-shown"]),
+            headline_report(EXP2_SHOWN, merge=True),
             nf_summary([read_json(f) for f in sorted(NOISE_FLOOR.glob("seed-*.json"))]),
             summary_table(ident),
             table(read_json(RESULTS / "deeprl.json")),
@@ -288,8 +294,8 @@ def test_the_readme_headline_is_what_ssrl_report_headline_prints():
     printed = headline_report(BENCHMARK, merge=len(BENCHMARK) > 1)
     assert printed in README.read_text(), printed
     assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
-    for name in ("sweep-exp2-release", "sweep-exp2-release-shown"):
-        exp2 = headline_report([RESULTS / name])
+    for group in ([RESULTS / "sweep-exp2-release"], EXP2_SHOWN):
+        exp2 = headline_report(group, merge=len(group) > 1)
         assert exp2 in (README.parent / "docs" / "benchmark.md").read_text(), exp2
 
 
