@@ -43,6 +43,7 @@ from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.registry import check_follower_spec, file_label
 from ssrl.followers.scripted import CopyFollower
 from ssrl.leader import PDLeader
+from ssrl.provenance import code_commit, versions
 from ssrl.storage import atomic_write_json, load_npz, read_json
 from ssrl.studies.compliance_report import (
     FORMAT_VERSION,
@@ -439,8 +440,6 @@ def command_line(config: ComplianceConfig, results: str, figures: str) -> str:
 def provenance(command: str) -> dict:
     """The commit, whether the checkout had uncommitted changes, the package and library
     versions (`ssrl.provenance`), and the study's own command line (relative paths)."""
-    from ssrl.provenance import code_commit, versions
-
     commit, dirty = code_commit()
     v = versions()
     return {
