@@ -69,8 +69,10 @@ MERGED = [
         "sweep-exp2-release-shown-detectors",
         "sweep-exp2-release-shown-readings",
     ),
+    ("sweep-exp2-release", "sweep-exp2-release-detectors", "sweep-exp2-release-readings"),
 ]
 EXP2_SHOWN = [RESULTS / name for name in MERGED[1]]
+EXP2_RELEASE = [RESULTS / name for name in MERGED[2]]
 BENCHMARK = [RESULTS / name for name in MERGED[0]]
 
 
@@ -247,7 +249,7 @@ def _held_outputs() -> str:
             paired_table(paired),
             *(report([p.parent]) for p in SWEEPS),
             headline_report(BENCHMARK, merge=len(BENCHMARK) > 1),
-            headline_report([RESULTS / "sweep-exp2-release"]),
+            headline_report(EXP2_RELEASE, merge=True),
             headline_report(EXP2_SHOWN, merge=True),
             nf_summary([read_json(f) for f in sorted(NOISE_FLOOR.glob("seed-*.json"))]),
             summary_table(ident),
@@ -294,7 +296,7 @@ def test_the_readme_headline_is_what_ssrl_report_headline_prints():
     printed = headline_report(BENCHMARK, merge=len(BENCHMARK) > 1)
     assert printed in README.read_text(), printed
     assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
-    for group in ([RESULTS / "sweep-exp2-release"], EXP2_SHOWN):
+    for group in (EXP2_RELEASE, EXP2_SHOWN):
         exp2 = headline_report(group, merge=len(group) > 1)
         assert exp2 in (README.parent / "docs" / "benchmark.md").read_text(), exp2
 

@@ -116,10 +116,10 @@ class PlayServer:
         return web.FileResponse(STATIC / "index.html")
 
     async def start(self) -> None:
-        self._runner = web.AppRunner(self.app, access_log=None)
-        await self._runner.setup()
         # Ctrl-C ends the session now: a request still in flight gets 2 s, not aiohttp's 60.
-        site = web.TCPSite(self._runner, self.host, self.port, shutdown_timeout=2.0)
+        self._runner = web.AppRunner(self.app, access_log=None, shutdown_timeout=2.0)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, self.host, self.port)
         await site.start()
         if self.port == 0:  # the port the system chose
             self.port = site._server.sockets[0].getsockname()[1]
