@@ -163,7 +163,15 @@ def test_ssrl_play_serves_and_ctrl_c_keeps_the_session(tmp_path):
 
     out = tmp_path / "session"
     cmd = [sys.executable, "-m", "ssrl.cli", "play", "--port", "0", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=tmp_path)
+
+    def as_in_a_terminal() -> None:
+        # A job a non-interactive shell starts in the background ignores SIGINT, and so would
+        # the server it starts here; Ctrl-C reaches a foreground program with SIGINT's default.
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, text=True, cwd=tmp_path, preexec_fn=as_in_a_terminal
+    )
     try:
         line = proc.stdout.readline()
         assert "open http://127.0.0.1:" in line, line
