@@ -785,12 +785,12 @@ def _sweep_files(dirs: Sequence[str | os.PathLike], flag: str) -> list[Path]:
 # What sweeps to be merged may differ in: their Follower lists, and an Exp2 sweep's
 # exp1_sweep folder (Followers trained by two exp1 sweeps of the same seeds and conditions: the
 # per-seed Exp1 configs, compared as the rest, hold those).
-_FOLLOWER_LISTS = ("followers", "exp1_followers", "exp1_sweep")
+_MAY_DIFFER = ("followers", "exp1_followers", "exp1_sweep")
 
 
-def _without_followers(config: Any) -> Any:
+def _without_parts(config: Any) -> Any:
     if isinstance(config, Mapping):
-        return {k: _without_followers(v) for k, v in config.items() if k not in _FOLLOWER_LISTS}
+        return {k: _without_parts(v) for k, v in config.items() if k not in _MAY_DIFFER}
     return config
 
 
@@ -835,7 +835,7 @@ def merge_sweeps(sweeps: Sequence[Mapping], names: Sequence[str] | None = None) 
                 f"{compact_seeds(first['completed_seeds'])}"
             )
         diff = _first_difference(
-            _without_followers(first.get("config", {})), _without_followers(sweep.get("config", {}))
+            _without_parts(first.get("config", {})), _without_parts(sweep.get("config", {}))
         )
         if diff is not None:
             raise ValueError(f"cannot merge {name} with {n0}: they differ in {diff}")

@@ -370,11 +370,7 @@ def _exp2_check(config: Exp2Seed) -> None:
         except FileNotFoundError as e:
             raise SweepError(f"--from {e}") from None
         return
-    exp1 = {
-        "task_kwargs": config.exp1.task_kwargs,
-        "mid_trial_trials": config.exp1.mid_trial_trials,
-    }
-    if not trained_alike(exp1, config.exp2.task_kwargs):
+    if not trained_alike(to_dict(config.exp1), config.exp2.task_kwargs):
         raise SweepError(
             f"the Exp1 was trained under task_kwargs {json.dumps(config.exp1.task_kwargs)}, "
             f"Experiment 2 runs under {json.dumps(config.exp2.task_kwargs)}: train an Exp1 "

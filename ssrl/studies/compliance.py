@@ -43,7 +43,7 @@ from ssrl.followers.ideal import IdealObserverFollower
 from ssrl.followers.registry import check_follower_spec, file_label
 from ssrl.followers.scripted import CopyFollower
 from ssrl.leader import PDLeader
-from ssrl.provenance import code_commit, versions
+from ssrl.provenance import provenance as code_provenance
 from ssrl.storage import atomic_write_json, load_npz, read_json
 from ssrl.studies.compliance_report import (
     FORMAT_VERSION,
@@ -438,17 +438,11 @@ def command_line(config: ComplianceConfig, results: str, figures: str) -> str:
 
 
 def provenance(command: str) -> dict:
-    """The commit, whether the checkout had uncommitted changes, the package and library
-    versions (`ssrl.provenance`), and the study's own command line (relative paths)."""
-    commit, dirty = code_commit()
-    v = versions()
-    return {
-        "commit": commit,
-        "dirty": dirty,
-        "version": v["ssrl"],
-        "command": command,
-        "versions": {k: val for k, val in v.items() if k != "ssrl"},
-    }
+    """`ssrl.provenance.provenance` (commit, dirty flag, package and library versions) with the
+    study's own command line (relative paths) in place of the process's argv."""
+    out = code_provenance()
+    del out["argv"]
+    return {**out, "command": command}
 
 
 def build_summary(config: ComplianceConfig, command: str = "") -> dict:

@@ -109,10 +109,10 @@ __all__ = [
     "planner_seed",
     "read_trials",
     "run_episode",
-    "trained_alike",
     "run_exp2",
     "summarize_exp2",
     "switch_metrics",
     "told_oracle_from",
     "train_exp1",
+    "trained_alike",
 ]
