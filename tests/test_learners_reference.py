@@ -246,6 +246,78 @@ def test_recognizer_steps_equal_the_reference(seed):
         assert_close(p.inverse_gram, r.P)
 
 
+def test_recognitions_carry_the_candidates_a_priori_error():
+    # What ssrl-cusum and ssrl-bocpd read as the candidate's evidence: its error on the sample
+    # before it learned it, as a copy of the candidate predicts it; NaN where none was active.
+    cfg = RecognizerConfig(
+        sigma=0.1, delta_l=0.02, delta_u=0.2, decay=0.05, max_predictors=3, promote_steps=20,
+        ridge=0.01,
+    )  # fmt: skip
+    rec = SituationRecognizer(cfg, 7, 1)
+    seen = 0
+    for phi, y in regime_stream(600, 2):
+        before = rec._candidate
+        r = rec.step(phi, y)
+        if before is None:
+            assert math.isnan(r.candidate_error)
+        else:
+            assert_close(r.candidate_error, before.error(phi, y))
+            seen += 1
+    assert seen > 50  # the stream had candidates to check
+
+
+def _ref_mmrl_step(preds, resp, phi, y, alpha, sigma, floor, min_weight):
+    """Doya et al.'s responsibilities and weighted RLS, in numpy on the reference RLS."""
+    errors = np.array([p.error(phi, y) for p in preds])
+    log_r = alpha * np.log(resp) - errors / (2.0 * sigma**2)
+    r = np.exp(log_r - log_r.max())
+    r = np.maximum(r / r.sum(), floor)
+    r = r / r.sum()
+    for p, w in zip(preds, r, strict=True):
+        if w >= min_weight:
+            p.update(math.sqrt(w) * phi, math.sqrt(w) * y)
+    return r
+
+
+def test_mmrl_modules_equal_the_reference():
+    from ssrl.learners.kernels import mmrl_step
+
+    m, ridge = 3, 0.01
+    init = np.random.default_rng(5).normal(0.0, 0.1, size=(m, 7, 1))
+    refs = [RefRLS(7, 1, ridge) for _ in range(m)]
+    blocks = np.zeros((m, 8, 7))
+    for i in range(m):
+        refs[i].W = init[i].copy()
+        blocks[i, :7] = np.eye(7) / ridge
+        blocks[i, 7:] = init[i].T
+    counts = np.zeros(m, dtype=np.int64)
+    resp = np.full(m, 1.0 / m)
+    ref_resp = resp.copy()
+    for phi, y in regime_stream(900, 3):
+        ok, blocks, counts, resp, selected = mmrl_step(
+            blocks, counts, resp, phi, y, 0.8, 0.1, 1e-4, 1e-3
+        )
+        ref_resp = _ref_mmrl_step(refs, ref_resp, phi, y, 0.8, 0.1, 1e-4, 1e-3)
+        assert ok
+        assert_close(resp, ref_resp)
+        assert selected == int(np.argmax(ref_resp))
+    for i in range(m):
+        assert_close(blocks[i, 7:].T, refs[i].W)
+        assert_close(blocks[i, :7], refs[i].P)
+    assert counts.min() > 0
+    # An update that would not be finite is refused with nothing written: fresh modules
+    # (P = I / ridge) and phi ~ 1e154 make phi^T P phi overflow while the errors (~1e307)
+    # and, at sigma = 1e3, the responsibilities stay finite.
+    fresh = np.zeros((m, 8, 7))
+    fresh[:, :7] = np.eye(7) / ridge
+    fresh[:, 7:] = init.transpose(0, 2, 1)
+    before = fresh.copy()
+    ok, *_ = mmrl_step(
+        fresh, counts, np.full(m, 1.0 / m), np.full(7, 1e154), np.ones(1), 0.8, 1e3, 1e-4, 1e-3
+    )
+    assert not ok and np.array_equal(fresh, before)
+
+
 def test_posterior_equals_the_reference():
     rng = np.random.default_rng(5)
     for _ in range(2000):

@@ -154,9 +154,9 @@ class BocpdSSRLFollower(SSRLFollower):
         phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
         y = np.array([float(obs.yaw_rate)])
         rec_ = self.recognizer
-        old_candidate = rec_._candidate
-        cand_err = old_candidate._error(phi, y) if old_candidate is not None else None
         rec = recognize(rec_, phi, y)
+        # The candidate's a-priori error on this sample, before the recognizer let it learn it.
+        cand_err = None if math.isnan(rec.candidate_error) else rec.candidate_error
         if rec.dropped:
             self.switching.remove_last_situation()
         if rec.allocated:

@@ -134,10 +134,9 @@ class CusumSSRLFollower(SSRLFollower):
             signs = [float(np.sign(y[0] - p.predict(phi)[0])) for p in rec_.predictors]
             if rec_._candidate is not None:
                 signs.append(float(np.sign(y[0] - rec_._candidate.predict(phi)[0])))
-        # The candidate's a-priori error on this sample, before the recognizer lets it learn it.
-        old_candidate = rec_._candidate
-        cand_err = old_candidate._error(phi, y) if old_candidate is not None else None
         rec = recognize(rec_, phi, y)
+        # The candidate's a-priori error on this sample, before the recognizer let it learn it.
+        cand_err = None if math.isnan(rec.candidate_error) else rec.candidate_error
         self._posterior = rec.posterior
         if rec.dropped:
             self.switching.remove_last_situation()

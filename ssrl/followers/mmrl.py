@@ -34,7 +34,8 @@ from ssrl.followers.modular import (
     prefixed,
     progress,
 )
-from ssrl.learners.predictors import LinearPredictor, _update_batch
+from ssrl.learners.kernels import mmrl_step
+from ssrl.learners.predictors import LinearPredictor, _from_block, _rejected
 
 
 @dataclass(frozen=True)
@@ -88,10 +89,11 @@ class MMRLFollower(ModularFollower):
         self.mmrl = mmrl or MMRLConfig()
         m = self.mmrl.n_modules
         c = self.config
-        self.modules = [LinearPredictor(N_FEATURES, 1, c.ridge) for _ in range(m)]
+        modules = [LinearPredictor(N_FEATURES, 1, c.ridge) for _ in range(m)]
         init_rng = np.random.default_rng([0, m])
-        for p in self.modules:
+        for p in modules:
             p._weights = init_rng.normal(0.0, self.mmrl.init_scale, size=(N_FEATURES, 1))
+        self._set_modules(modules)
         self.responsibility = np.full(m, 1.0 / m)
         self.switching = self._new_switching(m)
         self._situation_changed = False
@@ -106,16 +108,31 @@ class MMRLFollower(ModularFollower):
         order = sorted(range(len(preds)), key=lambda j: -preds[j].n_samples)
         keep = sorted(order[: new.mmrl.n_modules])
         w = np.array(ssrl.switching.weights)
+        modules = new.modules
         for i, j in enumerate(keep):
-            new.modules[i] = preds[j].copy()
+            modules[i] = preds[j]
             new.switching._weights[i] = w[j]
+        new._set_modules(modules)
         return new
+
+    @property
+    def modules(self) -> list[LinearPredictor]:
+        """Copies of the modules' predictors; changing them does not change the Follower."""
+        return [
+            _from_block(self._blocks[i].copy(), self.config.ridge, int(n))
+            for i, n in enumerate(self._n_samples.tolist())
+        ]
+
+    def _set_modules(self, modules: Sequence[LinearPredictor]) -> None:
+        """The modules' states, stacked as one array (M, d + 1, d) of blocks [P; W^T]."""
+        self._blocks = np.array([p._block for p in modules])
+        self._n_samples = np.array([p.n_samples for p in modules], dtype=np.int64)
 
     def info(self) -> dict[str, float | int | str]:
         return {
             "situation": self.situation,
             "goal": self.goal_names[self.goal],
-            "n_situations": len(self.modules),
+            "n_situations": self._blocks.shape[0],
         }
 
     def situation_posterior(self) -> np.ndarray:
@@ -125,20 +142,23 @@ class MMRLFollower(ModularFollower):
         cfg = self.mmrl
         phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
         y = np.array([float(obs.yaw_rate)])
-        with np.errstate(over="ignore", invalid="ignore"):
-            errors = np.array([p._error_quiet(phi, y) for p in self.modules])
-        log_r = cfg.alpha * np.log(self.responsibility) - errors / (2.0 * cfg.sigma**2)
-        r = np.exp(log_r - log_r.max())
-        r /= r.sum()
-        r = np.maximum(r, cfg.floor)
-        self.responsibility = r / r.sum()
-        # Weighted RLS: the sample counts w times, as an ordinary update on sqrt(w) phi and
-        # sqrt(w) y; the modules above min_weight learn it in one batch.
-        learners = [i for i, w in enumerate(self.responsibility.tolist()) if w >= cfg.min_weight]
-        if learners:
-            scale = np.sqrt(self.responsibility[learners])[:, None]
-            _update_batch([self.modules[i] for i in learners], scale * phi, scale * y)
-        selected = int(np.argmax(self.responsibility))
+        # The responsibilities and the weighted RLS of every module (the sample counts
+        # lambda_i times: an ordinary update on sqrt(lambda_i) phi and sqrt(lambda_i) y, for
+        # the modules above min_weight) in one compiled call.
+        ok, blocks, counts, r, selected = mmrl_step(
+            self._blocks,
+            self._n_samples,
+            self.responsibility,
+            phi,
+            y,
+            cfg.alpha,
+            cfg.sigma,
+            cfg.floor,
+            cfg.min_weight,
+        )
+        if not ok:  # nothing was learned: an update would have made a module non-finite
+            raise _rejected(phi, y)
+        self._blocks, self._n_samples, self.responsibility = blocks, counts, r
         self._situation_changed = selected != self.situation
         self.situation = selected
 
@@ -168,8 +188,10 @@ class MMRLFollower(ModularFollower):
     def load_state_dict(self, d: Mapping[str, np.ndarray]) -> None:
         super().load_state_dict(d)
         self.mmrl = MMRLConfig(**json.loads(str(d["mmrl.config"])))
-        self.modules = [
-            LinearPredictor.from_state_dict(prefixed(d, f"module{i}."))
-            for i in range(self.mmrl.n_modules)
-        ]
+        self._set_modules(
+            [
+                LinearPredictor.from_state_dict(prefixed(d, f"module{i}."))
+                for i in range(self.mmrl.n_modules)
+            ]
+        )
         self.responsibility = np.array(d["responsibility"], dtype=np.float64)

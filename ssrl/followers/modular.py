@@ -300,11 +300,13 @@ class ModularFollower:
 
 
 def recognize(recognizer: SituationRecognizer, phi: np.ndarray, y: np.ndarray) -> Recognition:
-    """recognizer.step(phi, y) for features built from checked observations; only features
-    that overflowed (positions near 1e308) take the checked path, which names them."""
-    if math.isfinite(float(phi.sum())):
+    """recognizer.step(phi, y) for features built from checked observations. A step the
+    unchecked path refuses (features that overflowed, positions near 1e308) changes nothing
+    and is taken again by the checked path, which names the bad value."""
+    try:
         return recognizer._step(phi, y)
-    return recognizer.step(phi, y)
+    except ValueError:
+        return recognizer.step(phi, y)
 
 
 def _check_observation(obs: FollowerObservation) -> None:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ssrl.learners.kernels import boltzmann_index, q_update, state_cell
 from ssrl.learners.predictors import (
     StateDict,
     _check_float,
@@ -76,10 +77,6 @@ class StateDiscretizer:
             raise ValueError(f"n_alpha must be even so that 0 is a bin edge, got {n_alpha}")
         self._rho_edges = np.linspace(0.0, self._rho_max, self._n_rho + 1)
         self._alpha_edges = np.linspace(-math.pi, math.pi, self._n_alpha + 1)
-        # The same edges as Python floats: bisect on a list is searchsorted on the array
-        # (same comparisons, same result) without numpy's per-call overhead.
-        self._rho_edge_list = self._rho_edges.tolist()
-        self._alpha_edge_list = self._alpha_edges.tolist()
 
     @property
     def rho_max(self) -> float:
@@ -123,14 +120,10 @@ class StateDiscretizer:
 
     def _index(self, rho: float, alpha: float) -> int:
         """index() for a finite float rho >= 0 and a finite float alpha, checked already."""
-        alpha = self.wrap_angle(alpha)
-        # Bisecting the stored edges keeps the cell boundaries exactly where rho_edges /
-        # alpha_edges say they are; bisect_right (searchsorted side="right") makes bins closed
-        # on the left.
-        i_rho = min(bisect.bisect_right(self._rho_edge_list, rho) - 1, self._n_rho - 1)
-        i_alpha = bisect.bisect_right(self._alpha_edge_list, alpha) - 1
-        i_alpha = min(max(i_alpha, 0), self._n_alpha - 1)
-        return i_rho * self._n_alpha + i_alpha
+        # Wrapped as `wrap_angle`, then bisected on the stored edges (kernels.state_cell), so
+        # the cell boundaries are exactly where rho_edges / alpha_edges say they are; bins are
+        # closed on the left (searchsorted side="right").
+        return state_cell(self._rho_edges, self._alpha_edges, rho, alpha)
 
     def __repr__(self) -> str:
         return (
@@ -142,15 +135,6 @@ class StateDiscretizer:
 # --------------------------------------------------------------------------------------------
 # Boltzmann selection, shared with the goal-switching network (eq. 10 has the same form).
 # --------------------------------------------------------------------------------------------
-
-
-def _row_max(row: np.ndarray) -> float:
-    """float(row.max()) for a 1-d row, cheaper on a short one: Python's max is exact too, and
-    the sum, finite only where no entry is NaN or inf, says when it may be used."""
-    values = row.tolist()
-    if math.isfinite(sum(values)):
-        return max(values)
-    return float(row.max())  # NaN-propagating, as numpy's
 
 
 def _boltzmann(values: np.ndarray, beta: float) -> np.ndarray:
@@ -190,17 +174,33 @@ def _draw(row: list[float], beta: float, rng: np.random.Generator) -> int:
     return min(choice, len(cdf) - 1)
 
 
+def _draw_row(values: np.ndarray, s: int, beta: float, rng: np.random.Generator) -> int:
+    """`_draw(values[s].tolist(), beta, rng)` for a row of a 2-d float64 array: at beta > 0 one
+    compiled call (`kernels.boltzmann_index`); one uniform draw either way."""
+    if beta == 0.0:
+        return _draw(values[s].tolist(), beta, rng)
+    u = rng.random()
+    choice = boltzmann_index(values, s, beta, u)
+    if choice < 0:  # a NaN or inf in the row: numpy's NaN propagation decides
+        choice = _sample_at(_boltzmann(values[s], beta), u)
+    return choice
+
+
 def _check_rng(rng: Any) -> None:
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
 
 
 def _sample_unchecked(probabilities: np.ndarray, rng: np.random.Generator) -> int:
-    # Inverse CDF with one uniform draw per selection; bisect_right (searchsorted
-    # side="right") can never pick an entry whose probability is 0. The running sum is
-    # sequential, as np.cumsum's, so the CDF is the same to the bit.
+    return _sample_at(probabilities, rng.random())
+
+
+def _sample_at(probabilities: np.ndarray, u: float) -> int:
+    # Inverse CDF at one uniform draw u; bisect_right (searchsorted side="right") can never
+    # pick an entry whose probability is 0. The running sum is sequential, as np.cumsum's, so
+    # the CDF is the same to the bit.
     cdf = list(itertools.accumulate(probabilities.tolist()))
-    choice = bisect.bisect_right(cdf, rng.random() * cdf[-1])
+    choice = bisect.bisect_right(cdf, u * cdf[-1])
     return min(choice, len(cdf) - 1)
 
 
@@ -262,12 +262,7 @@ class QTable:
 
     def _update(self, s: int, a: int, r: float, s_next: int, terminal: bool) -> float:
         """update() for in-range int indices and a finite float r, checked already."""
-        values = self._values
-        v_next = 0.0 if terminal else _row_max(values[s_next])
-        q = values.item(s, a)
-        td_error = r + self._gamma * v_next - q
-        values[s, a] = q + self._lr * td_error
-        return td_error
+        return q_update(self._values, s, a, r, s_next, terminal, self._lr, self._gamma)
 
     def greedy(self, s: int) -> int:
         """Greedy action argmax_a Q(s, a), eq. 8; ties go to the lowest index."""
@@ -289,11 +284,11 @@ class QTable:
         s = _check_index("s", s, self._n_states)
         beta = _check_float("beta", beta, low=0.0)
         _check_rng(rng)
-        return _draw(self._values[s].tolist(), beta, rng)
+        return _draw_row(self._values, s, beta, rng)
 
     def _boltzmann(self, s: int, beta: float, rng: np.random.Generator) -> int:
         """boltzmann() for an in-range int s, a finite float beta >= 0 and a Generator."""
-        return _draw(self._values[s].tolist(), beta, rng)
+        return _draw_row(self._values, s, beta, rng)
 
     def state_dict(self) -> StateDict:
         return {

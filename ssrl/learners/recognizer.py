@@ -18,13 +18,13 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ssrl.learners.kernels import CASES, OK, OVERFLOW, recognizer_infer, recognizer_step
 from ssrl.learners.predictors import (
     LinearPredictor,
     StateDict,
     _as_vector,
     _check_float,
     _check_int,
-    _downdated,
     _fresh_block,
     _from_block,
     _readonly,
@@ -91,22 +91,53 @@ def _posterior_values(values: list[float], sigma: float) -> list[float]:
     return [w / total for w in weights]
 
 
-def _argmin(values: list[float]) -> int:
-    """np.argmin of finite values: the first index of the smallest."""
-    return min(range(len(values)), key=values.__getitem__)
+_NO_ERRORS = np.empty(0)
+_NO_ERRORS.flags.writeable = False
 
 
-_NO_ROWS = np.empty((3, 0))
-_NO_ROWS.flags.writeable = False
+def _recognition(
+    rows: np.ndarray,
+    selected: int,
+    case: Case,
+    allocated: bool,
+    promoted: bool,
+    dropped: bool,
+    n_situations: int,
+    candidate_avg_error: float,
+    candidate_error: float,
+) -> Recognition:
+    """A Recognition of the rows (errors, averaged errors, posterior), built as its frozen
+    dataclass __init__ would build it but with one attribute write, not ten: it is made on
+    every control step."""
+    r = _new(Recognition)
+    _set(
+        r,
+        "__dict__",
+        {
+            "errors": rows[0],
+            "avg_errors": rows[1],
+            "posterior": rows[2],
+            "selected": selected,
+            "case": case,
+            "allocated": allocated,
+            "promoted": promoted,
+            "dropped": dropped,
+            "n_situations": n_situations,
+            "candidate_avg_error": candidate_avg_error,
+            "candidate_error": candidate_error,
+        },
+    )
+    return r
 
 
-def _frozen_rows(errors: list[float], avg: list[float], post: list[float]) -> np.ndarray:
-    """errors, averaged errors and posterior as the rows of one read-only (3, p) array."""
-    if not avg:
-        return _NO_ROWS
-    rows = np.array((errors, avg, post))
-    rows.flags.writeable = False
-    return rows
+def _overflowed(phi: np.ndarray, y: Any) -> ValueError:
+    return ValueError(
+        "prediction error overflowed; phi or y is too large in magnitude "
+        f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
+    )
+
+
+_new, _set = object.__new__, object.__setattr__
 
 
 @dataclass(frozen=True)
@@ -182,6 +213,8 @@ class Recognition:
         dropped: the candidate was discarded in this step.
         n_situations: number of established predictors after the step.
         candidate_avg_error: the candidate's e_bar after the step; NaN if none is active.
+        candidate_error: the a-priori error e (eq. 4) of this sample for the candidate that
+            was active before the step (before it learned the sample); NaN if none was.
     """
 
     errors: np.ndarray
@@ -194,6 +227,7 @@ class Recognition:
     dropped: bool
     n_situations: int
     candidate_avg_error: float
+    candidate_error: float = math.nan
 
 
 class SituationRecognizer:
@@ -251,14 +285,14 @@ class SituationRecognizer:
         # matrix-vector product over the stack gives every predictor's error and gain.
         self._blocks = np.zeros((min(config.max_predictors, 4), n_features + n_outputs, n_features))
         self._fresh = _fresh_block(self._n_features, self._n_outputs, config.ridge)
-        self._n_samples: list[int] = []  # per slot in use
+        self._n_samples = np.zeros(self._blocks.shape[0], dtype=np.int64)  # per slot
         self._n_est = 0
         self._candidate_on = False
-        self._avg_list: list[float] = []
-        self._avg_errors = np.empty(0)
+        # The averaged errors of the established predictors: the last step's row, read-only
+        # (a step makes a new one).
+        self._avg_errors = _NO_ERRORS
         self._candidate_avg_error = 0.0
         self._candidate_streak = 0
-        self._target = np.zeros(n_features + n_outputs)  # [0; y], subtracted from B phi
 
     # -- read-only views -----------------------------------------------------------------------
 
@@ -300,7 +334,9 @@ class SituationRecognizer:
         return self._predictor(self._n_est) if self._candidate_on else None
 
     def _predictor(self, slot: int) -> LinearPredictor:
-        return _from_block(self._blocks[slot].copy(), self._config.ridge, self._n_samples[slot])
+        return _from_block(
+            self._blocks[slot].copy(), self._config.ridge, int(self._n_samples[slot])
+        )
 
     # -- the algorithm -------------------------------------------------------------------------
 
@@ -318,140 +354,61 @@ class SituationRecognizer:
     def _step(self, phi: np.ndarray, y: Any) -> Recognition:
         """step() for a finite float64 phi (n_features,) and finite y (n_outputs floats, an
         array or a sequence), checked already."""
-        # One floating-point context for the whole step: an error or update too large for
-        # float64 is caught by the finiteness tests below, not warned about.
-        with np.errstate(over="ignore", invalid="ignore"):
-            return self._step_quiet(phi, y)
-
-    def _errors(self, phi: np.ndarray, y: Any, n: int) -> tuple[np.ndarray, list[float]]:
-        """For slots 0..n-1: the rows g = B phi - [0; y] = [u; W^T phi - y], and each
-        predictor's a-priori squared error e = ||y - W^T phi||^2 (eq. 4)."""
-        d, k = self._n_features, self._n_features + self._n_outputs
-        target = self._target
-        target[d:] = y
-        g = (self._blocks[:n].reshape(n * k, d) @ phi).reshape(n, k)
-        g -= target
-        if k == d + 1:
-            # Python floats overflow to inf silently, as the errstate asks of numpy.
-            return g, [r * r for r in g[:, d].tolist()]
-        residual = g[:, d:]
-        return g, np.add.reduce(residual * residual, 1).tolist()
-
-    def _assimilate(self, slot: int, phi: np.ndarray, g: np.ndarray, y: Any) -> None:
-        """Slot `slot` learns the sample (g its row of `_errors`); raises, unchanged, where
-        the result would not be finite."""
-        block = _downdated(self._blocks[slot], phi, g)
-        if block is None:
-            raise _rejected(phi, y)
-        self._blocks[slot] = block
-        self._n_samples[slot] += 1
-
-    def _allocate(self, slot: int, phi: np.ndarray, y: Any) -> None:
-        """A fresh predictor in slot `slot` (free until now) learns the sample."""
-        if slot == self._blocks.shape[0]:
-            self._blocks = np.concatenate([self._blocks, np.zeros_like(self._blocks)])
-        self._blocks[slot] = self._fresh
-        g = self._blocks[slot] @ phi
-        g -= self._target
-        block = _downdated(self._fresh, phi, g)
-        if block is None:
-            raise _rejected(phi, y)
-        self._blocks[slot] = block
-        del self._n_samples[slot:]
-        self._n_samples.append(1)
-
-    def _step_quiet(self, phi: np.ndarray, y: Any) -> Recognition:
+        if type(y) is not np.ndarray or y.dtype != np.float64:
+            y = np.asarray(y, dtype=np.float64)
         cfg = self._config
-        lam = cfg.decay
         n_est = self._n_est
-        candidate = self._candidate_on
-
-        # (a) Errors are a-priori (before any predictor learns from this sample), which is
-        # what makes them evidence about the situation. The bookkeeping runs on Python floats;
-        # arrays are built once, for the Recognition.
-        n = n_est + candidate
-        if n:
-            g, errors = self._errors(phi, y, n)
-        else:
-            self._target[self._n_features :] = y
-            g, errors = None, []
-        cand_err = errors.pop() if candidate else 0.0
-        keep = 1.0 - lam
-        avg = [keep * a + lam * e for a, e in zip(self._avg_list, errors, strict=True)]
-        cand_avg = keep * self._candidate_avg_error + lam * cand_err
-        # A finite sum proves every average finite; the elementwise test only runs otherwise.
-        if not (
-            math.isfinite(cand_avg) and (math.isfinite(sum(avg)) or all(map(math.isfinite, avg)))
-        ):
-            raise ValueError(
-                "prediction error overflowed; phi or y is too large in magnitude "
-                f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
+        if n_est >= self._blocks.shape[0]:  # slot n_est must exist for a new candidate
+            self._grow()
+        # The arithmetic, in the order of the cases of the class docstring, is one compiled
+        # call (`kernels.recognizer_step`); it writes the state only where the step succeeds.
+        code, case, selected, new_n_est, candidate, cand_avg, cand_err, streak, rows = (
+            recognizer_step(
+                self._blocks,
+                self._n_samples,
+                self._avg_errors,
+                self._fresh,
+                phi,
+                y,
+                n_est,
+                self._candidate_on,
+                self._candidate_avg_error,
+                self._candidate_streak,
+                cfg.decay,
+                cfg.delta_l,
+                cfg.delta_u,
+                cfg.max_predictors,
+                cfg.promote_steps,
+                cfg.sigma,
             )
-
-        # All failure points (_assimilate, _allocate) come before any attribute but the slot
-        # they write is reassigned, and they write only a slot they own (a free slot, or the
-        # one whose update succeeded), so a rejected sample leaves the recognizer as it was.
-        allocated = promoted = dropped = False
-        streak = self._candidate_streak
-        new_candidate = candidate
-        case: Case
-        if n_est == 0 and not candidate:  # (b)
-            self._allocate(0, phi, y)
-            new_candidate, cand_avg, streak = True, cfg.delta_u, 0
-            case, allocated, selected = "allocate", True, 0
-        elif candidate:  # (c)
-            if n_est and min(avg) < cfg.delta_l:
-                selected = _argmin(avg)
-                self._assimilate(selected, phi, g[selected], y)
-                new_candidate, streak = False, 0
-                case, dropped = "assimilate", True
-                del self._n_samples[n_est:]
-            else:
-                self._assimilate(n_est, phi, g[n_est], y)
-                streak = streak + 1 if cand_avg < cfg.delta_l else 0
-                case, selected = "candidate", n_est
-                if streak >= cfg.promote_steps:
-                    self._n_est = n_est + 1
-                    errors.append(cand_err)
-                    avg.append(cand_avg)
-                    new_candidate, streak, promoted = False, 0, True
-        else:  # (d)
-            selected = _argmin(avg)
-            best = avg[selected]
-            if best < cfg.delta_l:
-                self._assimilate(selected, phi, g[selected], y)
-                case = "assimilate"
-            elif best > cfg.delta_u:
-                if n_est < cfg.max_predictors:
-                    self._allocate(n_est, phi, y)
-                    new_candidate, cand_avg, streak = True, best, 0
-                    case, allocated, selected = "allocate", True, n_est
-                else:
-                    case = "capped"
-            else:
-                case = "ignore"
-
-        # One fresh array, never written again (the next step builds a new one): the
-        # Recognition shares its rows read-only with the recognizer.
-        rows = _frozen_rows(errors, avg, _posterior_values(avg, cfg.sigma) if avg else [])
-        self._avg_list = avg
-        self._avg_errors = rows[1]
-        self._candidate_on = new_candidate
-        self._candidate_avg_error = cand_avg if new_candidate else 0.0
-        self._candidate_streak = streak if new_candidate else 0
-
-        return Recognition(
-            errors=rows[0],
-            avg_errors=rows[1],
-            posterior=rows[2],
-            selected=selected,
-            case=case,
-            allocated=allocated,
-            promoted=promoted,
-            dropped=dropped,
-            n_situations=self._n_est,
-            candidate_avg_error=cand_avg if new_candidate else math.nan,
         )
+        if code != OK:
+            raise _overflowed(phi, y) if code == OVERFLOW else _rejected(phi, y)
+        was_candidate = self._candidate_on
+        # One fresh array per step, never written again: the Recognition shares its rows
+        # read-only with the recognizer.
+        rows.flags.writeable = False
+        self._n_est = new_n_est
+        self._avg_errors = rows[1]
+        self._candidate_on = candidate
+        self._candidate_avg_error = cand_avg
+        self._candidate_streak = streak
+        return _recognition(
+            rows,
+            selected,
+            CASES[case],
+            candidate and not was_candidate,
+            new_n_est > n_est,
+            was_candidate and not candidate and new_n_est == n_est,
+            new_n_est,
+            cand_avg if candidate else math.nan,
+            cand_err if was_candidate else math.nan,
+        )
+
+    def _grow(self) -> None:
+        """Doubles the slots of the stack (and of the sample counts beside it)."""
+        self._blocks = np.concatenate([self._blocks, np.zeros_like(self._blocks)])
+        self._n_samples = np.concatenate([self._n_samples, np.zeros_like(self._n_samples)])
 
     def infer(self, phi: np.ndarray, y: np.ndarray) -> Recognition:
         """One sample with nothing learned: the recognizer of a frozen Follower.
@@ -468,23 +425,19 @@ class SituationRecognizer:
         phi = _as_vector("phi", phi, self._n_features)
         y = _as_vector("y", y, self._n_outputs)
         n_est = self._n_est
-        with np.errstate(over="ignore", invalid="ignore"):
-            errors = self._errors(phi, y, n_est)[1] if n_est else []
-        lam = self._config.decay
-        avg = [(1.0 - lam) * a + lam * e for a, e in zip(self._avg_list, errors, strict=True)]
-        if not all(map(math.isfinite, avg)):
-            raise ValueError(
-                "prediction error overflowed; phi or y is too large in magnitude "
-                f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
-            )
-        rows = _frozen_rows(errors, avg, _posterior_values(avg, self._config.sigma) if avg else [])
-        self._avg_list = avg
+        cfg = self._config
+        code, selected, rows = recognizer_infer(
+            self._blocks, self._avg_errors, phi, y, n_est, cfg.decay, cfg.sigma
+        )
+        if code != OK:
+            raise _overflowed(phi, y)
+        rows.flags.writeable = False
         self._avg_errors = rows[1]
         return Recognition(
             errors=rows[0],
             avg_errors=rows[1],
             posterior=rows[2],
-            selected=_argmin(avg) if avg else -1,
+            selected=selected,
             case="ignore",
             allocated=False,
             promoted=False,
@@ -531,7 +484,6 @@ class SituationRecognizer:
             )
         new._avg_errors = _state_array(d, "avg_errors", (n_est,))
         new._avg_errors.flags.writeable = False
-        new._avg_list = new._avg_errors.tolist()
         predictors = [new._load_predictor(d, f"predictor.{j}.") for j in range(n_est)]
         if bool(_state_scalar(d, "candidate_active")):
             if n_est >= config.max_predictors:
@@ -551,7 +503,8 @@ class SituationRecognizer:
         new._blocks = np.zeros((slots, *new._fresh.shape))
         for j, predictor in enumerate(predictors):
             new._blocks[j] = predictor._block
-        new._n_samples = [p.n_samples for p in predictors]
+        new._n_samples = np.zeros(slots, dtype=np.int64)
+        new._n_samples[: len(predictors)] = [p.n_samples for p in predictors]
         new._n_est = n_est
         return new
 

@@ -23,7 +23,7 @@ from ssrl.learners.predictors import (
     _state_array,
     _state_scalar,
 )
-from ssrl.learners.qlearning import _boltzmann, _check_rng, _draw
+from ssrl.learners.qlearning import _boltzmann, _check_rng, _draw_row
 
 __all__ = ["GoalSwitchingNetwork"]
 
@@ -90,11 +90,11 @@ class GoalSwitchingNetwork:
         """Draw an internal goal for situation j from eq. 10."""
         j = _check_index("j", j, self.n_situations)
         _check_rng(rng)
-        return _draw(self._weights[j].tolist(), self._beta, rng)
+        return _draw_row(self._weights, j, self._beta, rng)
 
     def _select(self, j: int, rng: np.random.Generator) -> int:
         """select() for an in-range int j and a Generator, checked already."""
-        return _draw(self._weights[j].tolist(), self._beta, rng)
+        return _draw_row(self._weights, j, self._beta, rng)
 
     def greedy(self, j: int) -> int:
         """Most strongly connected goal of situation j; ties go to the lowest index."""
