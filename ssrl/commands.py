@@ -96,6 +96,12 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.summary:
+        from ssrl.storage import read_json
+        from ssrl.tools.bench import format_summary
+
+        print(format_summary(read_json(args.summary)))
+        return 0
     from ssrl.tools.bench import run_benchmarks
 
     run_benchmarks(args.only or None, args.json)
@@ -549,6 +555,9 @@ def _add_bench(sub) -> None:
     )
     p.add_argument("--only", nargs="*", help="benchmark rows to run (default: all)")
     p.add_argument("--json", help="also write the rows to this JSON file")
+    p.add_argument(
+        "--summary", metavar="FILE", help="print the table a --json file holds; runs nothing"
+    )
     p.set_defaults(func=_bench)
 
 

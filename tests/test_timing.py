@@ -26,3 +26,32 @@ def test_side_by_side_warms_up_then_gives_medians_per_unit_and_their_ratio(monke
     assert row.baseline == pytest.approx(1.0 / 4 * 1e3)
     assert row.ratio == pytest.approx(2.0)
     assert (row.name, row.unit, row.target) == ("x", "ms", "< 3")
+
+
+def test_the_python_row_times_trials_without_physics_and_puts_the_physics_back(
+    tmp_path, monkeypatch
+):
+    from ssrl.tasks import truck
+    from ssrl.tools import bench
+    from ssrl.tools.bench import bench_exp1_python, format_summary, run_benchmarks
+
+    physics_step = truck.Physics.step
+    row = bench_exp1_python(trials=1, rounds=1)
+    assert truck.Physics.step is physics_step  # the no-op never outlives the row
+    assert 0.0 < row.measured and 0.0 < row.baseline and row.unit == "us"
+    assert row.ratio == row.measured / row.baseline
+
+    # --json then --summary prints the same table, with the commit that measured it.
+    out = tmp_path / "bench.json"
+    monkeypatch.setitem(bench.BENCHES, "exp1_python", lambda: row)
+    rows = run_benchmarks(["exp1_python"], str(out))
+    from ssrl.storage import read_json
+
+    summary = read_json(out)
+    assert summary["rows"][0]["key"] == "exp1_python"
+    assert summary["provenance"]["commit"] is None or len(summary["provenance"]["commit"]) >= 7
+    printed = format_summary(summary).splitlines()
+    assert printed[0].startswith(f"machine: {summary['machine']}; commit ")
+    assert printed[3] == rows[0].line()
+    with pytest.raises(ValueError, match="no 'rows'"):
+        format_summary({"machine": "m"})

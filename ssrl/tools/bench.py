@@ -6,7 +6,6 @@ by round so that both see the same machine load, and reports the ratio of the me
 
 from __future__ import annotations
 
-import json
 import platform
 import statistics
 import tempfile
@@ -27,6 +26,8 @@ from ssrl.experiments.sweep import run_sweep
 from ssrl.followers.base import TrialOutcome
 from ssrl.followers.modular import make_follower
 from ssrl.leader import PDLeader
+from ssrl.provenance import provenance
+from ssrl.storage import atomic_write_json
 from ssrl.studies.physics import bench_physics_per_second
 from ssrl.tools.costs import bench_checkpoint as checkpoint_row
 from ssrl.tools.profile_agents import PAPER_FOLLOWERS, replayer
@@ -341,6 +342,56 @@ def bench_exp1_trials(trials_per_phase: int = 10) -> BenchRow:
     )
 
 
+def bench_exp1_python(trials: int = 24, rounds: int = 3) -> BenchRow:
+    """Experiment 1's trials (ssrl, single, oracle) with the physics step made a no-op, per
+    control step, against a control step of raw physics: the Python of a run's step (the
+    stepper and the task's calls around the physics, the Leader, the trial loop and its
+    records, the Follower's decision) with no physics in it. The cart stands still, so every
+    trial runs to its time limit. What the whole run costs above this and the bare physics is
+    the physics inside a run (the legacy split step, caches the Python shares with it)."""
+    import time
+
+    config = Exp1Config(trials_per_phase=trials)
+    members = [Exp1Member(config, name) for name in ("ssrl", "single", "oracle")]
+    physics_type = type(members[0].env.physics)
+    raw, _ = raw_physics(members[0].env)
+    still, times = lambda self, nstep=1: None, []
+
+    def run(member: Exp1Member) -> tuple[float, int]:
+        t0, steps = time.perf_counter(), 0
+        for trial in range(trials):
+            row, _ = member.run_trial(trial)
+            steps += row["steps"]
+        return time.perf_counter() - t0, steps
+
+    for member in members:
+        run(member)  # warm-up: the kernels' first calls, the first trials' allocations
+    stepper_step = physics_type.step
+    raw_t = []
+    try:
+        for _ in range(rounds):
+            physics_type.step = still
+            spent = [run(member) for member in members]
+            physics_type.step = stepper_step
+            steps = sum(n for _, n in spent)
+            times.append(sum(t for t, _ in spent) / steps)
+            t0 = time.perf_counter()
+            raw(steps // len(members))
+            raw_t.append((time.perf_counter() - t0) / (steps // len(members)))
+    finally:
+        physics_type.step = stepper_step
+    measured, baseline = statistics.median(times) * 1e6, statistics.median(raw_t) * 1e6
+    return BenchRow(
+        name="Experiment 1 trials (ssrl, single, oracle) with the physics a no-op: the Python "
+        "of a run's control step vs one control step of physics",
+        unit="us",
+        measured=measured,
+        baseline=baseline,
+        ratio=measured / baseline,
+        target="<= 0.3 leaves the physics its 1.0 of the whole run's 1.3",
+    )
+
+
 # -- the video pipeline and the sweep -------------------------------------------------------
 
 
@@ -504,6 +555,7 @@ BENCHES: dict[str, Callable[[], BenchRow]] = {
     "exp1_amortized": bench_exp1_amortized,
     "exp1_fixed": bench_exp1_fixed,
     "exp1_paper": bench_exp1_paper,
+    "exp1_python": bench_exp1_python,
     "video": bench_video_pipeline,
     "sweep": bench_sweep,
     "physics": bench_physics,
@@ -527,13 +579,38 @@ def run_benchmarks(names: list[str] | None = None, json_path: str | None = None)
         raise ValueError(f"unknown benchmark(s) {unknown}; available: {sorted(BENCHES)}")
     rows = []
     print(f"machine: {machine()}")
-    print("| row | measured (median) | baseline (median) | ratio | target |")
-    print("|---|---|---|---|---|")
+    print(_HEADER)
     for name in names or list(BENCHES):
         row = BENCHES[name]()
         print(row.line(), flush=True)
         rows.append(row)
     if json_path:
-        with open(json_path, "w") as f:
-            json.dump({"machine": machine(), "rows": [asdict(r) for r in rows]}, f, indent=2)
+        atomic_write_json(
+            json_path,
+            {
+                "machine": machine(),
+                "provenance": provenance(Path(json_path).resolve().parent),
+                "rows": [
+                    {"key": k, **asdict(r)}
+                    for k, r in zip(names or list(BENCHES), rows, strict=True)
+                ],
+            },
+        )
     return rows
+
+
+_HEADER = "| row | measured (median) | baseline (median) | ratio | target |\n|---|---|---|---|---|"
+
+
+def format_summary(summary: dict) -> str:
+    """The table `run_benchmarks` printed, from the JSON it wrote (`ssrl bench --summary`),
+    with the machine and the commit that measured it."""
+    for key in ("machine", "rows"):
+        if key not in summary:
+            raise ValueError(f"not an `ssrl bench --json` file: no {key!r}")
+    commit = summary.get("provenance", {}).get("commit") or "unrecorded"
+    lines = [f"machine: {summary['machine']}; commit {commit}", _HEADER]
+    for r in summary["rows"]:
+        fields = {k: r[k] for k in ("name", "unit", "measured", "baseline", "ratio", "target")}
+        lines.append(BenchRow(**fields).line())
+    return "\n".join(lines)
