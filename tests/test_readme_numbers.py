@@ -349,3 +349,31 @@ def test_the_decay_probe_table_is_what_ssrl_report_prints():
     runs = [RESULTS / "ssrl-decay-release" / f"seed{s}" for s in range(3)]
     printed = report(runs)
     assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
+
+
+# -- the speed table: `ssrl bench --summary` over the committed bench JSON ------------------------
+
+BENCH = RESULTS / "bench" / "bench.json"
+
+
+def test_the_benchmarks_table_is_what_ssrl_bench_summary_prints():
+    from ssrl.storage import read_json
+    from ssrl.tools.bench import format_summary
+
+    text = (README.parent / "BENCHMARKS.md").read_text()
+    marker = "ssrl bench --summary docs/results/bench/bench.json"
+    start = text.index(marker)
+    m = re.search(r"```\n(.*?)```", text[start:], re.S)
+    assert m, f"no fenced block after {marker!r} in BENCHMARKS.md"
+    assert m.group(1).strip() == format_summary(read_json(BENCH))
+
+
+def test_the_readme_states_the_paper_scale_run_the_bench_estimates():
+    from ssrl.storage import read_json
+
+    rows = {r["key"]: r for r in read_json(BENCH)["rows"]}
+    paper = rows["exp1_paper"]
+    minutes = f"{paper['measured'] / 60:.0f} min"
+    ratio = f"{paper['ratio']:.2f}x"
+    line = next(ln for ln in README.read_text().splitlines() if ln.startswith("| `ssrl exp1` |"))
+    assert f"about {minutes} per Follower per 4000 trials, {ratio} its physics" in line
