@@ -80,6 +80,24 @@ def test_the_schedule_refuses_a_bad_k():
         deeprl.make_follower_env(0, seed=0, index=0)
 
 
+def test_the_training_env_runs_under_the_conditions_it_is_given():
+    pytest.importorskip("gymnasium")
+    from ssrl.config import ConfigError
+
+    env = deeprl.make_follower_env(1, seed=0, index=0, task_kwargs={"release_after": 0.5})
+    env.reset(seed=0)
+    task = env.unwrapped.dm_env.task
+    assert task.conditions.release_after == 0.5
+    held = []
+    for _ in range(10):
+        env.step(env.action_space.sample() * 0.0)
+        held.append(task.leader_holds)
+    assert held[:5] == [True] * 5 and held[5:] == [False] * 5  # lets go after 0.5 s
+    env.close()
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['release_aftr'\]"):
+        deeprl.TrainConfig(task_kwargs={"release_aftr": 2.0})
+
+
 def _row(n, s):
     return {
         "env_steps": n,
@@ -253,6 +271,17 @@ def test_training_checkpoints_logs_its_curve_and_resumes(tiny_run, tmp_path):
     assert all(s["episodes"] > 2 for s in state["schedules"])  # the schedules went on
     with pytest.raises(ValueError, match="another training config"):
         deeprl.train(deeprl.TrainConfig(k=1, seed=3, time_limit=2.0, **TINY), 192, run)
+    other = {"release_after": 1.0}
+    with pytest.raises(ValueError, match="another training config"):
+        deeprl.train(
+            deeprl.TrainConfig(k=2, seed=3, time_limit=2.0, task_kwargs=other, **TINY), 192, run
+        )
+    # A folder written before the conditions were an option trained the paper's task: it
+    # resumes as the same config.
+    saved = json.loads((run / "config.json").read_text())
+    del saved["task_kwargs"]
+    (run / "config.json").write_text(json.dumps(saved))
+    assert deeprl.train(config, 192, run, log=lambda m: None) == 192
 
 
 @pytest.mark.sb3

@@ -70,6 +70,7 @@ from typing import Any
 
 import numpy as np
 
+from ssrl.config import check_task_kwargs
 from ssrl.engine.experiment import trial_seed
 from ssrl.engine.rollout import run_trial
 from ssrl.experiments.exp1 import Exp1Config, make_env, plan_trials
@@ -146,13 +147,25 @@ def goal_every_k_wrapper():
     return GoalEveryK
 
 
-def make_follower_env(k: int, seed: int, index: int, time_limit: float = 16.0):
-    """One training env: the Follower's seat, actions in [-1, 1], the goal every k episodes."""
+def make_follower_env(
+    k: int,
+    seed: int,
+    index: int,
+    time_limit: float = 16.0,
+    task_kwargs: Mapping[str, Any] | None = None,
+):
+    """One training env: the Follower's seat, actions in [-1, 1], the goal every k episodes,
+    under the task's conditions `task_kwargs` (none: the paper's task)."""
     import gymnasium as gym
 
     import ssrl.adapters.gymnasium_env  # noqa: F401  (registers the ids)
 
-    env = gym.make("ssrl/TruckFollower-v0", normalize_actions=True, time_limit=time_limit)
+    env = gym.make(
+        "ssrl/TruckFollower-v0",
+        normalize_actions=True,
+        time_limit=time_limit,
+        **dict(task_kwargs or {}),
+    )
     return goal_every_k_wrapper()(env, k, [seed, zlib.crc32(b"deeprl-goals"), index])
 
 
@@ -281,6 +294,9 @@ class TrainConfig:
     """Normalise rewards with VecNormalize's running return statistics."""
     extra: dict = field(default_factory=dict)
     """More keyword arguments for RecurrentPPO, as given."""
+    task_kwargs: dict = field(default_factory=dict)
+    """The task's conditions (tasks.conditions: authority, an intermittent Leader, sensor
+    noise, leader_delay) as a JSON object, as Experiment 1's; empty: the paper's task."""
 
     def __post_init__(self) -> None:
         for name in ("k", "n_envs", "checkpoint_every", "n_steps", "batch_size", "n_epochs"):
@@ -291,6 +307,7 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.vec_env must be 'dummy' or 'subproc', got {self.vec_env!r}"
             )
+        object.__setattr__(self, "task_kwargs", check_task_kwargs("TrainConfig", self.task_kwargs))
 
 
 def policy_kwargs(config: TrainConfig) -> dict[str, Any]:
@@ -397,6 +414,9 @@ def train(config: TrainConfig, total_steps: int, out: str | os.PathLike, log=pri
     cfg_json["net_arch"] = list(config.net_arch)
     if cfg_path.exists():
         saved = read_json(cfg_path)
+        # A run from before the conditions were a training option trained the paper's task.
+        if not config.task_kwargs:
+            saved.setdefault("task_kwargs", {})
         if saved != json.loads(json.dumps(cfg_json)):
             raise ValueError(
                 f"{cfg_path} was written by another training config: {saved}; use another --out"
@@ -405,7 +425,11 @@ def train(config: TrainConfig, total_steps: int, out: str | os.PathLike, log=pri
         atomic_write_json(cfg_path, cfg_json)
 
     fns = [
-        (lambda i=i: make_follower_env(config.k, config.seed, i, config.time_limit))
+        (
+            lambda i=i: make_follower_env(
+                config.k, config.seed, i, config.time_limit, config.task_kwargs
+            )
+        )
         for i in range(config.n_envs)
     ]
     base = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
@@ -835,7 +859,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--steps", type=positive_int, required=True, help="total env steps to reach")
     t.add_argument("--out", required=True, help="run folder (resumed if it holds a checkpoint)")
-    fields = ("k", "seed", "n_envs", "vec_env", "checkpoint_every")
+    fields = ("k", "seed", "n_envs", "vec_env", "checkpoint_every", "task_kwargs")
     add_options(t, TrainConfig, fields, choices={"vec_env": ("dummy", "subproc")})
     e = sub.add_parser(
         "evaluate",
@@ -852,7 +876,7 @@ def _parser() -> argparse.ArgumentParser:
         help="e.g. k=1,k=10 (default: every block)",
     )
     fields = ("seed", "schedule", "trials_per_phase", "switch_every", "trials_per_k")
-    add_options(e, Exp1Config, (*fields, "mid_trial_trials"))
+    add_options(e, Exp1Config, (*fields, "mid_trial_trials", "task_kwargs"))
     text = "the comparison JSON from Exp1 runs and policy evals"
     s = sub.add_parser("summarize", help=text, description=text)
     s.add_argument("--exp1", nargs="*", default=[], help="Exp1 run folders (one per seed)")
