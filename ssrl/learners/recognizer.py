@@ -281,8 +281,9 @@ class SituationRecognizer:
         self._n_outputs = _check_int("n_outputs", n_outputs, minimum=1)
         # Every predictor's state [P; W^T] is one slot of a stack (`LinearPredictor` has the
         # layout): slots 0..p-1 the established predictors, slot p the candidate while one is
-        # active (there is one only below the cap, so max_predictors slots suffice). One
-        # matrix-vector product over the stack gives every predictor's error and gain.
+        # active (there is one only below the cap, so max_predictors slots suffice; the
+        # stack doubles as predictors are allocated). A step (`kernels.recognizer_step`)
+        # reads every slot's error and gain from the stack and writes the one that learns.
         self._blocks = np.zeros((min(config.max_predictors, 4), n_features + n_outputs, n_features))
         self._fresh = _fresh_block(self._n_features, self._n_outputs, config.ridge)
         self._n_samples = np.zeros(self._blocks.shape[0], dtype=np.int64)  # per slot
