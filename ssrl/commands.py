@@ -153,7 +153,7 @@ def _exp2_eval(args: argparse.Namespace) -> int:
     from ssrl.studies.exp2_eval import exp2_eval_main
 
     (options,) = options_of(args)
-    return exp2_eval_main(args.run_dirs, options.build(args))
+    return exp2_eval_main(args.run_dirs, options.build(args), args.beside)
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -386,6 +386,14 @@ def _add_exp2_eval(sub) -> None:
     )
     fields = ("episodes", "leader", "leader_from", "epsilon", "state", "followers", "reference")
     add_options(p, Exp2EvalConfig, fields)
+    p.add_argument(
+        "--beside",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="a finished run (or sweep) of the same experiment and seed(s) with other "
+        "Followers: those named in --followers join the evaluation (repeatable)",
+    )
     p.set_defaults(func=_exp2_eval)
 
 

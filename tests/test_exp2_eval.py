@@ -179,3 +179,63 @@ def test_fresh_deletes_an_evaluation_with_its_run(run, tmp_path):
     assert (copy / "eval-common-oracle-final.json").exists()
     fresh_delete(copy, EXP2.run_kind)  # refused if the run folder held a file it does not own
     assert not (copy / "eval-common-oracle-final.json").exists()
+
+
+@pytest.fixture(scope="module")
+def beside(run):
+    """A run of the same experiment and seed as `run` with another Follower, as the baseline
+    readings' sweep sits beside the benchmark's."""
+    config = Exp2Config(
+        seed=SEED,
+        episodes=2,
+        followers=("single-given",),
+        from_dir=str(run.parent / "exp1"),
+        segment_time_limit=3.0,
+    )
+    single = build_follower("single-given", truck.DEFAULT_GOALS, FollowerConfig(), 0)
+    atomic_savez(run.parent / "exp1" / "follower_single-given.npz", single.state_dict())
+    out = run.parent / "beside"
+    run_exp2(config, out, workers=1, figures=False, quiet=True)
+    return out
+
+
+def test_followers_of_a_run_beside_play_the_same_episodes_under_its_leader(run, beside):
+    names = ("oracle", "single-told", "single-given")
+    r = evaluate_run(run, Exp2EvalConfig(episodes=3, followers=names), beside=[beside])
+    f = r["followers"]
+    assert list(f) == list(names) and f["single-given"]["run"] == "../beside"
+    assert r["beside"] == ["../beside"]
+    # Same start poses, and the oracle's planner leads the guest too.
+    assert f["single-given"]["episodes"]["start"] == f["oracle"]["episodes"]["start"]
+    assert f["single-given"]["leader_greedy_nodes"] == f["oracle"]["leader_greedy_nodes"]
+    # The guest plays what it plays at home, with the same Leader: its episodes do not depend on
+    # which run hosts the evaluation.
+    alone = evaluate_run(
+        beside,
+        Exp2EvalConfig(
+            episodes=3, leader="own", followers=("single-given",), reference="single-given"
+        ),
+        write=False,
+    )
+    own = FrozenPlanner(QPlanner.from_state_dict(load_npz(beside / "planner_single-given.npz")))
+    if own.greedy_path() == f["oracle"]["leader_greedy_nodes"]:
+        assert alone["followers"]["single-given"]["episodes"] == f["single-given"]["episodes"]
+    assert (run / "eval-common-oracle-final-beside.json").exists()
+
+
+def test_a_run_beside_must_be_the_same_experiment(run, beside, tmp_path):
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(beside, other)
+    saved = json.loads((other / "config.json").read_text())
+    saved["config"]["seed"] = SEED + 1
+    (other / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="differs in seed"):
+        evaluate_run(run, Exp2EvalConfig(episodes=1, followers=("oracle",)), beside=[other])
+    with pytest.raises(ConfigError, match="no Follower 'single-given' in this run"):
+        evaluate_run(run, Exp2EvalConfig(episodes=1, followers=("oracle", "single-given")))
+    with pytest.raises(ConfigError, match=r"'mmrl' in this run .* nor beside it \(single-given\)"):
+        evaluate_run(run, Exp2EvalConfig(episodes=1, followers=("oracle", "mmrl")), beside=[beside])
+    # The command matches a beside run to each run by seed, and says where there is none.
+    assert cli.main(["exp2-eval", str(run), "--beside", str(other), "--episodes", "1"]) == 2

@@ -38,6 +38,7 @@ here: 100 episodes of six Followers, the ideal observer among them, take about 3
 
 from __future__ import annotations
 
+import os
 import zlib
 from collections import Counter
 from collections.abc import Sequence
@@ -121,11 +122,12 @@ class Exp2EvalConfig:
             )
 
 
-def eval_name(ev: Exp2EvalConfig) -> str:
-    """The result's file name in the run folder: one per reading, so readings do not clash."""
+def eval_name(ev: Exp2EvalConfig, beside: bool = False) -> str:
+    """The result's file name in the run folder: one per reading, so readings do not clash
+    (an evaluation with Followers of runs beside this one has its own)."""
     leader = f"common-{file_label(ev.leader_from)}" if ev.leader == "common" else "own"
     eps = "" if ev.epsilon == 0 else f"-eps{ev.epsilon:g}"
-    return f"eval-{leader}-{ev.state}{eps}.json"
+    return f"eval-{leader}-{ev.state}{eps}{'-beside' if beside else ''}.json"
 
 
 def eval_seeds(
@@ -244,31 +246,76 @@ def _paired(per: dict[str, list], ref: dict[str, list]) -> dict[str, Any]:
     return entry
 
 
-def evaluate_run(run_dir: str | Path, ev: Exp2EvalConfig, write: bool = True) -> dict[str, Any]:
+# What two runs of one seed may differ in and still be evaluated side by side: their
+# Followers, and the Exp1 run each trained them in (the same seed and conditions).
+_BESIDE_MAY_DIFFER = ("followers", "from_dir")
+
+
+def _check_beside(run_dir: Path, config: Exp2Config, other: Path) -> Exp2Config:
+    """The config of `other`, a finished run evaluated beside `run_dir`'s: refused where it is
+    not the same experiment (seed, arena, Leader, conditions) but for its Followers."""
+    theirs = EXP2.load_config(other)
+    if not EXP2.finished(other, theirs.followers):
+        raise ValueError(f"{other}: the Experiment 2 run is not finished (no summary.json)")
+    mine, them = asdict(config), asdict(theirs)
+    differ = [k for k in mine if k not in _BESIDE_MAY_DIFFER and mine[k] != them.get(k)]
+    if differ:
+        raise ConfigError(
+            f"{other} is not {run_dir}'s experiment with other Followers: it differs in "
+            f"{', '.join(differ)}"
+        )
+    return theirs
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    ev: Exp2EvalConfig,
+    write: bool = True,
+    beside: Sequence[str | Path] = (),
+) -> dict[str, Any]:
     """The paired evaluation of one finished Experiment 2 run; with `write`, also saved as
-    `eval_name(ev)` in the run folder (provenance stamped). Returns the result."""
+    `eval_name(ev, beside)` in the run folder (provenance stamped). Returns the result.
+
+    `beside`: finished runs of the same experiment and seed with other Followers (the
+    baseline readings' sweep beside the benchmark's): their Followers named in `ev.followers`
+    play the same evaluation episodes, under this run's Leader where it is common."""
     run_dir = Path(run_dir)
     config = EXP2.load_config(run_dir)
     if not EXP2.finished(run_dir, config.followers):
         raise ValueError(f"{run_dir}: the Experiment 2 run is not finished (no summary.json)")
+    home: dict[str, tuple[Path, Exp2Config]] = {n: (run_dir, config) for n in config.followers}
+    for other in map(Path, beside):
+        theirs = _check_beside(run_dir, config, other)
+        for n in theirs.followers:
+            if n in home and (ev.followers == () or n in ev.followers):
+                raise ConfigError(
+                    f"Follower {n!r} is in {home[n][0]} and in {other}: evaluate it from one"
+                )
+            home.setdefault(n, (other, theirs))
     # Exp2EvalConfig holds the reference among its followers; all of the run's hold it where it
     # is the run's (checked next).
     names = ev.followers or config.followers
-    missing = [n for n in (*names, ev.reference) if n not in config.followers]
+    missing = [n for n in (*names, ev.reference) if n not in home]
     if ev.leader == "common" and ev.leader_from not in config.followers:
         missing.append(ev.leader_from)
     if missing:
         raise ConfigError(
             f"{run_dir}: no Follower {', '.join(map(repr, dict.fromkeys(missing)))} in this run "
             f"(it has {', '.join(config.followers)})"
+            + (
+                f" nor beside it ({', '.join(sorted(set(home) - set(config.followers)))})"
+                if beside
+                else ""
+            )
         )
     common = _planner(run_dir, ev.leader_from, "leader_from") if ev.leader == "common" else None
     per: dict[str, dict[str, list]] = {}
     plans: dict[str, list[int]] = {}
     for name in names:
-        leader = common if common is not None else _planner(run_dir, name, "the Follower")
+        folder, cfg = home[name]
+        leader = common if common is not None else _planner(folder, name, "the Follower")
         plans[name] = FrozenPlanner(leader).greedy_path()
-        per[name] = evaluate_follower(run_dir, config, name, leader, ev)
+        per[name] = evaluate_follower(folder, cfg, name, leader, ev)
     ref = per[ev.reference]
     followers = {}
     for name in names:
@@ -282,6 +329,8 @@ def evaluate_run(run_dir: str | Path, ev: Exp2EvalConfig, write: bool = True) ->
             # Per episode, in episode order; success as a string of 0/1 keeps the file small.
             "episodes": {**p, "success": "".join(map(str, p["success"]))},
         }
+        if home[name][0] != run_dir:
+            followers[name]["run"] = os.path.relpath(home[name][0], run_dir)
     result: dict[str, Any] = {
         "format_version": FORMAT_VERSION,
         "study": "exp2-eval",
@@ -290,8 +339,10 @@ def evaluate_run(run_dir: str | Path, ev: Exp2EvalConfig, write: bool = True) ->
         "config": {**asdict(ev), "followers": list(names)},
         "followers": followers,
     }
+    if beside:
+        result["beside"] = [os.path.relpath(b, run_dir) for b in beside]
     if write:
-        atomic_write_json(run_dir / eval_name(ev), stamp(result, run_dir))
+        atomic_write_json(run_dir / eval_name(ev, bool(beside)), stamp(result, run_dir))
     return result
 
 
@@ -336,13 +387,21 @@ def format_eval(results: Sequence[dict[str, Any]], labels: Sequence[str]) -> str
     return "\n".join(lines)
 
 
-def exp2_eval_main(run_dirs: Sequence[str | Path], ev: Exp2EvalConfig) -> int:
+def exp2_eval_main(
+    run_dirs: Sequence[str | Path], ev: Exp2EvalConfig, beside: Sequence[str | Path] = ()
+) -> int:
     """`ssrl exp2-eval`: evaluates each run folder (a sweep folder: each of its seeds), writes
-    each one's JSON and prints the tables; returns the exit status."""
+    each one's JSON and prints the tables; returns the exit status. `beside`: runs or sweeps
+    whose Followers join each run's evaluation, matched to it by seed."""
     folders = run_folders(run_dirs)
+    others = [(d, EXP2.load_config(d).seed) for d in run_folders(beside)] if beside else []
     results = []
     for d in folders:
-        results.append(evaluate_run(d, ev))
-        print(f"wrote {d / eval_name(ev)}", flush=True)
+        seed = EXP2.load_config(d).seed
+        mine = [o for o, s in others if s == seed]
+        if beside and not mine:
+            raise ConfigError(f"{d}: no run of seed {seed} in {', '.join(map(str, beside))}")
+        results.append(evaluate_run(d, ev, beside=mine))
+        print(f"wrote {d / eval_name(ev, bool(mine))}", flush=True)
     print(format_eval(results, [str(d) for d in folders]))
     return 0
