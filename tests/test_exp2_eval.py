@@ -239,3 +239,19 @@ def test_a_run_beside_must_be_the_same_experiment(run, beside, tmp_path):
         evaluate_run(run, Exp2EvalConfig(episodes=1, followers=("oracle", "mmrl")), beside=[beside])
     # The command matches a beside run to each run by seed, and says where there is none.
     assert cli.main(["exp2-eval", str(run), "--beside", str(other), "--episodes", "1"]) == 2
+
+
+def test_a_sweep_folder_stands_for_its_seeds_though_it_has_a_config_of_its_own(tmp_path):
+    from ssrl.studies.exp2_eval import run_folders
+
+    sweep = tmp_path / "sweep"
+    for seed in (10, 2):
+        (sweep / f"seed{seed}").mkdir(parents=True)
+        (sweep / f"seed{seed}" / "config.json").write_text("{}")
+    (sweep / "config.json").write_text('{"experiment": "sweep-exp2"}')  # as sweeps write it
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("{}")
+    assert run_folders([sweep, run]) == [sweep / "seed2", sweep / "seed10", run]
+    with pytest.raises(FileNotFoundError, match="neither an Exp2 run folder nor a sweep"):
+        run_folders([tmp_path])

@@ -147,16 +147,18 @@ def run_folders(paths: Sequence[str | Path]) -> list[Path]:
     for p in map(Path, paths):
         if not p.is_dir():
             raise FileNotFoundError(f"{p}: no such folder")
-        if (p / "config.json").exists():
-            out.append(p)
-            continue
+        # A sweep folder has a config.json of its own (the sweep's), so its seed<N> run
+        # folders are what tells it from a run folder.
         seeds = sorted(
             (d for d in p.glob("seed*") if (d / "config.json").exists()),
             key=lambda d: int(d.name[4:]) if d.name[4:].isdigit() else -1,
         )
-        if not seeds:
+        if seeds:
+            out.extend(seeds)
+        elif (p / "config.json").exists():
+            out.append(p)
+        else:
             raise FileNotFoundError(f"{p}: neither an Exp2 run folder nor a sweep of them")
-        out.extend(seeds)
     return out
 
 
