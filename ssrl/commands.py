@@ -150,8 +150,19 @@ def _exp2(args: argparse.Namespace) -> int:
 
 
 def _exp2_eval(args: argparse.Namespace) -> int:
+    from ssrl.config import ConfigError
     from ssrl.studies.exp2_eval import exp2_eval_main
 
+    if args.summary:
+        from ssrl.storage import read_json
+        from ssrl.studies.exp2_eval import format_eval
+
+        if args.run_dirs:
+            raise ConfigError("--summary prints saved evaluations: give no run folders with it")
+        print(format_eval([read_json(f) for f in args.summary], args.summary))
+        return 0
+    if not args.run_dirs:
+        raise ConfigError("give the finished Experiment 2 run folders to evaluate (or --summary)")
     (options,) = options_of(args)
     return exp2_eval_main(args.run_dirs, options.build(args), args.beside)
 
@@ -382,7 +393,7 @@ def _add_exp2_eval(sub) -> None:
         "paired difference to --reference.",
     )
     p.add_argument(
-        "run_dirs", nargs="+", help="finished Experiment 2 run folders, or sweep folders of them"
+        "run_dirs", nargs="*", help="finished Experiment 2 run folders, or sweep folders of them"
     )
     fields = ("episodes", "leader", "leader_from", "epsilon", "state", "followers", "reference")
     add_options(p, Exp2EvalConfig, fields)
@@ -393,6 +404,12 @@ def _add_exp2_eval(sub) -> None:
         metavar="DIR",
         help="a finished run (or sweep) of the same experiment and seed(s) with other "
         "Followers: those named in --followers join the evaluation (repeatable)",
+    )
+    p.add_argument(
+        "--summary",
+        nargs="+",
+        metavar="FILE",
+        help="print the tables of saved evaluations (eval-*.json); runs nothing",
     )
     p.set_defaults(func=_exp2_eval)
 

@@ -255,3 +255,15 @@ def test_a_sweep_folder_stands_for_its_seeds_though_it_has_a_config_of_its_own(t
     assert run_folders([sweep, run]) == [sweep / "seed2", sweep / "seed10", run]
     with pytest.raises(FileNotFoundError, match="neither an Exp2 run folder nor a sweep"):
         run_folders([tmp_path])
+
+
+def test_the_summary_prints_saved_evaluations_as_the_run_did(run, tmp_path, capsys):
+    r = evaluate_run(run, Exp2EvalConfig(episodes=2, followers=("oracle", "single-told")))
+    saved = run / eval_name(Exp2EvalConfig(episodes=2, followers=("oracle", "single-told")))
+    from ssrl.studies.exp2_eval import format_eval
+
+    assert cli.main(["exp2-eval", "--summary", str(saved)]) == 0
+    assert capsys.readouterr().out.strip() == format_eval([r], [str(saved)])
+    assert cli.main(["exp2-eval", str(run), "--summary", str(saved)]) == 2
+    assert "give no run folders" in capsys.readouterr().err
+    assert cli.main(["exp2-eval"]) == 2
