@@ -244,8 +244,12 @@ def _held_outputs() -> str:
     )
     crossed = sorted((RESULTS / "detect-crossed").glob("*/detect_sweep.json"))
     paired = [read_json(f) for f in sorted(IDENT_PAIRED.glob("seed-*.json"))]
+    from ssrl.studies.exp2_eval import format_eval
+
+    evals = sorted((RESULTS / "exp2-eval-release-shown").glob("seed*.json"))
     return "\n".join(
         [
+            format_eval([read_json(f) for f in evals], [f.name for f in evals]),
             paired_table(paired),
             *(report([p.parent]) for p in SWEEPS),
             headline_report(BENCHMARK, merge=len(BENCHMARK) > 1),
@@ -377,3 +381,15 @@ def test_the_readme_states_the_paper_scale_run_the_bench_estimates():
     ratio = f"{paper['ratio']:.2f}x"
     line = next(ln for ln in README.read_text().splitlines() if ln.startswith("| `ssrl exp1` |"))
     assert f"about {minutes} per Follower per 4000 trials, {ratio} its physics" in line
+
+
+def test_the_frozen_leader_evaluation_is_what_exp2_eval_summary_prints():
+    from ssrl.storage import read_json
+    from ssrl.studies.exp2_eval import format_eval
+
+    files = sorted((RESULTS / "exp2-eval-release-shown").glob("seed*.json"))
+    assert len(files) == 8
+    labels = [f"docs/results/exp2-eval-release-shown/{f.name}" for f in files]
+    printed = format_eval([read_json(f) for f in files], labels)
+    marker = "ssrl exp2-eval --summary docs/results/exp2-eval-release-shown/seed*.json"
+    assert _block_after(marker) == printed
