@@ -267,3 +267,12 @@ def test_the_summary_prints_saved_evaluations_as_the_run_did(run, tmp_path, caps
     assert cli.main(["exp2-eval", str(run), "--summary", str(saved)]) == 2
     assert "give no run folders" in capsys.readouterr().err
     assert cli.main(["exp2-eval"]) == 2
+
+
+def test_lost_episodes_are_counted_by_the_segment_they_ended_in():
+    from collections import Counter
+
+    from ssrl.studies.exp2_eval import lost_in_segment
+
+    episodes = {"success": "1000", "moves": ["U-R-R", "U-R-R", "U", ""]}
+    assert lost_in_segment(episodes) == Counter({3: 1, 1: 1, 0: 1})

@@ -361,6 +361,7 @@ def format_eval(results: Sequence[dict[str, Any]], labels: Sequence[str]) -> str
     with its t-interval over seeds."""
     lines: list[str] = []
     by_follower: dict[str, list[float]] = {}
+    lost_by_follower: dict[str, Counter] = {}
     for r, label in zip(results, labels, strict=True):
         c = r["config"]
         ref = c["reference"]
@@ -372,21 +373,43 @@ def format_eval(results: Sequence[dict[str, Any]], labels: Sequence[str]) -> str
         lines.append(
             f"  {'follower':<16}{'success':>8}  {f'vs {ref}: mean ± sd [95 % t]':<44}"
             f"{'+/-':>8}{'plan same':>10}{'path same':>10}  leader's greedy nodes"
+            "  lost in segment"
         )
         for name, f in r["followers"].items():
             p = f[f"paired_vs_{ref}"]
             by_follower.setdefault(name, []).append(p["mean"])
+            lost = lost_in_segment(f["episodes"])
+            lost_by_follower.setdefault(name, Counter()).update(lost)
             lines.append(
                 f"  {name:<16}{f['success']:>8.2f}  {_cell(p):<44}"
                 f"{p['follower_only']:>4}/{p['reference_only']:<3}"
                 f"{p['plan_agrees']:>6}/{p['n']:<3}{p['same_path']:>6}/{p['n']:<3}"
-                f"  {'-'.join(map(str, f['leader_greedy_nodes']))}"
+                f"  {'-'.join(map(str, f['leader_greedy_nodes'])):<21}  {_lost(lost)}"
             )
     if len(results) > 1:
-        lines.append(f"over {len(results)} seeds: mean of the per-seed paired differences")
+        lines.append(
+            f"over {len(results)} seeds: mean of the per-seed paired differences; the episodes "
+            "lost, by segment"
+        )
         for name, values in by_follower.items():
-            lines.append(f"  {name:<16}{_cell(t_interval(values))}")
+            lines.append(
+                f"  {name:<16}{_cell(t_interval(values)):<44}  {_lost(lost_by_follower[name])}"
+            )
     return "\n".join(lines)
+
+
+def lost_in_segment(episodes: dict[str, Any]) -> Counter:
+    """The episodes a Follower did not finish, counted by the segment they ended in (1 is the
+    first move: a lost episode's moves end with the segment it was lost in)."""
+    return Counter(
+        len(_moves(moves))
+        for ok, moves in zip(episodes["success"], episodes["moves"], strict=True)
+        if ok == "0"
+    )
+
+
+def _lost(counts: Counter) -> str:
+    return " ".join(f"{k}:{counts[k]}" for k in sorted(counts)) or "-"
 
 
 def exp2_eval_main(
