@@ -123,7 +123,7 @@ LAYERS = (
 
 # Private names (_x) shared across modules, each with the reason it stays.
 PRIVATE_ALLOWED = {
-    # The learners' argument checks, state helpers and batch update live in predictors and
+    # The learners' argument checks and state helpers live in predictors and
     # serve the other learners and two Followers; the learners are being reworked on another
     # branch, which is to make them public in one place (left to it: a rename here would
     # conflict).

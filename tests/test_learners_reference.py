@@ -202,27 +202,6 @@ def test_predictor_updates_and_errors_equal_the_reference(k, scale, rtol):
         assert np.array_equal(fast.inverse_gram, fast.inverse_gram.T)  # exactly symmetric
 
 
-def test_batched_predictor_updates_equal_the_reference():
-    from ssrl.learners.predictors import _update_batch
-
-    rng = np.random.default_rng(12)
-    fast = [LinearPredictor(7, 1, 0.05) for _ in range(3)]
-    ref = [RefRLS(7, 1, 0.05) for _ in range(3)]
-    for _ in range(300):
-        phi, y = rng.normal(size=7), rng.normal(size=1)
-        w = np.sqrt(rng.uniform(0.0, 1.0, size=3))[:, None]
-        _update_batch(fast, w * phi, w * y)
-        for r, wi in zip(ref, w[:, 0], strict=True):
-            r.update(float(wi) * phi, float(wi) * y)
-    for p, r in zip(fast, ref, strict=True):
-        assert p.n_samples == 300
-        assert_close(p.weights, r.W)
-        assert_close(p.inverse_gram, r.P)
-    # A batch with a result that is not finite is refused as a loop of updates refuses it.
-    with pytest.raises(ValueError, match="update rejected"):
-        _update_batch(fast, np.full((3, 7), 1e200), np.ones((3, 1)))
-
-
 @pytest.mark.parametrize("seed", [0, 1])
 def test_recognizer_steps_equal_the_reference(seed):
     cfg = RecognizerConfig(

@@ -146,14 +146,11 @@ def recognizer_step(
 
     # (a) a-priori errors of every predictor, then the averages.
     for j in range(n):
-        e = _gains(blocks[j], phi, y, g[j])
+        errors[j] = e = _gains(blocks[j], phi, y, g[j])
         if j < n_est:
-            errors[j] = e
             avg[j] = keep * prev_avg[j] + lam * e
             if not math.isfinite(avg[j]):
                 return OVERFLOW, 0, 0, n_est, candidate, cand_avg, 0.0, streak, np.empty((3, 0))
-        else:
-            errors[j] = e
     cand_err = errors[n_est] if candidate else 0.0
     new_cand_avg = keep * cand_avg + lam * cand_err
     if not math.isfinite(new_cand_avg):
@@ -363,11 +360,10 @@ def mmrl_step(
 
     Each module's a-priori error e_i; responsibilities lambda_i ∝ lambda_i^alpha
     exp(-e_i / (2 sigma^2)), floored and renormalised; every module with lambda_i >=
-    min_weight learns the sample weighted by lambda_i (RLS on sqrt(lambda_i) phi and
-    sqrt(lambda_i) y, `predictors._update_batch`'s arithmetic). Returns (ok, blocks,
-    n_samples, responsibility, selected), the arrays new (the inputs are not written); ok
-    False where an update would not be finite (the caller's one-by-one path then raises for
-    the first bad module)."""
+    min_weight learns the sample weighted by lambda_i: the recognizer's RLS downdate
+    (`_downdate`) on sqrt(lambda_i) phi and sqrt(lambda_i) y. Returns (ok, blocks, n_samples,
+    responsibility, selected), the arrays new (the inputs are not written); ok False where an
+    update would not be finite (the caller then refuses the step as a whole)."""
     m, k, d = blocks.shape
     g = np.empty(k)
     log_r = np.empty(m)
@@ -409,22 +405,8 @@ def mmrl_step(
         for j in range(k - d):
             sy[j] = w * y[j]
         _gains(blocks[i], sphi, sy, g)
-        s = 0.0
-        for j in range(d):
-            s += g[j] * sphi[j]
-        denom = 1.0 + s
-        if denom < 1.0:
-            denom = 1.0
-        root = math.sqrt(denom)
-        if not math.isfinite(denom):
+        if not _downdate(blocks[i], sphi, g, new[i]):
             finite = False
-        for a in range(k):
-            ha = g[a] / root
-            for b in range(d):
-                v = blocks[i, a, b] - ha * (g[b] / root)
-                new[i, a, b] = v
-                if not math.isfinite(v):
-                    finite = False
         counts[i] += 1
     selected = 0
     for i in range(1, m):

@@ -355,31 +355,3 @@ def _rejected(phi: np.ndarray, y: Any) -> ValueError:
         "update rejected: it would make the predictor state non-finite "
         f"(|phi|max={np.max(np.abs(phi)):.3g}, |y|max={np.max(np.abs(y)):.3g})"
     )
-
-
-def _update_batch(predictors: list[LinearPredictor], phis: np.ndarray, ys: np.ndarray) -> None:
-    """predictors[i]._update(phis[i], ys[i]) for every i, as one batch of stacked arrays.
-
-    For several predictors of one shape (MMRL's modules, which all learn every sample): the
-    same downdate as `_downdated`, on the stacked blocks. Where any result would not be
-    finite, the updates run one by one instead, which raises for the first bad one exactly as
-    a loop of _update does.
-    """
-    with np.errstate(over="ignore", invalid="ignore"):
-        d = phis.shape[1]
-        blocks = np.array([p._block for p in predictors])
-        g = np.matmul(blocks, phis[:, :, None])[:, :, 0]
-        g[:, d:] -= ys
-        denom = np.maximum(1.0 + _sum(g[:, :d] * phis, 1), 1.0)
-        h = g / np.sqrt(denom)[:, None]
-        new = h[:, :, None] * h[:, None, :d]
-        np.subtract(blocks, new, out=new)
-        finite = math.isfinite(float(_sum(denom, None)) + float(_sum(new, None)))
-    if not finite:
-        for p, phi, y in zip(predictors, phis, ys, strict=True):
-            p._update(phi, y)
-        return
-    for p, block in zip(predictors, new, strict=True):
-        # Views into the batch: a predictor never writes its block in place.
-        p._block = block
-        p._n_samples += 1
