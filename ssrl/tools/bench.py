@@ -349,13 +349,10 @@ def bench_exp1_python(trials: int = 24, rounds: int = 3) -> BenchRow:
     records, the Follower's decision) with no physics in it. The cart stands still, so every
     trial runs to its time limit. What the whole run costs above this and the bare physics is
     the physics inside a run (the legacy split step, caches the Python shares with it)."""
-    import time
-
     config = Exp1Config(trials_per_phase=trials)
     members = [Exp1Member(config, name) for name in ("ssrl", "single", "oracle")]
     physics_type = type(members[0].env.physics)
     raw, _ = raw_physics(members[0].env)
-    still, times = lambda self, nstep=1: None, []
 
     def run(member: Exp1Member) -> tuple[float, int]:
         t0, steps = time.perf_counter(), 0
@@ -366,20 +363,20 @@ def bench_exp1_python(trials: int = 24, rounds: int = 3) -> BenchRow:
 
     for member in members:
         run(member)  # warm-up: the kernels' first calls, the first trials' allocations
-    stepper_step = physics_type.step
-    raw_t = []
+    physics_step = physics_type.step
+    times, raw_t = [], []
     try:
         for _ in range(rounds):
-            physics_type.step = still
+            physics_type.step = lambda self, nstep=1: None  # the cart stands still
             spent = [run(member) for member in members]
-            physics_type.step = stepper_step
+            physics_type.step = physics_step
             steps = sum(n for _, n in spent)
             times.append(sum(t for t, _ in spent) / steps)
             t0 = time.perf_counter()
             raw(steps // len(members))
             raw_t.append((time.perf_counter() - t0) / (steps // len(members)))
     finally:
-        physics_type.step = stepper_step
+        physics_type.step = physics_step
     measured, baseline = statistics.median(times) * 1e6, statistics.median(raw_t) * 1e6
     return BenchRow(
         name="Experiment 1 trials (ssrl, single, oracle) with the physics a no-op: the Python "
