@@ -53,6 +53,11 @@ PASSTHROUGH = {
         f"a RecurrentPPO Follower: train, evaluate on exp1's trials, tabulate "
         f"(needs {install_hint('sb3')})",
     ),
+    "deeprl-compare": (
+        "ssrl.studies.deeprl_compare",
+        "RecurrentPPO over training seeds against the Exp1 Followers: the same trials, "
+        "sample efficiency on one schedule, a probe of its state for the goal",
+    ),
 }
 
 
