@@ -131,8 +131,22 @@ def test_the_report_names_one_commit_or_marks_a_mix():
     }
     assert code_line([mixed]) == "Code: MIXED commits aaaaaaa, bbbbbbb."
     assert code_line([{}]) == ""  # a file from before provenance: its table as it was
-    legacy = {"provenance": {"commit": None, "legacy": "old rule"}}
-    assert code_line([legacy]) == ""
+    # A file from before commits were recorded says so, and what its own record says of the
+    # detection rule it was made under.
+    legacy = {"provenance": {"commit": None, "legacy": "made then", "committed_in": "c" * 40}}
+    assert (
+        code_line([legacy]) == "Code: not recorded (made before result files recorded it; "
+        "committed in ccccccc)."
+    )
+    old = {
+        "provenance": {
+            "commit": None,
+            "legacy": "under the rule before ssrl.experiments.detection: the first single step",
+        }
+    }
+    line = code_line([old])
+    assert line.startswith("Code: not recorded (made before result files recorded it).")
+    assert "Detection under the earlier rule" in line and "not the one rule" in line
 
 
 @pytest.mark.skipif(os.name != "posix", reason="POSIX paths")

@@ -20,7 +20,7 @@ import numpy as np
 
 from ssrl.engine.progress import compact_seeds
 from ssrl.experiments.metrics import SITUATION_USE_SHARE, merged_order, t_interval
-from ssrl.provenance import commits_behind
+from ssrl.provenance import PROVENANCE_KEY, commits_behind
 from ssrl.storage import read_json
 
 IDENT_KEYS = (
@@ -283,10 +283,36 @@ def _ident_cells(e: Mapping, n: int, excess: bool = True) -> str:
     return "".join(f" {c} |" for c in cells)
 
 
+OLD_RULE = "the rule before ssrl.experiments.detection"
+
+
+def legacy_line(results: Sequence[Mapping]) -> str:
+    """What a table of files made before commits were recorded says of itself: the commit
+    that committed them (`provenance.committed_in`) and, where their `provenance.legacy`
+    says so, that their detection delays and false switches follow the earlier rule, so they
+    are not read beside tables under the one rule. Empty for files with no such record."""
+    legacy = [
+        p for r in results if isinstance(p := r.get(PROVENANCE_KEY), Mapping) and p.get("legacy")
+    ]
+    if not legacy:
+        return ""
+    committed = sorted({str(p["committed_in"])[:7] for p in legacy if p.get("committed_in")})
+    text = "Code: not recorded (made before result files recorded it"
+    text += f"; committed in {', '.join(committed)})." if committed else ")."
+    if any(OLD_RULE in str(p["legacy"]) for p in legacy):
+        text += (
+            " Detection under the earlier rule (a detection is the first single step whose "
+            "situation stands for the new goal, a false switch any other change of situation; "
+            "the file's provenance says for which goal a situation stands), not the one rule "
+            "of ssrl.experiments.detection."
+        )
+    return text
+
+
 def code_line(results: Sequence[Mapping]) -> str:
     """The commit(s) behind a table of these result files (summaries or a sweep.json), marked
-    MIXED where they name more than one; empty for files made before commits were recorded
-    (their own `provenance.legacy` says what made them), so their tables read as before."""
+    MIXED where they name more than one; for files made before commits were recorded, what
+    their own `provenance.legacy` says (`legacy_line`)."""
     commits: list[str] = []
     for r in results:
         for c in commits_behind(r):
@@ -294,7 +320,7 @@ def code_line(results: Sequence[Mapping]) -> str:
                 commits.append(c)
     short = [c[:7] + ("+dirty" if c.endswith("+dirty") else "") for c in commits]
     if not commits:
-        return ""
+        return legacy_line(results)
     if len(commits) == 1:
         return f"Code: commit {short[0]}."
     return f"Code: MIXED commits {', '.join(short)}."
