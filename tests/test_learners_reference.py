@@ -295,6 +295,13 @@ def test_mmrl_modules_equal_the_reference():
         fresh, counts, np.full(m, 1.0 / m), np.full(7, 1e154), np.ones(1), 0.8, 1e3, 1e-4, 1e-3
     )
     assert not ok and np.array_equal(fresh, before)
+    # Errors that all overflow (phi ~ 1e200 squared) leave no module ahead of another: the
+    # responsibilities would be NaN, and NaN would stay; the step is refused instead.
+    resp = np.full(m, 1.0 / m)
+    ok, _, _, r, _ = mmrl_step(
+        before, counts, resp, np.full(7, 1e200), np.ones(1), 0.8, 0.1, 1e-4, 1e-3
+    )
+    assert not ok and np.array_equal(r, resp) and np.array_equal(fresh, before)
 
 
 def test_posterior_equals_the_reference():

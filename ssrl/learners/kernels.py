@@ -363,7 +363,8 @@ def mmrl_step(
     min_weight learns the sample weighted by lambda_i: the recognizer's RLS downdate
     (`_downdate`) on sqrt(lambda_i) phi and sqrt(lambda_i) y. Returns (ok, blocks, n_samples,
     responsibility, selected), the arrays new (the inputs are not written); ok False where an
-    update would not be finite (the caller then refuses the step as a whole)."""
+    update would not be finite, or where the responsibilities would not be (every error
+    overflowed): the caller then refuses the step as a whole."""
     m, k, d = blocks.shape
     g = np.empty(k)
     log_r = np.empty(m)
@@ -390,6 +391,10 @@ def mmrl_step(
         total2 += v
     for i in range(m):
         r[i] = r[i] / total2
+        # Every error overflowing to inf leaves no module ahead (-inf - -inf is NaN): refuse
+        # the step rather than keep NaN responsibilities, which would stay NaN forever after.
+        if not math.isfinite(r[i]):
+            return False, blocks, n_samples, responsibility, 0
 
     new = blocks.copy()
     counts = n_samples.copy()
