@@ -269,6 +269,8 @@ def test_training_checkpoints_logs_its_curve_and_resumes(tiny_run, tmp_path):
     assert deeprl.latest_checkpoint(run) == 128
     state = json.loads((run / "state.json").read_text())
     assert all(s["episodes"] > 2 for s in state["schedules"])  # the schedules went on
+    # The code's commit, once per start or resume (none from an install outside a checkout).
+    assert isinstance(state["commits"], list) and len(set(state["commits"])) <= 1
     with pytest.raises(ValueError, match="another training config"):
         deeprl.train(deeprl.TrainConfig(k=1, seed=3, time_limit=2.0, **TINY), 192, run)
     other = {"release_after": 1.0}

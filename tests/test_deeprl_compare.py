@@ -132,6 +132,8 @@ def test_compare_gathers_each_seed_and_the_tables_print_it(tmp_path):
         cu = tmp_path / f"cu{s}"
         cu.mkdir()
         _curve(cu, [(100, 0.2), (200, 0.95), (300, 0.6), (400, 0.92), (500, 0.93)])
+        if s == 0:  # a training folder that recorded its code; the other one predates that
+            (cu / "state.json").write_text(json.dumps({"commits": ["1234567" + "0" * 33]}))
         curves.append(cu)
         pr = tmp_path / f"pr{s}"
         pr.mkdir()
@@ -167,6 +169,8 @@ def test_compare_gathers_each_seed_and_the_tables_print_it(tmp_path):
     assert "| `oracle` | 1,500; 1,500 | 1,900; 1,900 | 1.00 [1.00, 1.00] |" in text
     assert "| 2.0 | 0.90 [0.90, 0.90] | 0.55 [-0.09, 1.19] | 0.40 [0.40, 0.40] | 9-9 |" in text
     assert "abcdef1" in text
+    assert "RecurrentPPO's training: commits 1234567." in text
+    assert "The Exp1 learners' run: no sweep.json" in text
     with pytest.raises(ValueError, match="2 seeds but 1 probes"):
         deeprl_compare.compare(seeds, evals, curves, probes[:1], None, [], [sweep])
 
@@ -218,3 +222,4 @@ def test_the_recording_follower_keeps_the_state_it_acts_from_and_the_probe_write
     assert not Path(saved["policy"]).is_absolute()
     assert all(r["n"] <= 6 for r in saved["probe"]["by_step"])
     assert math.isfinite(saved["success"])
+

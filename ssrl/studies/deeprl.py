@@ -20,7 +20,8 @@ folder holds:
   policy_<N>.npz       the policy's weights after N env steps (loads without pickle)
   vecnormalize_<N>.npz the VecNormalize statistics after N env steps (no pickle)
   model_<N>.zip        SB3's own checkpoint, for resuming training; see the note below
-  state.json           the latest checkpoint: N, wall time, each env's goal schedule
+  state.json           the latest checkpoint: N, wall time, each env's goal schedule, and
+                       the commits of the code that trained it (each start and resume)
 
 Running `train` again on the same folder resumes from the latest checkpoint (SB3's zip, the
 VecNormalize statistics and each env's goal schedule); ``--steps`` is the total to reach. A
@@ -77,7 +78,7 @@ from ssrl.experiments.exp1 import Exp1Config, make_env, plan_trials
 from ssrl.followers.policy import PolicyFollower
 from ssrl.leader import PDLeader
 from ssrl.options import add_options, list_type, options_of, positive_int
-from ssrl.provenance import stamp
+from ssrl.provenance import add_commit, stamp
 from ssrl.storage import atomic_savez, atomic_write_json, atomic_write_text, load_npz, read_json
 
 CURVE_COLUMNS = (
@@ -478,6 +479,9 @@ def train(config: TrainConfig, total_steps: int, out: str | os.PathLike, log=pri
     wall0 = float(state.get("wall_s", 0.0))
     t0 = time.monotonic()
     episodes = int(state.get("episodes", 0))
+    # The code that trained it, each start and resume's commit once (a run folder from before
+    # this was recorded starts its list at its next resume).
+    commits = add_commit(state.get("commits"))
 
     def checkpoint(n: int) -> None:
         model.save(out / f"model_{n}.zip")
@@ -492,6 +496,7 @@ def train(config: TrainConfig, total_steps: int, out: str | os.PathLike, log=pri
                 "wall_s": wall0 + time.monotonic() - t0,
                 "recent": list(recent),
                 "schedules": venv.env_method("schedule_state"),
+                "commits": commits,
             },
         )
         log(f"checkpoint {n} env steps, {wall0 + time.monotonic() - t0:.0f} s")

@@ -50,6 +50,7 @@ from ssrl.engine.experiment import trial_seed
 from ssrl.engine.rollout import run_trial
 from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env, plan_trials
 from ssrl.experiments.metrics import t_interval
+from ssrl.experiments.report import code_line
 from ssrl.followers.policy import PolicyFollower, sensor_vector
 from ssrl.leader import PDLeader
 from ssrl.options import add_options, list_type, options_of
@@ -307,10 +308,15 @@ def compare(
         y = np.array([r["success_rate"] for r in rows])
         entry = curve_entry(x, y, targets)
         entry["wall_s"] = rows[-1]["wall_s"] if rows else 0.0
+        state = Path(folder) / "state.json"
+        entry["commits"] = read_json(state).get("commits", []) if state.exists() else []
         rppo["curve"].append(entry)
     rppo["probe"] = [read_json(Path(folder) / "probe.json")["probe"] for folder in probes]
     same: dict[str, Any] = {}
+    same_code = ""
     if scratch is not None:
+        sweep_json = Path(scratch) / "sweep.json"
+        same_code = code_line([read_json(sweep_json)]) if sweep_json.exists() else ""
         for name in scratch_followers:
             same[name] = [
                 curve_entry(*exp1_curve(_trials_csv(Path(scratch), s), name), targets)
@@ -322,6 +328,7 @@ def compare(
         "window": SUCCESS_WINDOW,
         "rppo": rppo,
         "same_schedule": same,
+        "same_schedule_code": same_code,
         "sweep": _sweep_values(sweep_files, seeds),
     }
 
@@ -387,11 +394,18 @@ def table(summary: Mapping[str, Any]) -> str:
         "|---|" + "---|" * len(summary["targets"]) + "---|",
     ]
     rows = [("RecurrentPPO", rppo["curve"])]
+    trained = sorted({c[:7] for e in rppo["curve"] for c in e.get("commits", [])})
     rows += [(f"`{n}`", e) for n, e in summary["same_schedule"].items()]
     for label, entries in rows:
         cells = [_steps(entries, t) for t in summary["targets"]]
         final = _ci([e["final_success"] for e in entries])
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {final} |")
+    lines.append("")
+    lines.append(
+        "RecurrentPPO's training: "
+        + (f"commits {', '.join(trained)}." if trained else "no commit recorded (state.json).")
+        + f" The Exp1 learners' run: {summary.get('same_schedule_code') or 'no sweep.json'}"
+    )
     lines += [
         "",
         "Probe of RecurrentPPO's state: cross-validated accuracy of decoding the Leader's goal "
