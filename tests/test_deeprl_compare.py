@@ -222,4 +222,3 @@ def test_the_recording_follower_keeps_the_state_it_acts_from_and_the_probe_write
     assert not Path(saved["policy"]).is_absolute()
     assert all(r["n"] <= 6 for r in saved["probe"]["by_step"])
     assert math.isfinite(saved["success"])
-
