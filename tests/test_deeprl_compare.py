@@ -222,3 +222,46 @@ def test_the_recording_follower_keeps_the_state_it_acts_from_and_the_probe_write
     assert not Path(saved["policy"]).is_absolute()
     assert all(r["n"] <= 6 for r in saved["probe"]["by_step"])
     assert math.isfinite(saved["success"])
+
+
+RELEASE = Path(__file__).resolve().parents[1] / "docs" / "results" / "deeprl-release"
+
+
+@pytest.mark.sb3
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_committed_release_policy_replays_its_committed_evaluation(seed, tmp_path):
+    """The committed policy files (json + npz, loaded without pickle) play the first k = 1
+    trials of their seed again as `deeprl evaluate` recorded them."""
+    pytest.importorskip("sb3_contrib", reason="needs ssrl[sb3]")
+    from ssrl.experiments.exp1 import Exp1Config
+
+    folder = RELEASE / f"seed{seed}"
+    summary = json.loads((folder / "eval" / "summary.json").read_text())
+    saved = summary["exp1_config"]
+    # The k = 1 block's first trials do not depend on the block's length (its goals are drawn
+    # in order, its start poses seeded by trial index), so three of them stand for the block.
+    config = Exp1Config(
+        schedule=tuple(saved["schedule"]),
+        trials_per_phase=saved["trials_per_phase"],
+        seed=seed,
+        switch_every=(1,),
+        trials_per_k=3,
+        task_kwargs=saved["task_kwargs"],
+    )
+    out = deeprl.evaluate(folder / "policy", config, tmp_path, log=lambda m: None)
+    assert out["env_steps"] == summary["env_steps"]
+    with open(folder / "eval" / "trials.csv", newline="") as f:
+        recorded = [r for r in csv.DictReader(f) if r["block"] == "k=1"][:3]
+    with open(tmp_path / "trials.csv", newline="") as f:
+        again = list(csv.DictReader(f))
+    for a, b in zip(recorded, again, strict=True):
+        assert (a["trial"], a["leader_goal"], a["success"], a["status"]) == (
+            b["trial"],
+            b["leader_goal"],
+            b["success"],
+            b["status"],
+        )
+        # The same machine type replays it bit for bit; another CPU's float32 kernels may move
+        # the last bits of an action, so the positions are held to a millimetre.
+        for key in ("final_x", "final_y"):
+            assert abs(float(a[key]) - float(b[key])) < 1e-3
