@@ -127,6 +127,16 @@ def test_the_deep_rl_table_is_what_ssrl_deeprl_table_prints():
     assert table(summary) in docs_text()
 
 
+# Under show and release, over training seeds: `ssrl deeprl-compare table --summary
+# docs/results/deeprl-release.json`.
+def test_the_deep_rl_release_tables_are_what_ssrl_deeprl_compare_table_prints():
+    from ssrl.storage import read_json
+    from ssrl.studies.deeprl_compare import table
+
+    summary = read_json(RESULTS / "deeprl-release.json")
+    assert table(summary) in docs_text()
+
+
 def test_the_first_experiment_table_is_what_ssrl_report_prints():
     """docs/first-experiment.md: `ssrl report docs/results/first-experiment` (one committed run)."""
     from ssrl.experiments.report import report
@@ -226,6 +236,7 @@ SET_UP = {
     "4000",
     "600",
     "150",
+    "6000",  # trials of the k = 1 block on which the Exp1 learners learn RecurrentPPO's schedule
 }
 
 
@@ -236,6 +247,7 @@ def _held_outputs() -> str:
     from ssrl.studies import detect_sweep as ds
     from ssrl.studies.calibrate_cusum import format_summary
     from ssrl.studies.deeprl import table
+    from ssrl.studies.deeprl_compare import table as compare_table
     from ssrl.studies.identifiability import format_tolerance, paired_table, summary_table
     from ssrl.studies.noise_floor import summary_table as nf_summary
 
@@ -258,6 +270,7 @@ def _held_outputs() -> str:
             nf_summary([read_json(f) for f in sorted(NOISE_FLOOR.glob("seed-*.json"))]),
             summary_table(ident),
             table(read_json(RESULTS / "deeprl.json")),
+            compare_table(read_json(RESULTS / "deeprl-release.json")),
             format_summary(read_json(RESULTS / "cusum-calibration.json")),
             format_tolerance(read_json(RESULTS / "identifiability-tolerance.json")),
             ds.best_table(read_json(RESULTS / "detect-sweep-exp1-switch-seed0/detect_sweep.json")),
