@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from ssrl.studies import deeprl, deeprl_compare
-from ssrl.studies.deeprl_compare import crossing_that_stays, first_crossing
+from ssrl.studies.deeprl import steps_to_success
+from ssrl.studies.deeprl_compare import crossing_that_stays
 
 X = [10, 20, 30, 40, 50]
 
@@ -33,7 +34,7 @@ X = [10, 20, 30, 40, 50]
 )
 def test_the_crossing_that_stays_is_the_first_point_never_followed_by_a_drop(y, stays, first):
     assert crossing_that_stays(X, y, 0.9) == stays
-    assert first_crossing(X, y, 0.9) == first
+    assert steps_to_success(X, y, 0.9) == first
 
 
 def test_the_crossing_refuses_curves_of_two_lengths_and_has_none_when_empty():
@@ -168,7 +169,7 @@ def test_compare_gathers_each_seed_and_the_tables_print_it(tmp_path):
     assert "| RecurrentPPO | 200; 200 | 400; 400 | 0.93 [0.93, 0.93] |" in text
     assert "| `oracle` | 1,500; 1,500 | 1,900; 1,900 | 1.00 [1.00, 1.00] |" in text
     assert "| 2.0 | 0.90 [0.90, 0.90] | 0.55 [-0.09, 1.19] | 0.40 [0.40, 0.40] | 9-9 |" in text
-    assert "abcdef1" in text
+    assert "Other Followers (their sweep.json): Code: commit abcdef1." in text
     assert "RecurrentPPO's training: commits 1234567." in text
     assert "The Exp1 learners' run: no sweep.json" in text
     with pytest.raises(ValueError, match="2 seeds but 1 probes"):

@@ -563,6 +563,21 @@ def by_goal(trials_csv: str | os.PathLike, block: str) -> dict[str, list[int]]:
     return dict(sorted(out.items()))
 
 
+def block_trials(exp1_config, blocks: Sequence[str] | None = None) -> list[tuple[int, Any]]:
+    """(trial index, plan) of an Exp1 config's evaluation trials, in order: those of
+    `blocks` ("k=1", "k=10", "mid", ...), or of every block but the learning phases where
+    None. A block the config does not have is refused, naming it."""
+    plans = plan_trials(exp1_config)
+    known = [p.block for p in plans if p.block != "learn"]
+    wanted = set(known)
+    if blocks is not None:
+        unknown = sorted(set(blocks) - wanted)
+        if unknown:
+            raise ValueError(f"blocks {unknown} are not in this config: {sorted(wanted)}")
+        wanted = set(blocks)
+    return [(trial, plan) for trial, plan in enumerate(plans) if plan.block in wanted]
+
+
 def evaluate(
     policy: str | os.PathLike,
     exp1_config,
@@ -583,20 +598,12 @@ def evaluate(
     follower = PolicyFollower(policy)
     env = make_env(exp1_config)
     leader = PDLeader(env.task.goals, control_timestep=env.control_timestep())
-    plans = plan_trials(exp1_config)
-    wanted = [p.block for p in plans if p.block != "learn"]
-    if blocks is not None:
-        unknown = sorted(set(blocks) - set(wanted))
-        if unknown:
-            raise ValueError(f"blocks {unknown} are not in this config: {sorted(set(wanted))}")
-        wanted = list(blocks)
+    trials = block_trials(exp1_config, blocks)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     t0 = time.monotonic()
-    for trial, plan in enumerate(plans):
-        if plan.block not in wanted:
-            continue
+    for trial, plan in trials:
         env.task.random.seed(trial_seed(exp1_config.seed, trial))
         rec = run_trial(env, leader, follower, plan.goal, trial=trial, switch=plan.switch)
         rows.append(

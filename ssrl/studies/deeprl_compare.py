@@ -48,15 +48,21 @@ import numpy as np
 
 from ssrl.engine.experiment import trial_seed
 from ssrl.engine.rollout import run_trial
-from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env, plan_trials
+from ssrl.experiments.exp1 import GOAL_ORDER, Exp1Config, make_env
 from ssrl.experiments.metrics import t_interval
 from ssrl.experiments.report import code_line
-from ssrl.followers.policy import PolicyFollower, sensor_vector
+from ssrl.followers.policy import PolicyFollower, resolve_policy, sensor_vector
 from ssrl.leader import PDLeader
 from ssrl.options import add_options, list_type, options_of
-from ssrl.provenance import portable_path, stamp
+from ssrl.provenance import commit_of, portable_path, stamp
 from ssrl.storage import atomic_write_json, read_json
-from ssrl.studies.deeprl import SUCCESS_WINDOW, exp1_curve, read_curve
+from ssrl.studies.deeprl import (
+    SUCCESS_WINDOW,
+    block_trials,
+    exp1_curve,
+    read_curve,
+    steps_to_success,
+)
 
 TARGETS = (0.5, 0.9)  # the moving success each learner's env steps are counted to
 PROBE_STEPS = (1, 5, 10, 15, 20, 25, 30, 40, 60, 80, 120)  # decisions into a trial (0.1 s each)
@@ -83,23 +89,13 @@ def crossing_that_stays(
     return int(x[first])
 
 
-def first_crossing(
-    env_steps: Sequence[float], success_rate: Sequence[float], target: float
-) -> int | None:
-    """The first env-step count at which `success_rate` reaches `target` (it may fall back)."""
-    for n, s in zip(env_steps, success_rate, strict=True):
-        if s >= target:
-            return int(n)
-    return None
-
-
 def curve_entry(env_steps: np.ndarray, success_rate: np.ndarray, targets=TARGETS) -> dict:
     """Steps to each target (staying and first), the final moving success and the budget."""
     return {
         "env_steps": int(env_steps[-1]) if len(env_steps) else 0,
         "final_success": float(success_rate[-1]) if len(success_rate) else None,
         "steps_to": {f"{t}": crossing_that_stays(env_steps, success_rate, t) for t in targets},
-        "first_crossing": {f"{t}": first_crossing(env_steps, success_rate, t) for t in targets},
+        "first_crossing": {f"{t}": steps_to_success(env_steps, success_rate, t) for t in targets},
     }
 
 
@@ -135,18 +131,12 @@ def record(
     poses and Leader goals as `ssrl exp1`) and returns, padded to the longest trial with NaN,
     `states` (trials, steps, 2H), `sensors` (trials, steps, 5), `goal` (trials,: index into
     GOAL_ORDER of the Leader's goal), `length`, `success` and `trial` (its index in the run)."""
+    plans = block_trials(exp1_config, blocks)
     follower = RecordingPolicy(policy)
     env = make_env(exp1_config)
     leader = PDLeader(env.task.goals, control_timestep=env.control_timestep())
-    plans = plan_trials(exp1_config)
-    known = sorted({p.block for p in plans if p.block != "learn"})
-    unknown = sorted(set(blocks) - set(known))
-    if unknown:
-        raise ValueError(f"blocks {unknown} are not in this config: {known}")
     states, sensors, goals, lengths, successes, trials = [], [], [], [], [], []
-    for trial, plan in enumerate(plans):
-        if plan.block not in blocks:
-            continue
+    for trial, plan in plans:
         if plan.switch is not None:
             raise ValueError(f"trial {trial} switches goal inside it; probe blocks without one")
         env.task.random.seed(trial_seed(exp1_config.seed, trial))
@@ -256,13 +246,13 @@ def probe(
 
 def _sweep_values(sweep_files: Sequence[str | os.PathLike], seeds: Sequence[int]) -> dict:
     """{follower: {"k=1": [per seed], "k=10": [...]}} from committed sweep.json files (the
-    first file that has a Follower wins), with each file's commit."""
+    first file that has a Follower wins), with each file's commit and their code line."""
     out: dict[str, Any] = {"files": [], "followers": {}}
+    loaded = []
     for path in sweep_files:
         data = read_json(path)
-        out["files"].append(
-            {"file": Path(path).as_posix(), "commit": data.get("provenance", {}).get("commit")}
-        )
+        loaded.append(data)
+        out["files"].append({"file": Path(path).as_posix(), "commit": commit_of(data)})
         for name, entry in data["followers"].items():
             if name in out["followers"]:
                 continue
@@ -271,6 +261,7 @@ def _sweep_values(sweep_files: Sequence[str | os.PathLike], seeds: Sequence[int]
                 values = e["success_rate"]["values"]
                 blocks[f"k={e['k']}"] = [values.get(str(s)) for s in seeds]
             out["followers"][name] = blocks
+    out["code"] = code_line(loaded)
     return out
 
 
@@ -376,11 +367,10 @@ def table(summary: Mapping[str, Any]) -> str:
     for name, blocks in summary["sweep"]["followers"].items():
         a, b = blocks.get("k=1", []), blocks.get("k=10", [])
         lines.append(f"| `{name}` | {_ci(a)} | {_ci(b)} | {_each(a)} |")
-    commits = sorted({f["commit"][:7] for f in summary["sweep"]["files"] if f["commit"]})
     lines.append("")
-    lines.append(f"Other Followers: {', '.join(commits) or 'no commit recorded'} (sweep.json).")
-    trained = sorted(set(rppo["trained_env_steps"]))
-    lines.append(f"RecurrentPPO trained to {', '.join(f'{n:,}' for n in trained)} env steps.")
+    lines.append(f"Other Followers (their sweep.json): {summary['sweep']['code'] or 'no commit'}")
+    budgets = sorted(set(rppo["trained_env_steps"]))
+    lines.append(f"RecurrentPPO trained to {', '.join(f'{n:,}' for n in budgets)} env steps.")
     lines += [
         "",
         "Sample efficiency on RecurrentPPO's schedule (a new goal every trial from the first): "
@@ -394,7 +384,7 @@ def table(summary: Mapping[str, Any]) -> str:
         "|---|" + "---|" * len(summary["targets"]) + "---|",
     ]
     rows = [("RecurrentPPO", rppo["curve"])]
-    trained = sorted({c[:7] for e in rppo["curve"] for c in e.get("commits", [])})
+    trained_by = sorted({c[:7] for e in rppo["curve"] for c in e.get("commits", [])})
     rows += [(f"`{n}`", e) for n, e in summary["same_schedule"].items()]
     for label, entries in rows:
         cells = [_steps(entries, t) for t in summary["targets"]]
@@ -403,7 +393,11 @@ def table(summary: Mapping[str, Any]) -> str:
     lines.append("")
     lines.append(
         "RecurrentPPO's training: "
-        + (f"commits {', '.join(trained)}." if trained else "no commit recorded (state.json).")
+        + (
+            f"commits {', '.join(trained_by)}."
+            if trained_by
+            else "no commit recorded (state.json)."
+        )
         + f" The Exp1 learners' run: {summary.get('same_schedule_code') or 'no sweep.json'}"
     )
     lines += [
@@ -480,7 +474,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         recorded = record(args.policy, config, args.blocks)
         result = {
             "policy": str(args.policy),
-            "env_steps": PolicyFollower(args.policy).env_steps,
+            "env_steps": resolve_policy(args.policy)[1],
             "exp1_config": json.loads(json.dumps(asdict(config))),
             "blocks": list(args.blocks),
             "success": float(np.mean(recorded["success"])),
