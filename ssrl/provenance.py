@@ -45,7 +45,7 @@ def code_commit() -> tuple[str | None, bool | None]:
     """(commit, dirty) of the checkout ssrl runs from; (None, None) outside a git checkout.
 
     Dirty means a tracked file differs from the commit (untracked files are not counted: run
-    folders and caches live beside the code)."""
+    folders and caches live beside the code), result files apart (`dirty_status`)."""
     top = _git("rev-parse", "--show-toplevel")
     # Only a checkout of this project counts: an installed ssrl's folder (site-packages) may
     # sit inside someone else's repository (a .venv in a project), whose commit is not ours.
@@ -55,7 +55,23 @@ def code_commit() -> tuple[str | None, bool | None]:
     if commit is None:
         return None, None
     status = _git("status", "--porcelain", "--untracked-files=no")
-    return commit, None if status is None else bool(status)
+    return commit, None if status is None else dirty_status(status)
+
+
+# Committed results the commands themselves rewrite: a re-run that writes its file into
+# docs/results/ (as the documented commands do) changes data, not the code that ran, and must
+# not mark the runs after it as made by other code.
+RESULT_FOLDERS = ("docs/results/", "docs/figures/")
+
+
+def dirty_status(porcelain: str) -> bool:
+    """Whether `git status --porcelain` output names a changed tracked file outside the
+    committed results (`RESULT_FOLDERS`); a rename counts by both its names."""
+    for line in porcelain.splitlines():
+        paths = line[3:].split(" -> ")
+        if any(not p.strip('"').startswith(RESULT_FOLDERS) for p in paths):
+            return True
+    return False
 
 
 @lru_cache(maxsize=1)

@@ -188,3 +188,15 @@ def test_an_installed_copy_inside_another_repository_records_no_commit(tmp_path,
     )  # fmt: skip
     monkeypatch.setattr(prov, "_REPO", site.resolve())
     assert prov.code_commit() == (None, None)
+
+
+def test_a_rewritten_result_file_leaves_the_code_clean_and_any_other_change_does_not():
+    """The documented commands write into docs/results/: that is data, not the code that ran."""
+    assert not prov.dirty_status("")
+    assert not prov.dirty_status(" M docs/results/ident-compare/seed-0.json\n")
+    assert not prov.dirty_status(" M docs/figures/exp1_switching.png")
+    assert prov.dirty_status(" M ssrl/provenance.py")
+    assert prov.dirty_status(" M docs/results/a.json\nM  tasks/truck.py\n")
+    assert prov.dirty_status(" M docs/experiment1.md")  # the docs' prose is not a result
+    assert prov.dirty_status("R  docs/results/a.json -> ssrl/a.py")
+    assert prov.dirty_status("R  ssrl/a.py -> docs/results/a.json")
