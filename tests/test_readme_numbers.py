@@ -267,7 +267,10 @@ def _held_outputs() -> str:
             headline_report(BENCHMARK, merge=len(BENCHMARK) > 1),
             headline_report(EXP2_RELEASE, merge=True),
             headline_report(EXP2_SHOWN, merge=True),
-            nf_summary([read_json(f) for f in sorted(NOISE_FLOOR.glob("seed-*.json"))]),
+            *(
+                nf_summary([read_json(f) for f in sorted((RESULTS / n).glob("seed-*.json"))])
+                for n in NOISE_FLOORS
+            ),
             summary_table(ident),
             table(read_json(RESULTS / "deeprl.json")),
             compare_table(read_json(RESULTS / "deeprl-release.json")),
@@ -345,18 +348,23 @@ def test_the_paired_ideal_observer_table_is_what_ssrl_identifiability_paired_sum
     )
 
 
-NOISE_FLOOR = RESULTS / "noise-floor-release"
+# The noise-aware floors: the benchmark's (docs/benchmark.md) and the paper task's
+# (docs/switching.md), each `ssrl noise-floor --summary` over its eight seeds.
+NOISE_FLOORS = {
+    "noise-floor-release": "benchmark.md",
+    "noise-floor-exp1-switch": "switching.md",
+}
 
 
-def test_the_noise_floor_table_is_what_ssrl_noise_floor_summary_prints():
-    """docs/benchmark.md: `ssrl noise-floor --summary` over the benchmark's seeds."""
+@pytest.mark.parametrize("name", sorted(NOISE_FLOORS))
+def test_the_noise_floor_table_is_what_ssrl_noise_floor_summary_prints(name):
     from ssrl.storage import read_json
     from ssrl.studies.noise_floor import summary_table
 
-    files = sorted(NOISE_FLOOR.glob("seed-*.json"))
+    files = sorted((RESULTS / name).glob("seed-*.json"))
     assert len(files) == 8
     printed = summary_table([read_json(f) for f in files])
-    assert printed in (README.parent / "docs" / "benchmark.md").read_text(), printed
+    assert printed in (README.parent / "docs" / NOISE_FLOORS[name]).read_text(), printed
 
 
 def test_the_decay_probe_table_is_what_ssrl_report_prints():
