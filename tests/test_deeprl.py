@@ -215,6 +215,34 @@ def test_summarize_reads_exp1_runs_and_the_policy_evaluations(tmp_path):
     assert "(median 100; wall time, pauses included), so 10^6 steps take about 2.8 h." in text
 
 
+def test_summarize_can_take_recurrentppo_from_an_earlier_summary(tmp_path):
+    """Re-reading the Exp1 Followers from new runs keeps the policy's entry as it was."""
+    exp1 = tmp_path / "exp1"
+    exp1.mkdir()
+    switching = [{"follower": "ssrl", "k": 1, "success_rate": 0.4, "detection_delay_median": 9.0}]
+    (exp1 / "summary.json").write_text(json.dumps({"switching": switching}))
+    _trials_csv(exp1 / "trials.csv", {"ssrl": [1] * 200})
+    run = tmp_path / "rppo"
+    run.mkdir()
+    deeprl.write_curve(run / "curve.csv", [_row(4096, 0.5), _row(8192, 0.92)])
+    earlier = deeprl.summarize([], {}, {10: run})
+    earlier["provenance"] = {"commit": None, "legacy": "made then"}
+    again = deeprl.summarize([exp1], {}, {}, rppo_from=json.loads(json.dumps(earlier)))
+    assert again["followers"]["RecurrentPPO"] == earlier["followers"]["RecurrentPPO"]
+    assert again["rppo_provenance"] == {"commit": None, "legacy": "made then"}
+    assert "| ssrl | 0.40 | — | 9 / — |" in deeprl.table(again)
+    with pytest.raises(ValueError, match="one or the other"):
+        deeprl.summarize([exp1], {}, {10: run}, rppo_from=earlier)
+    with pytest.raises(ValueError, match="no RecurrentPPO entry"):
+        deeprl.summarize([exp1], {}, {}, rppo_from={"followers": {}})
+    out = tmp_path / "deeprl.json"
+    src = tmp_path / "earlier.json"
+    src.write_text(json.dumps(earlier))
+    argv = ["summarize", "--exp1", str(exp1), "--rppo-from", str(src), "--out", str(out)]
+    assert deeprl.main(argv) == 0
+    assert json.loads(out.read_text())["followers"]["RecurrentPPO"]["env_steps_to_target"] == [8192]
+
+
 def test_the_figure_is_drawn_from_the_curves(tmp_path):
     run = tmp_path / "rppo"
     run.mkdir()

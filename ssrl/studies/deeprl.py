@@ -672,6 +672,7 @@ def summarize(
     policy_evals: Mapping[int, str | os.PathLike],
     curves: Mapping[int, str | os.PathLike],
     target: float = 0.9,
+    rppo_from: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The deep-RL comparison as JSON: per Follower, success at k = 1 and k = 10, the
     detection delay's median there, and env steps to `target` moving success.
@@ -679,8 +680,13 @@ def summarize(
     `exp1_runs`: Exp1 run folders (one per seed; their summary.json and trials.csv) for ssrl,
     ssrl-cusum, single, oracle; `policy_evals`: {k: `evaluate` output folder} of the policy
     trained at that k; `curves`: {k: training run folder} (curve.csv, state.json). Values
-    from several seeds are listed per seed, in the order given.
+    from several seeds are listed per seed, in the order given. `rppo_from`: an earlier
+    summary whose RecurrentPPO entry is taken as it is (with its provenance, under
+    `rppo_provenance`) in place of `policy_evals` and `curves`, so that the Exp1 Followers'
+    rows can be re-read from new runs of the same trials without the policy's folders.
     """
+    if rppo_from is not None and (policy_evals or curves):
+        raise ValueError("rppo_from replaces policy_evals and curves: give one or the other")
     out: dict[str, Any] = {"target": target, "window": SUCCESS_WINDOW, "followers": {}}
     runs = [Path(r) for r in exp1_runs]
     for name in TABLE_FOLLOWERS:
@@ -702,6 +708,12 @@ def summarize(
             if name in followers_in(r / "trials.csv")
         ]
         out["followers"][name] = entry
+    if rppo_from is not None:
+        if "RecurrentPPO" not in rppo_from.get("followers", {}):
+            raise ValueError("rppo_from: the summary has no RecurrentPPO entry")
+        out["followers"]["RecurrentPPO"] = dict(rppo_from["followers"]["RecurrentPPO"])
+        out["rppo_provenance"] = rppo_from.get("provenance")
+        return out
     rppo: dict[str, Any] = {"delay": DELAY_NA}
     for k, folder in policy_evals.items():
         s = read_json(Path(folder) / "summary.json")
@@ -894,6 +906,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--exp1", nargs="*", default=[], help="Exp1 run folders (one per seed)")
     s.add_argument("--eval", nargs="*", default=[], help="k=FOLDER of `evaluate` outputs")
     s.add_argument("--curve", nargs="*", default=[], help="k=FOLDER of training runs")
+    s.add_argument(
+        "--rppo-from",
+        metavar="SUMMARY",
+        help="take RecurrentPPO's entry from this earlier summarize JSON instead of --eval and "
+        "--curve (its provenance is kept beside it)",
+    )
     s.add_argument("--out", required=True, help="e.g. docs/results/deeprl.json")
     text = "print the README's comparison table"
     t = sub.add_parser("table", help=text, description=text)
@@ -949,10 +967,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         summary = evaluate(args.policy, config, args.out, args.blocks, args.label)
         print(json.dumps(summary["blocks"], indent=1))
     elif args.command == "summarize":
+        if args.rppo_from and (args.eval or args.curve):
+            raise SystemExit("--rppo-from replaces --eval and --curve: give one or the other")
         summary = summarize(
             args.exp1,
             _ints(_pairs(args.eval, "--eval"), "--eval"),
             _ints(_pairs(args.curve, "--curve"), "--curve"),
+            rppo_from=read_json(args.rppo_from) if args.rppo_from else None,
         )
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(args.out, stamp(summary, Path(args.out).parent))
