@@ -16,7 +16,7 @@ def _block_after(marker: str) -> str:
     """The first fenced block after `marker` in the README or the docs."""
     text = docs_text()
     start = text.index(marker)
-    m = re.search(r"```\n(.*?)```", text[start:], re.S)
+    m = re.search(r"```(?:text)?\n(.*?)```", text[start:], re.S)  # printed output, maybe `text`
     assert m, f"no fenced block after {marker!r}"
     return m.group(1).strip()
 
@@ -258,10 +258,10 @@ def _held_outputs() -> str:
     paired = [read_json(f) for f in sorted(IDENT_PAIRED.glob("seed-*.json"))]
     from ssrl.studies.exp2_eval import format_eval
 
-    evals = sorted((RESULTS / "exp2-eval-release-shown").glob("seed*.json"))
+    evals = [sorted((RESULTS / name).glob("seed*.json")) for name in EXP2_EVALS]
     return "\n".join(
         [
-            format_eval([read_json(f) for f in evals], [f.name for f in evals]),
+            *(format_eval([read_json(f) for f in e], [f.name for f in e]) for e in evals),
             paired_table(paired),
             *(report([p.parent]) for p in SWEEPS),
             headline_report(BENCHMARK, merge=len(BENCHMARK) > 1),
@@ -388,7 +388,7 @@ def test_the_benchmarks_table_is_what_ssrl_bench_summary_prints():
     text = (README.parent / "BENCHMARKS.md").read_text()
     marker = "ssrl bench --summary docs/results/bench/bench.json"
     start = text.index(marker)
-    m = re.search(r"```\n(.*?)```", text[start:], re.S)
+    m = re.search(r"```(?:text)?\n(.*?)```", text[start:], re.S)  # printed output, maybe `text`
     assert m, f"no fenced block after {marker!r} in BENCHMARKS.md"
     assert m.group(1).strip() == format_summary(read_json(BENCH))
 
@@ -404,13 +404,20 @@ def test_the_readme_states_the_paper_scale_run_the_bench_estimates():
     assert f"about {minutes} per Follower per 4000 trials, {ratio} its physics" in line
 
 
-def test_the_frozen_leader_evaluation_is_what_exp2_eval_summary_prints():
+# Experiment 2 under one frozen Leader (`ssrl exp2-eval`), one JSON per seed: the benchmark's
+# told Followers under show and release (benchmark.md), and every Follower of the paper task's
+# sweep (experiment2.md).
+EXP2_EVALS = ("exp2-eval-release-shown", "exp2-eval-paper")
+
+
+@pytest.mark.parametrize("name", EXP2_EVALS)
+def test_the_frozen_leader_evaluation_is_what_exp2_eval_summary_prints(name):
     from ssrl.storage import read_json
     from ssrl.studies.exp2_eval import format_eval
 
-    files = sorted((RESULTS / "exp2-eval-release-shown").glob("seed*.json"))
+    files = sorted((RESULTS / name).glob("seed*.json"))
     assert len(files) == 8
-    labels = [f"docs/results/exp2-eval-release-shown/{f.name}" for f in files]
+    labels = [f"docs/results/{name}/{f.name}" for f in files]
     printed = format_eval([read_json(f) for f in files], labels)
-    marker = "ssrl exp2-eval --summary docs/results/exp2-eval-release-shown/seed*.json"
+    marker = f"ssrl exp2-eval --summary docs/results/{name}/seed*.json"
     assert _block_after(marker) == printed
