@@ -421,3 +421,30 @@ def test_the_frozen_leader_evaluation_is_what_exp2_eval_summary_prints(name):
     printed = format_eval([read_json(f) for f in files], labels)
     marker = f"ssrl exp2-eval --summary docs/results/{name}/seed*.json"
     assert _block_after(marker) == printed
+
+
+# BENCHMARKS.md's repeats table: the ratios of each repeated bench run (docs/results/bench/
+# repeats/run-N.json, then the committed bench.json), row by row.
+REPEAT_ROWS = {
+    "Experiment 1 run per control step": 0,
+    "paper-scale": 1,
+    "SSRL decision": 2,
+    "env.step()": 3,
+}
+
+
+def test_the_bench_repeats_table_is_what_the_repeat_files_hold():
+    from ssrl.storage import read_json
+
+    files = sorted((BENCH.parent / "repeats").glob("run-*.json"))
+    assert files, "no repeated bench runs committed"
+    text = (README.parent / "BENCHMARKS.md").read_text()
+    for i, path in enumerate([*files, BENCH], start=1):
+        cells = [""] * len(REPEAT_ROWS)
+        for row in read_json(path)["rows"]:
+            for prefix, col in REPEAT_ROWS.items():
+                if row["name"].startswith(prefix):
+                    cells[col] = f"{row['ratio']:.2f}"
+        label = f"{i} (committed)" if path == BENCH else str(i)
+        line = f"| {label} | " + " | ".join(cells) + " |"
+        assert line in text, line
