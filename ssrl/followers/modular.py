@@ -309,6 +309,18 @@ def recognize(recognizer: SituationRecognizer, phi: np.ndarray, y: np.ndarray) -
         return recognizer.step(phi, y)
 
 
+def recognize_lean(
+    recognizer: SituationRecognizer, phi: np.ndarray, y: np.ndarray
+) -> tuple[int, np.ndarray, bool, bool]:
+    """`recognize`, returning (selected, posterior, allocated, dropped) of its Recognition
+    without building it; a step the unchecked path refuses goes the checked way, as there."""
+    try:
+        return recognizer._step_lean(phi, y)
+    except ValueError:
+        rec = recognizer.step(phi, y)
+        return rec.selected, rec.posterior, rec.allocated, rec.dropped
+
+
 def _check_observation(obs: FollowerObservation) -> None:
     """Refuses an observation with a non-finite reading, naming it; the learners downstream
     trust the numbers."""
@@ -358,6 +370,8 @@ class SSRLFollower(ModularFollower):
         self.switching = self._new_switching(0)
         self._posterior = np.ones(0)
         self._situation_changed = False
+        self._phi = np.ones(N_FEATURES)  # predictor_features, in place; its last entry stays 1
+        self._y = np.zeros(1)
 
     def info(self) -> dict[str, float | int | str]:
         return {
@@ -370,16 +384,29 @@ class SSRLFollower(ModularFollower):
         return self._posterior
 
     def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
-        phi = predictor_features(prev_pos, prev_heading, self._origin, prev_action)
-        y = np.array([float(obs.yaw_rate)])
-        rec = recognize(self.recognizer, phi, y) if self.learning else self.recognizer.infer(phi, y)
-        self._posterior = rec.posterior
-        if rec.dropped:
+        # phi and y in buffers of their own, written in place every step (the recognizer reads
+        # them and keeps nothing of them): two arrays fewer to build per control step.
+        phi, y = self._phi, self._y
+        origin = self._origin
+        phi[0] = math.cos(prev_heading)
+        phi[1] = math.sin(prev_heading)
+        phi[2] = prev_pos[0] - origin[0]
+        phi[3] = prev_pos[1] - origin[1]
+        phi[4] = prev_action[0]
+        phi[5] = prev_action[1] / 3.0
+        y[0] = obs.yaw_rate
+        if self.learning:
+            selected, posterior, allocated, dropped = recognize_lean(self.recognizer, phi, y)
+        else:
+            rec = self.recognizer.infer(phi, y)
+            selected, posterior, allocated, dropped = rec.selected, rec.posterior, False, False
+        self._posterior = posterior
+        if dropped:
             self.switching.remove_last_situation()
-        if rec.allocated:
+        if allocated:
             self.switching.add_situation()
-        self._situation_changed = rec.selected != self.situation
-        self.situation = rec.selected
+        self._situation_changed = selected != self.situation
+        self.situation = selected
 
     def _update_goal(self, obs: FollowerObservation) -> None:
         # A new situation means the Leader's intention may have changed: re-pick the goal.

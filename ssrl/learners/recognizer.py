@@ -355,6 +355,36 @@ class SituationRecognizer:
     def _step(self, phi: np.ndarray, y: Any) -> Recognition:
         """step() for a finite float64 phi (n_features,) and finite y (n_outputs floats, an
         array or a sequence), checked already."""
+        n_est, was_candidate = self._n_est, self._candidate_on
+        case, selected, new_n_est, candidate, cand_avg, cand_err, rows = self._advance(phi, y)
+        return _recognition(
+            rows,
+            selected,
+            CASES[case],
+            candidate and not was_candidate,
+            new_n_est > n_est,
+            was_candidate and not candidate and new_n_est == n_est,
+            new_n_est,
+            cand_avg if candidate else math.nan,
+            cand_err if was_candidate else math.nan,
+        )
+
+    def _step_lean(self, phi: np.ndarray, y: np.ndarray) -> tuple[int, np.ndarray, bool, bool]:
+        """`_step` for a checked float64 phi and y, returning only what SSRL's Follower reads
+        of its Recognition: (selected, posterior, allocated, dropped). The same step and state;
+        it skips building the Recognition, once per control step."""
+        n_est, was_candidate = self._n_est, self._candidate_on
+        _, selected, new_n_est, candidate, _, _, rows = self._advance(phi, y)
+        return (
+            selected,
+            rows[2],
+            candidate and not was_candidate,
+            was_candidate and not candidate and new_n_est == n_est,
+        )
+
+    def _advance(self, phi: np.ndarray, y: Any) -> tuple:
+        """The step's arithmetic and state writes, shared by `_step` and `_step_lean`:
+        (case, selected, n_est, candidate, candidate avg error, candidate error, rows)."""
         if type(y) is not np.ndarray or y.dtype != np.float64:
             y = np.asarray(y, dtype=np.float64)
         cfg = self._config
@@ -385,7 +415,6 @@ class SituationRecognizer:
         )
         if code != OK:
             raise _overflowed(phi, y) if code == OVERFLOW else _rejected(phi, y)
-        was_candidate = self._candidate_on
         # One fresh array per step, never written again: the Recognition shares its rows
         # read-only with the recognizer.
         rows.flags.writeable = False
@@ -394,17 +423,7 @@ class SituationRecognizer:
         self._candidate_on = candidate
         self._candidate_avg_error = cand_avg
         self._candidate_streak = streak
-        return _recognition(
-            rows,
-            selected,
-            CASES[case],
-            candidate and not was_candidate,
-            new_n_est > n_est,
-            was_candidate and not candidate and new_n_est == n_est,
-            new_n_est,
-            cand_avg if candidate else math.nan,
-            cand_err if was_candidate else math.nan,
-        )
+        return case, selected, new_n_est, candidate, cand_avg, cand_err, rows
 
     def _grow(self) -> None:
         """Doubles the slots of the stack (and of the sample counts beside it)."""
