@@ -436,7 +436,9 @@ REPEAT_ROWS = {
 def test_the_bench_repeats_table_is_what_the_repeat_files_hold():
     from ssrl.storage import read_json
 
-    files = sorted((BENCH.parent / "repeats").glob("run-*.json"))
+    files = sorted(
+        (BENCH.parent / "repeats").glob("run-*.json"), key=lambda f: int(f.stem.split("-")[1])
+    )
     assert files, "no repeated bench runs committed"
     text = (README.parent / "BENCHMARKS.md").read_text()
     for i, path in enumerate([*files, BENCH], start=1):
@@ -446,5 +448,6 @@ def test_the_bench_repeats_table_is_what_the_repeat_files_hold():
                 if row["name"].startswith(prefix):
                     cells[col] = f"{row['ratio']:.2f}"
         label = f"{i} (committed)" if path == BENCH else str(i)
-        line = f"| {label} | " + " | ".join(cells) + " |"
+        code = read_json(path)["provenance"]["commit"][:7]
+        line = f"| {label} | {code} | " + " | ".join(cells) + " |"
         assert line in text, line
