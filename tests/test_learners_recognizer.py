@@ -322,6 +322,26 @@ def assert_same_state(d1: dict, d2: dict) -> None:
         assert np.array_equal(d1[key], d2[key]), key
 
 
+@pytest.mark.parametrize("cfg", [CFG1, CFG2], ids=["scenario1", "candidate-dropped"])
+def test_the_lean_step_is_the_step_less_the_recognition(cfg) -> None:
+    """`_step_lean` (SSRL's Follower, every control step) returns what `_step` returns of the
+    same step, selected, posterior, allocated and dropped, and leaves the same state."""
+    phis, ys, _, _ = make_stream(seed=4, n_segments=4)
+    full, lean = SituationRecognizer(cfg, 3, 3), SituationRecognizer(cfg, 3, 3)
+    seen = set()
+    for phi, y in zip(phis, ys, strict=True):
+        r = full._step(phi, y)
+        selected, post, allocated, dropped = lean._step_lean(phi, y)
+        assert (selected, allocated, dropped) == (r.selected, r.allocated, r.dropped)
+        assert np.array_equal(post, r.posterior) and not post.flags.writeable
+        seen.update({r.case, "allocated"} if r.allocated else {r.case})
+        seen.update({"dropped"} if r.dropped else set())
+    assert_same_state(full.state_dict(), lean.state_dict())
+    assert {"allocated", "assimilate", "ignore", "candidate"} <= seen  # the cases were there
+    if cfg is CFG2:
+        assert "dropped" in seen
+
+
 @pytest.mark.parametrize("save_at", [0, 1, SEG + 20, SEG + 60, 2 * SEG + 30])
 def test_state_dict_round_trip_then_continue_is_identical(save_at: int) -> None:
     phis, ys, _, _ = make_stream(seed=3, n_segments=3)
