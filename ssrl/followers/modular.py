@@ -69,17 +69,22 @@ def predictor_features(
     Locally linear in these, the Leader's PD law for a fixed goal gives the yaw rate well (own
     error 0.003-0.008 (rad/s)^2) and separates the goals (another goal's predictor: >= 0.034).
     """
-    return np.array(
-        [
-            math.cos(heading),
-            math.sin(heading),
-            position[0] - origin[0],
-            position[1] - origin[1],
-            action[0],
-            action[1] / 3.0,
-            1.0,
-        ]
-    )
+    return predictor_features_into(np.empty(N_FEATURES), position, heading, origin, action)
+
+
+def predictor_features_into(
+    out: np.ndarray, position: np.ndarray, heading: float, origin: np.ndarray, action
+) -> np.ndarray:
+    """`predictor_features` written into `out` (float64, N_FEATURES), which it returns: a
+    Follower that computes them every control step keeps one buffer instead of a new array."""
+    out[0] = math.cos(heading)
+    out[1] = math.sin(heading)
+    out[2] = position[0] - origin[0]
+    out[3] = position[1] - origin[1]
+    out[4] = action[0]
+    out[5] = action[1] / 3.0
+    out[6] = 1.0
+    return out
 
 
 class ModularFollower:
@@ -370,8 +375,8 @@ class SSRLFollower(ModularFollower):
         self.switching = self._new_switching(0)
         self._posterior = np.ones(0)
         self._situation_changed = False
-        self._phi = np.ones(N_FEATURES)  # predictor_features, in place; its last entry stays 1
-        self._y = np.zeros(1)
+        self._phi = np.empty(N_FEATURES)  # predictor_features_into's buffer
+        self._y = np.empty(1)  # the yaw-rate reading's
 
     def info(self) -> dict[str, float | int | str]:
         return {
@@ -386,14 +391,8 @@ class SSRLFollower(ModularFollower):
     def _observe_dynamics(self, prev_pos, prev_heading, prev_action, obs) -> None:
         # phi and y in buffers of their own, written in place every step (the recognizer reads
         # them and keeps nothing of them): two arrays fewer to build per control step.
-        phi, y = self._phi, self._y
-        origin = self._origin
-        phi[0] = math.cos(prev_heading)
-        phi[1] = math.sin(prev_heading)
-        phi[2] = prev_pos[0] - origin[0]
-        phi[3] = prev_pos[1] - origin[1]
-        phi[4] = prev_action[0]
-        phi[5] = prev_action[1] / 3.0
+        phi = predictor_features_into(self._phi, prev_pos, prev_heading, self._origin, prev_action)
+        y = self._y
         y[0] = obs.yaw_rate
         if self.learning:
             selected, posterior, allocated, dropped = recognize_lean(self.recognizer, phi, y)

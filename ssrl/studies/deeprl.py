@@ -686,7 +686,10 @@ def summarize(
     rows can be re-read from new runs of the same trials without the policy's folders.
     """
     if rppo_from is not None and (policy_evals or curves):
-        raise ValueError("rppo_from replaces policy_evals and curves: give one or the other")
+        raise ValueError(
+            "rppo_from (--rppo-from) replaces policy_evals and curves (--eval, --curve): give "
+            "one or the other"
+        )
     out: dict[str, Any] = {"target": target, "window": SUCCESS_WINDOW, "followers": {}}
     runs = [Path(r) for r in exp1_runs]
     for name in TABLE_FOLLOWERS:
@@ -967,8 +970,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         summary = evaluate(args.policy, config, args.out, args.blocks, args.label)
         print(json.dumps(summary["blocks"], indent=1))
     elif args.command == "summarize":
-        if args.rppo_from and (args.eval or args.curve):
-            raise SystemExit("--rppo-from replaces --eval and --curve: give one or the other")
         summary = summarize(
             args.exp1,
             _ints(_pairs(args.eval, "--eval"), "--eval"),
