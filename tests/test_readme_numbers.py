@@ -12,9 +12,9 @@ from docs_text import README, docs_text
 from ssrl.experiments.demo import run_demo
 
 
-def _block_after(marker: str) -> str:
-    """The first fenced block after `marker` in the README or the docs."""
-    text = docs_text()
+def _block_after(marker: str, text: str | None = None) -> str:
+    """The first fenced block after `marker` in `text` (default: the README and the docs)."""
+    text = docs_text() if text is None else text
     start = text.index(marker)
     m = re.search(r"```(?:text)?\n(.*?)```", text[start:], re.S)  # printed output, maybe `text`
     assert m, f"no fenced block after {marker!r}"
@@ -387,10 +387,7 @@ def test_the_benchmarks_table_is_what_ssrl_bench_summary_prints():
 
     text = (README.parent / "BENCHMARKS.md").read_text()
     marker = "ssrl bench --summary docs/results/bench/bench.json"
-    start = text.index(marker)
-    m = re.search(r"```(?:text)?\n(.*?)```", text[start:], re.S)  # printed output, maybe `text`
-    assert m, f"no fenced block after {marker!r} in BENCHMARKS.md"
-    assert m.group(1).strip() == format_summary(read_json(BENCH))
+    assert _block_after(marker, text) == format_summary(read_json(BENCH))
 
 
 def test_the_readme_states_the_paper_scale_run_the_bench_estimates():
@@ -442,12 +439,13 @@ def test_the_bench_repeats_table_is_what_the_repeat_files_hold():
     assert files, "no repeated bench runs committed"
     text = (README.parent / "BENCHMARKS.md").read_text()
     for i, path in enumerate([*files, BENCH], start=1):
+        bench = read_json(path)
         cells = [""] * len(REPEAT_ROWS)
-        for row in read_json(path)["rows"]:
+        for row in bench["rows"]:
             for prefix, col in REPEAT_ROWS.items():
                 if row["name"].startswith(prefix):
                     cells[col] = f"{row['ratio']:.2f}"
         label = f"{i} (committed)" if path == BENCH else str(i)
-        code = read_json(path)["provenance"]["commit"][:7]
+        code = bench["provenance"]["commit"][:7]
         line = f"| {label} | {code} | " + " | ".join(cells) + " |"
         assert line in text, line
