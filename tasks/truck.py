@@ -218,7 +218,10 @@ class Physics(mujoco.Physics):
         heading's (cos h, sin h) and the yaw rate, by the same operations as
         `Push.get_observation` (and `checkpoints.Checkpoints`'), so the same values, without
         building the rest of the observation. The stepper's lean path reads only this."""
-        v = self._sd.tolist()
+        return self._reading_of(self._sd.tolist())
+
+    def _reading_of(self, v: list[float]) -> tuple[float, float, float, float, float]:
+        """`cart_reading` from the sensors already read as a list (`_sd.tolist()`)."""
         i, j = self._i_position, self._i_forward
         h = math.atan2(v[j + 1], v[j])
         return v[i], v[i + 1], math.cos(h), math.sin(h), v[self._i_yaw]
@@ -451,16 +454,39 @@ class Push(base.Task):
     def get_termination(self, physics: Physics) -> float | None:
         i = physics._i_position
         x, y = physics._sd[i : i + 2].tolist()
+        return self._termination(x, y, self._active_distance(x, y))
+
+    def _termination(self, x: float, y: float, distance: float) -> float | None:
+        """get_termination for the cart at (x, y), `distance` from the active goal."""
         if not (math.isfinite(x) and math.isfinite(y)):
             self.status = "unstable"
             return 0.0
-        if self._active_distance(x, y) < GOAL_RADIUS:
+        if distance < GOAL_RADIUS:
             self.status = "goal_reached"
             return 0.0
         if max(abs(x), abs(y)) >= self.arena_half_size:
             self.status = "left_arena"
             return 0.0
         return None
+
+    def lean_step(
+        self, action: np.ndarray, physics: Physics, n_sub_steps: int, at_step_limit: bool
+    ) -> tuple[float, float | None, tuple[float, float, float, float, float]]:
+        """One control step in `control.Environment.step`'s order (`before_step`, the physics,
+        `after_step`, the reward, then the termination unless the step limit is reached, when
+        the environment does not ask), returning (reward, termination, cart_reading): what
+        the stepper's lean path needs, from one read of the sensors where `get_reward`,
+        `get_termination` and `cart_reading` read them three times. The same values."""
+        self.before_step(action, physics)
+        physics.step(n_sub_steps)
+        self.after_step(physics)
+        v = physics._sd.tolist()
+        i = physics._i_position
+        x, y = v[i], v[i + 1]
+        distance = self._active_distance(x, y)
+        reward = goal_reward(distance, self.kappa)
+        termination = None if at_step_limit else self._termination(x, y, distance)
+        return reward, termination, physics._reading_of(v)
 
 
 def goal_reward(distance: float, kappa: float) -> float:

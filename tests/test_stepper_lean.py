@@ -15,10 +15,22 @@ from ssrl.engine.stepper import StepBuffer, Stepper
 from ssrl.leader import PDLeader
 from ssrl.tasks import checkpoints, truck
 
+# Every condition at once: the task's own before/after-step work (the Leader letting go,
+# its delayed commands, the Follower's noise draws) runs inside the lean step too.
+CONDITIONS = {
+    "authority": 0.7,
+    "leader_duty": 0.5,
+    "dropout_window": 0.5,
+    "yaw_rate_noise": 0.05,
+    "position_reading_noise": 0.02,
+    "leader_delay": 2,
+}
+
 
 def _make(kind: str):
-    if kind == "truck":
-        env = truck.load("push", task_kwargs={"random": 3})
+    if kind in ("truck", "truck-conditioned"):
+        extra = CONDITIONS if kind == "truck-conditioned" else {}
+        env = truck.load("push", task_kwargs={"random": 3, **extra})
         goals = env.task.goals
     else:
         env = checkpoints.load(task_kwargs={"random": 3, "segment_time_limit": 6.0})
@@ -40,7 +52,7 @@ def _timestep_bytes(ts) -> tuple:
     return (int(ts.step_type), repr(ts.reward), repr(ts.discount), obs)
 
 
-@pytest.mark.parametrize("kind", ["truck", "checkpoints"])
+@pytest.mark.parametrize("kind", ["truck", "truck-conditioned", "checkpoints"])
 def test_lean_path_equals_env_step_bit_for_bit(kind, monkeypatch):
     (env_a, goals), (env_b, _) = _make(kind), _make(kind)
     names = list(goals)
@@ -53,7 +65,7 @@ def test_lean_path_equals_env_step_bit_for_bit(kind, monkeypatch):
     total, faulted = 0, []
     for trial in range(6):
         goal = names[rng.integers(len(names))]
-        if kind == "truck":
+        if kind != "checkpoints":
             env_a.task.set_goal(goal), env_b.task.set_goal(goal)
         else:
             node = int(rng.integers(1, len(names)))
@@ -72,7 +84,7 @@ def test_lean_path_equals_env_step_bit_for_bit(kind, monkeypatch):
                 ob.step,
                 ob.message,
             )
-            if kind == "truck" and rng.random() < 0.05:  # the Leader changes its mind
+            if kind != "checkpoints" and rng.random() < 0.05:  # the Leader changes its mind
                 goal = names[rng.integers(len(names))]
                 env_a.task.set_goal(goal), env_b.task.set_goal(goal)
             action = rng.uniform(-1.5, 1.5, size=2) * (truck.MAX_STEER, truck.MAX_WHEEL_SPEED)
@@ -80,9 +92,9 @@ def test_lean_path_equals_env_step_bit_for_bit(kind, monkeypatch):
             if fault == "blow-up":
                 env_a.physics.data.qvel[:] = 1e30
                 env_b.physics.data.qvel[:] = 1e30
-            elif fault == "nan":  # this step's reward only
+            elif fault == "nan":  # this step's reward only (eq. 19's kappa (1 - d) outside)
                 for env in (env_a, env_b):
-                    monkeypatch.setattr(env.task, "get_reward", lambda physics: float("nan"))
+                    monkeypatch.setattr(env.task, "kappa", float("nan"))
             ok_a, ok_b = a.step(oa, goal, action), b.step(ob, goal, action)
             monkeypatch.undo()
             assert ok_a == ok_b and a.fault == b.fault
@@ -119,3 +131,34 @@ def test_lean_is_refused_without_cart_reading():
     assert not Stepper(Wrapped(env), leader).lean  # a wrapper steps through its own step()
     with pytest.raises(ValueError, match="lean path"):
         Stepper(Wrapped(env), leader, lean=True)
+
+
+def test_push_lean_step_is_the_task_calls_it_fuses():
+    """`Push.lean_step` against `before_step`, the physics, `after_step`, `get_reward`,
+    `get_termination` and `cart_reading` called one by one on a copy of the same state; at the
+    step limit the environment never asks for the termination, so neither does lean_step
+    (the status stays "running" even with the cart inside the goal)."""
+    action = np.array([0.1, 2.0, -0.2, 3.0])
+    for inside in (False, True):
+        for at_limit in (False, True):
+            (a, _), (b, _) = _make("truck"), _make("truck")
+            for env in (a, b):
+                env.reset()
+                if inside:  # the cart 0.3 m from the active goal: this step ends in it
+                    gx, gy = env.task.goals[env.task.goal]
+                    env.physics.set_pose(gx - 0.3, gy, 0.0)
+            reward, termination, reading = a.task.lean_step(
+                action, a.physics, a._n_sub_steps, at_limit
+            )
+            b.task.before_step(action, b.physics)
+            b.physics.step(b._n_sub_steps)
+            b.task.after_step(b.physics)
+            assert repr(reward) == repr(b.task.get_reward(b.physics))
+            assert repr(reading) == repr(b.task.cart_reading(b.physics))
+            if at_limit:
+                assert termination is None and a.task.status == "running"
+            else:
+                assert repr(termination) == repr(b.task.get_termination(b.physics))
+                assert a.task.status == b.task.status
+                assert a.task.status == ("goal_reached" if inside else "running")
+            assert _state(a) == _state(b)

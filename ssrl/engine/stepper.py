@@ -145,8 +145,9 @@ class Stepper:
     (the task's `before_step`, `n_sub_steps` physics steps with their fault check,
     `after_step`, reward, step limit or the task's termination, in that order) but reads only
     the task's `cart_reading` (position, heading, yaw rate: the Follower's view and what the
-    Leader steers by), not the whole observation dict. `timestep` then builds the
-    `dm_env.TimeStep` on demand; the results are bit for bit those of `env.step`
+    Leader steers by), not the whole observation dict; a task with `lean_step` (truck.Push)
+    makes the task's calls of that step one call on one read of the sensors. `timestep` then
+    builds the `dm_env.TimeStep` on demand; the results are bit for bit those of `env.step`
     (tests/test_stepper_lean.py). `lean=False` steps through `env.step` itself.
     """
 
@@ -166,6 +167,9 @@ class Stepper:
                 "the lean path needs a control.Environment whose task has cart_reading"
             )
         self.lean = can if lean is None else bool(lean)
+        # A task's `lean_step` (truck.Push) runs the lean step's task calls from one sensor
+        # read; other tasks (Experiment 2's) go through the calls one by one.
+        self._task_step = getattr(env.task, "lean_step", None) if self.lean else None
         # A task whose Follower's sensors are noisy (`tasks.conditions`): the Follower gets
         # the task's `follower_reading`, the Leader keeps steering by the true pose.
         conditions = getattr(getattr(env, "task", None), "conditions", None)
@@ -251,13 +255,8 @@ class Stepper:
             return follower_observation(self.timestep, step, message)
         else:
             x, y, c, s, w = self._reading
-        return FollowerObservation(
-            position=np.array([x, y]),
-            heading=math.atan2(s, c),
-            yaw_rate=w,
-            step=step,
-            message=message,
-        )
+        # Positional: a frozen dataclass built by keyword costs half as much again.
+        return FollowerObservation(np.array([x, y]), math.atan2(s, c), w, step, message)
 
     def last(self) -> bool:
         return self._last
@@ -286,7 +285,10 @@ class Stepper:
         """One control step: the Leader's PD command toward `leader_goal` from `obs`, with the
         Follower's (theta_F, omega_F). False on a physics fault (the step is not counted).
         Where the Follower's sensors are noisy the Leader steers by the true pose instead."""
-        theta_l, omega_l = self.leader.act(*self.leader_pose(obs), leader_goal)
+        if self.noisy:
+            theta_l, omega_l = self.leader.act(*self._true_pose(), leader_goal)
+        else:  # leader_pose(obs), without its call
+            theta_l, omega_l = self.leader.act(obs.position, obs.heading, leader_goal)
         theta_f, omega_f = follower_action
         if self.buffer is not None:
             self.buffer.reserve(self.steps)  # room for the path row after this step
@@ -297,16 +299,25 @@ class Stepper:
         # control.Environment.step without the observation (dm_control 1.0's order).
         task, physics = env._task, env._physics
         try:
-            task.before_step(action, physics)
-            physics.step(env._n_sub_steps)
-            task.after_step(physics)
-            reward = task.get_reward(physics)
-            env._step_count += 1
-            if env._step_count >= env._step_limit:
-                discount = 1.0
+            if self._task_step is not None:  # the same calls, fused by the task
+                at_limit = env._step_count + 1 >= env._step_limit
+                reward, discount, reading = self._task_step(
+                    action, physics, env._n_sub_steps, at_limit
+                )
+                env._step_count += 1
+                if at_limit:
+                    discount = 1.0
             else:
-                discount = task.get_termination(physics)
-            reading = task.cart_reading(physics)
+                task.before_step(action, physics)
+                physics.step(env._n_sub_steps)
+                task.after_step(physics)
+                reward = task.get_reward(physics)
+                env._step_count += 1
+                if env._step_count >= env._step_limit:
+                    discount = 1.0
+                else:
+                    discount = task.get_termination(physics)
+                reading = task.cart_reading(physics)
         except PHYSICS_FAULTS as e:
             self.fault = f"{type(e).__name__} at step {self.steps}: {e}"
             self._stale = True
