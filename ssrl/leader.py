@@ -16,9 +16,12 @@ MAX_STEER = math.pi / 4  # rad, the agents' steering range (paper section 5.1).
 CRUISE_SPEED = 3.0  # rad/s, the top of the paper's wheel-speed range {0, 3}.
 
 
+_TWO_PI = 2.0 * math.pi
+
+
 def wrap_angle(angle: float) -> float:
     """Wraps an angle in rad to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+    return (angle + math.pi) % _TWO_PI - math.pi
 
 
 def bearing(position: Sequence[float], heading: float, target: Sequence[float]) -> float:
@@ -76,11 +79,15 @@ class PDLeader:
             raise ValueError(
                 f"unknown goal {goal!r}; the Leader knows {list(self.goals)}"
             ) from None
-        error = bearing(position, heading, target)
-        if self._previous_error is None:
+        # bearing() and wrap_angle() written out, the same operations in the same order: the
+        # Leader acts every control step, and two calls fewer are a tenth of its cost.
+        angle = math.atan2(target[1] - position[1], target[0] - position[0]) - heading
+        error = (angle + math.pi) % _TWO_PI - math.pi
+        previous = self._previous_error
+        if previous is None:
             rate = 0.0
         else:
-            rate = wrap_angle(error - self._previous_error) / self.dt
+            rate = ((error - previous + math.pi) % _TWO_PI - math.pi) / self.dt
         self._previous_error = error
         g = self.gains
         # min/max on Python floats clips exactly as np.clip, without its per-call overhead.
