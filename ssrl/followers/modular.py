@@ -172,23 +172,22 @@ class ModularFollower:
         self._reset_trial_state()
 
     def act(self, obs: FollowerObservation) -> tuple[float, float]:
-        _check_observation(obs)
+        x, y = _check_observation(obs)
         position = obs.position
         if self._origin is None:
             self._origin = position.copy()
             self._select_goal(obs)
+            located = None
         else:
-            self._located = None
-            self._learn(obs)
+            located = self._learn(obs, x, y)
             self._update_goal(obs)
         m = self.goal
         # _learn located this observation relative to its goal already; unless the goal has
         # changed since, that is this step's state too.
-        located = self._located
         if located is not None and located[0] == m:
             s = located[1]
         else:
-            s = self._state(position, obs.heading, m)
+            s = self._locate(x, y, obs.heading, m)[1]
         # The observation was checked above and everything else is this Follower's own:
         # the unchecked internals skip re-validating the same numbers on every call.
         a = self._table(m)._boltzmann(s, self._beta, self.rng)
@@ -199,8 +198,7 @@ class ModularFollower:
     def end_trial(self, obs: FollowerObservation, outcome: TrialOutcome) -> None:
         # After a physics fault the last observation is stale: learn nothing from it.
         if self._previous is not None and outcome.status != "unstable":
-            _check_observation(obs)
-            self._learn(obs)
+            self._learn(obs, *_check_observation(obs))
         m = self.goal
         d_end = self._distance(obs.position, m)
         if self._goal_start_distance is not None and self.learning:
@@ -218,7 +216,6 @@ class ModularFollower:
     def _reset_trial_state(self) -> None:
         self._origin: np.ndarray | None = None
         self._previous = None
-        self._located: tuple[int, int] | None = None  # (goal, cell) of the observation in act
         self._goal_start_distance: float | None = None
 
     def _table(self, m: int) -> QTable:
@@ -228,30 +225,30 @@ class ModularFollower:
         g = self.goal_xy[m]
         return math.hypot(g[0] - position[0], g[1] - position[1])
 
-    def _state(self, position: np.ndarray, heading: float, m: int) -> int:
-        return self._locate(position, heading, m)[1]
-
-    def _locate(self, position: np.ndarray, heading: float, m: int) -> tuple[float, int]:
-        """The distance rho to goal m (as _distance) and the cell of s = [rho, alpha]."""
+    def _locate(self, x: float, y: float, heading: float, m: int) -> tuple[float, int]:
+        """The distance rho to goal m from the cart at (x, y) (as _distance) and the cell of
+        s = [rho, alpha]."""
         gx, gy = self._goal_list[m]
-        dx = gx - float(position[0])
-        dy = gy - float(position[1])
+        dx = gx - x
+        dy = gy - y
         rho = math.hypot(dx, dy)
         alpha = math.atan2(dy, dx) - heading
         if not (math.isfinite(rho) and math.isfinite(alpha)):
             return rho, self.discretizer.index(rho, alpha)  # raises, naming the value
         return rho, self.discretizer._index(rho, alpha)
 
-    def _learn(self, obs: FollowerObservation) -> None:
-        """Learns from the step just taken: the dynamics it showed, then eq. 7 for its goal."""
+    def _learn(self, obs: FollowerObservation, x: float, y: float) -> tuple[int, int]:
+        """Learns from the step just taken: the dynamics it showed, then eq. 7 for its goal.
+        (x, y) is obs.position as floats; returns (goal, cell) of the observation, the goal
+        the step was taken toward."""
         prev_pos, prev_heading, prev_action, s, a, m = self._previous
         self._observe_dynamics(prev_pos, prev_heading, prev_action, obs)
-        d, s_next = self._locate(obs.position, obs.heading, m)
-        self._located = (m, s_next)
+        d, s_next = self._locate(x, y, obs.heading, m)
         r = goal_reward(d, self.config.kappa)
         # Reaching goal m ends G^m's episode; any other end of the trial is a truncation.
         if self.learning:
             self._table(m)._update(s, a, r, s_next, d < GOAL_RADIUS)
+        return m, s_next
 
     def _set_goal(self, m: int, position: np.ndarray) -> None:
         self.goal = m
@@ -326,13 +323,14 @@ def recognize_lean(
         return rec.selected, rec.posterior, rec.allocated, rec.dropped
 
 
-def _check_observation(obs: FollowerObservation) -> None:
+def _check_observation(obs: FollowerObservation) -> tuple[float, float]:
     """Refuses an observation with a non-finite reading, naming it; the learners downstream
-    trust the numbers."""
+    trust the numbers. Returns the position as Python floats (x, y)."""
     position = obs.position
+    x, y = float(position[0]), float(position[1])
     # A finite sum proves all four readings finite; only otherwise are they looked at one by
     # one (finite readings whose sum overflows pass).
-    if not math.isfinite(float(position[0]) + float(position[1]) + obs.heading + obs.yaw_rate):
+    if not math.isfinite(x + y + obs.heading + obs.yaw_rate):
         for name, value in (
             ("position", np.asarray(position).tolist()),
             ("heading", obs.heading),
@@ -340,6 +338,7 @@ def _check_observation(obs: FollowerObservation) -> None:
         ):
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"FollowerObservation.{name} must be finite, got {value!r}")
+    return x, y
 
 
 def prefixed(d: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
