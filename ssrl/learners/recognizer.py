@@ -294,6 +294,16 @@ class SituationRecognizer:
         self._avg_errors = _NO_ERRORS
         self._candidate_avg_error = 0.0
         self._candidate_streak = 0
+        # The step kernel's parameters, in its order: read once (the config is frozen), not
+        # six attribute lookups per step.
+        self._kernel_params = (
+            config.decay,
+            config.delta_l,
+            config.delta_u,
+            config.max_predictors,
+            config.promote_steps,
+            config.sigma,
+        )
 
     # -- read-only views -----------------------------------------------------------------------
 
@@ -387,7 +397,6 @@ class SituationRecognizer:
         (case, selected, n_est, candidate, candidate avg error, candidate error, rows)."""
         if type(y) is not np.ndarray or y.dtype != np.float64:
             y = np.asarray(y, dtype=np.float64)
-        cfg = self._config
         n_est = self._n_est
         if n_est >= self._blocks.shape[0]:  # slot n_est must exist for a new candidate
             self._grow()
@@ -405,19 +414,14 @@ class SituationRecognizer:
                 self._candidate_on,
                 self._candidate_avg_error,
                 self._candidate_streak,
-                cfg.decay,
-                cfg.delta_l,
-                cfg.delta_u,
-                cfg.max_predictors,
-                cfg.promote_steps,
-                cfg.sigma,
+                *self._kernel_params,
             )
         )
         if code != OK:
             raise _overflowed(phi, y) if code == OVERFLOW else _rejected(phi, y)
         # One fresh array per step, never written again: the Recognition shares its rows
         # read-only with the recognizer.
-        rows.flags.writeable = False
+        rows.setflags(write=False)
         self._n_est = new_n_est
         self._avg_errors = rows[1]
         self._candidate_on = candidate
