@@ -156,13 +156,15 @@ def play_trial(
                 buf.rows["posterior"][step, : len(p)] = p[:width]
         if on_decision is not None:
             on_decision(step, info, action, current)
-        if probe is not None and step == identify[0]:
-            probe.start(stepper.leader, stepper.leader.goals[identify[1]])
         if probe is not None:
-            probe.before_step(stepper.leader_pose(obs), action)
+            if step == identify[0]:
+                probe.start(stepper.leader, stepper.leader.goals[identify[1]])
+            if probe.active:  # forking until identified; after that, nothing to build
+                probe.before_step(stepper.leader_pose(obs), action)
         if not stepper.step(obs, current, action):
             break  # the step never completed: it is not recorded, and the trial ends here
-        hit = probe is not None and probe.after_step(stepper.timestep)
+        # The lean stepper builds its TimeStep only when asked: only while the probe forks.
+        hit = probe is not None and probe.active and probe.after_step(stepper.timestep)
         if hit:
             identified_step = step
         if flags is not None:
