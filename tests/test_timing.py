@@ -55,3 +55,17 @@ def test_the_python_row_times_trials_without_physics_and_puts_the_physics_back(
     assert printed[3] == rows[0].line()
     with pytest.raises(ValueError, match="no 'rows'"):
         format_summary({"machine": "m"})
+
+
+def test_the_physics_row_replays_the_runs_controls_and_puts_the_physics_back():
+    from ssrl.tasks import truck
+    from ssrl.tools.bench import _exp1_physics_round, bench_exp1_physics
+
+    physics_step = truck.Physics.step
+    # One round: the replay reproduced every trial's final state (else it raises).
+    in_run, replayed, bare = _exp1_physics_round(trials_per_phase=1)
+    assert truck.Physics.step is physics_step  # the timer never outlives the round
+    assert min(in_run, replayed, bare) > 0.0
+    row = bench_exp1_physics(trials_per_phase=1, rounds=1)
+    assert row.ratio == row.measured / row.baseline and row.unit == "us"
+    assert "replaying the run's own controls from its states: " in row.name

@@ -389,6 +389,91 @@ def bench_exp1_python(trials: int = 24, rounds: int = 3) -> BenchRow:
     )
 
 
+def _exp1_physics_round(trials_per_phase: int) -> tuple[float, float, float]:
+    """One round of `bench_exp1_physics`: us per control step of (the run's physics timed in
+    place, bare mj_step replaying the run's controls, the baseline), on fresh members."""
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    config = Exp1Config(trials_per_phase=trials_per_phase)
+    members = [Exp1Member(config, name) for name in ("ssrl", "single", "oracle")]
+    physics_type = type(members[0].env.physics)
+    raw, _ = raw_physics(members[0].env)
+    physics_step = physics_type.step
+    trial: dict = {}
+    spent = 0.0
+
+    def timed_step(self, nstep: int = 1) -> None:
+        nonlocal spent
+        model, data = self._raw_model, self._raw_data
+        if "start" not in trial:  # the trial's first step: its start state, as it stepped
+            trial["start"] = np.empty(mujoco.mj_stateSize(model, spec))
+            mujoco.mj_getState(model, data, trial["start"], spec)
+            trial["model"], trial["data"], trial["nstep"] = model, data, nstep
+        trial["ctrls"].append(data.ctrl.copy())
+        t0 = time.perf_counter()
+        physics_step(self, nstep)
+        spent += time.perf_counter() - t0
+
+    recorded = []
+    physics_type.step = timed_step
+    try:
+        for member in members:
+            for t in range(len(member.plans)):
+                trial.clear()
+                trial["ctrls"] = []
+                member.run_trial(t)
+                if "start" in trial:
+                    final = np.empty_like(trial["start"])
+                    mujoco.mj_getState(trial["model"], trial["data"], final, spec)
+                    recorded.append({**trial, "final": final})
+    finally:
+        physics_type.step = physics_step
+    steps = sum(len(r["ctrls"]) for r in recorded)
+    data = mujoco.MjData(recorded[0]["model"])
+    replay = 0.0
+    for r in recorded:
+        model = r["model"]
+        mujoco.mj_setState(model, data, r["start"], spec)
+        mujoco.mj_forward(model, data)
+        t0 = time.perf_counter()
+        for ctrl in r["ctrls"]:
+            data.ctrl[:] = ctrl
+            mujoco.mj_step(model, data, r["nstep"])
+        replay += time.perf_counter() - t0
+        final = np.empty_like(r["final"])
+        mujoco.mj_getState(model, data, final, spec)
+        if final.tobytes() != r["final"].tobytes():
+            raise AssertionError("the bare replay did not reproduce a trial of the run")
+    t0 = time.perf_counter()
+    raw(steps)
+    bare = time.perf_counter() - t0
+    return spent / steps * 1e6, replay / steps * 1e6, bare / steps * 1e6
+
+
+def bench_exp1_physics(trials_per_phase: int = 10, rounds: int = 3) -> BenchRow:
+    """Where the whole run's physics goes: the physics of Experiment 1's trials (ssrl, single,
+    oracle) timed in place (each `Physics.step` of the run wrapped with a timer), against the
+    baseline of every physics row (`raw_physics`: mj_step at one constant action from a
+    reset) for as many control steps. The name carries a third time, bare mj_step replaying
+    the run's own controls from its own trial-start states (it reproduces every trial's final
+    state bit for bit, or the row refuses): the physics the run's states cost with no Python
+    between the steps. In-place minus replay is what running inside the trial loop adds to
+    the physics; replay minus baseline is the run's states costing more than the baseline's."""
+    in_run, replayed, bare = zip(
+        *(_exp1_physics_round(trials_per_phase) for _ in range(rounds)), strict=True
+    )
+    measured, baseline = statistics.median(in_run), statistics.median(bare)
+    return BenchRow(
+        name="Experiment 1's physics timed in place (ssrl, single, oracle) vs bare physics; "
+        "bare mj_step replaying the run's own controls from its states: "
+        f"{statistics.median(replayed) / baseline:.2f}",
+        unit="us",
+        measured=measured,
+        baseline=baseline,
+        ratio=measured / baseline,
+        target="none: it splits the whole run's physics share (run's states vs in the loop)",
+    )
+
+
 # -- the video pipeline and the sweep -------------------------------------------------------
 
 
@@ -553,6 +638,7 @@ BENCHES: dict[str, Callable[[], BenchRow]] = {
     "exp1_fixed": bench_exp1_fixed,
     "exp1_paper": bench_exp1_paper,
     "exp1_python": bench_exp1_python,
+    "exp1_physics": bench_exp1_physics,
     "video": bench_video_pipeline,
     "sweep": bench_sweep,
     "physics": bench_physics,
