@@ -354,6 +354,29 @@ def test_qtable_updates_and_boltzmann_draws_equal_the_reference():
     assert np.array_equal(q.values, ref_values)
 
 
+def test_the_fused_learning_step_is_the_cell_then_the_update():
+    """`kernels.q_update_at` (a Follower's next cell and eq. 7 in one call) against
+    `state_cell` then `q_update` on a copy of the table: the same cell and values, bit for
+    bit, on random points and on the cell edges."""
+    from ssrl.learners.kernels import q_update, q_update_at, state_cell
+
+    d = StateDiscretizer(10.0, 10, 8)
+    rho_e, alpha_e = np.asarray(d.rho_edges), np.asarray(d.alpha_edges)
+    rng = np.random.default_rng(9)
+    fused = rng.normal(size=(80, 10))
+    apart = fused.copy()
+    points = np.concatenate([rho_e, alpha_e, rng.uniform(-20, 20, 300)])
+    for _ in range(3000):
+        rho, alpha = abs(float(rng.choice(points))), float(rng.choice(points))
+        s, a = int(rng.integers(80)), int(rng.integers(10))
+        r, terminal = float(rng.normal()), bool(rng.random() < 0.1)
+        cell = q_update_at(fused, rho_e, alpha_e, rho, alpha, s, a, r, terminal, 0.1, 0.95)
+        expected = state_cell(rho_e, alpha_e, rho, alpha)
+        q_update(apart, s, a, r, expected, terminal, 0.1, 0.95)
+        assert cell == expected == d.index(rho, alpha)
+    assert fused.tobytes() == apart.tobytes()
+
+
 def test_switching_selection_equals_the_reference():
     net = GoalSwitchingNetwork(2, 3, inverse_temperature=4.0, lr=0.2)
     rng_a, rng_b, data = (

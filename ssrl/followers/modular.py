@@ -225,16 +225,21 @@ class ModularFollower:
         g = self.goal_xy[m]
         return math.hypot(g[0] - position[0], g[1] - position[1])
 
-    def _locate(self, x: float, y: float, heading: float, m: int) -> tuple[float, int]:
-        """The distance rho to goal m from the cart at (x, y) (as _distance) and the cell of
-        s = [rho, alpha]."""
+    def _polar(self, x: float, y: float, heading: float, m: int) -> tuple[float, float]:
+        """s = [rho, alpha] for goal m from the cart at (x, y): the distance (as _distance)
+        and the bearing, both finite (else the discretizer's error names the value)."""
         gx, gy = self._goal_list[m]
         dx = gx - x
         dy = gy - y
         rho = math.hypot(dx, dy)
         alpha = math.atan2(dy, dx) - heading
         if not (math.isfinite(rho) and math.isfinite(alpha)):
-            return rho, self.discretizer.index(rho, alpha)  # raises, naming the value
+            self.discretizer.index(rho, alpha)  # raises, naming the value
+        return rho, alpha
+
+    def _locate(self, x: float, y: float, heading: float, m: int) -> tuple[float, int]:
+        """The distance rho to goal m from the cart at (x, y) and the cell of s = [rho, alpha]."""
+        rho, alpha = self._polar(x, y, heading, m)
         return rho, self.discretizer._index(rho, alpha)
 
     def _learn(self, obs: FollowerObservation, x: float, y: float) -> tuple[int, int]:
@@ -243,11 +248,13 @@ class ModularFollower:
         the step was taken toward."""
         prev_pos, prev_heading, prev_action, s, a, m = self._previous
         self._observe_dynamics(prev_pos, prev_heading, prev_action, obs)
-        d, s_next = self._locate(x, y, obs.heading, m)
-        r = goal_reward(d, self.config.kappa)
-        # Reaching goal m ends G^m's episode; any other end of the trial is a truncation.
-        if self.learning:
-            self._table(m)._update(s, a, r, s_next, d < GOAL_RADIUS)
+        rho, alpha = self._polar(x, y, obs.heading, m)
+        if not self.learning:
+            return m, self.discretizer._index(rho, alpha)
+        r = goal_reward(rho, self.config.kappa)
+        # Reaching goal m ends G^m's episode; any other end of the trial is a truncation. The
+        # next cell and the update are one compiled call.
+        s_next = self._table(m)._update_at(self.discretizer, s, a, r, rho, alpha, rho < GOAL_RADIUS)
         return m, s_next
 
     def _set_goal(self, m: int, position: np.ndarray) -> None:

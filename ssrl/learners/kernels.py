@@ -341,6 +341,27 @@ def state_cell(rho_edges: np.ndarray, alpha_edges: np.ndarray, rho: float, alpha
     return i_rho * n_alpha + i_alpha
 
 
+@_jit
+def q_update_at(
+    values: np.ndarray,
+    rho_edges: np.ndarray,
+    alpha_edges: np.ndarray,
+    rho: float,
+    alpha: float,
+    s: int,
+    a: int,
+    r: float,
+    terminal: bool,
+    lr: float,
+    gamma: float,
+) -> int:
+    """A Follower's step of learning in one call: s' = `state_cell` of [rho, alpha], then
+    `q_update` of Q(s, a) toward it; returns s'. The same arithmetic as the two calls."""
+    s_next = state_cell(rho_edges, alpha_edges, rho, alpha)
+    q_update(values, s, a, r, s_next, terminal, lr, gamma)
+    return s_next
+
+
 # -- MMRL's modules (Doya et al. 2002): soft responsibilities and weighted RLS -----------------
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ssrl.learners.kernels import boltzmann_index, q_update, state_cell
+from ssrl.learners.kernels import boltzmann_index, q_update, q_update_at, state_cell
 from ssrl.learners.predictors import (
     StateDict,
     _check_float,
@@ -263,6 +263,33 @@ class QTable:
     def _update(self, s: int, a: int, r: float, s_next: int, terminal: bool) -> float:
         """update() for in-range int indices and a finite float r, checked already."""
         return q_update(self._values, s, a, r, s_next, terminal, self._lr, self._gamma)
+
+    def _update_at(
+        self,
+        cells: StateDiscretizer,
+        s: int,
+        a: int,
+        r: float,
+        rho: float,
+        alpha: float,
+        terminal: bool,
+    ) -> int:
+        """`_update(s, a, r, cells._index(rho, alpha), terminal)` in one compiled call
+        (`kernels.q_update_at`), returning that next cell: a Follower's learning step, for
+        in-range int indices and finite floats r, rho >= 0 and alpha, checked already."""
+        return q_update_at(
+            self._values,
+            cells._rho_edges,
+            cells._alpha_edges,
+            rho,
+            alpha,
+            s,
+            a,
+            r,
+            terminal,
+            self._lr,
+            self._gamma,
+        )
 
     def greedy(self, s: int) -> int:
         """Greedy action argmax_a Q(s, a), eq. 8; ties go to the lowest index."""
