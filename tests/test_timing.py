@@ -69,3 +69,17 @@ def test_the_physics_row_replays_the_runs_controls_and_puts_the_physics_back():
     row = bench_exp1_physics(trials_per_phase=1, rounds=1)
     assert row.ratio == row.measured / row.baseline and row.unit == "us"
     assert "replaying the run's own controls from its states: " in row.name
+
+
+def test_the_run_line_counts_steps_and_trials_of_the_same_followers():
+    """exp1_line's steps per trial (what the paper-scale row scales by) is one Follower's
+    trial: at most the task's step limit, the trials those of all three Followers."""
+    from ssrl.experiments.exp1 import Exp1Config
+    from ssrl.tools.bench import exp1_line
+
+    line = exp1_line(small=1, large=2, rounds=1)
+    phases = len(Exp1Config().schedule)
+    assert line["trials_large"] == 3 * phases * 2  # ssrl, single, oracle
+    limit = round(Exp1Config().time_limit / 0.1)  # control steps of 0.1 s
+    assert 1 <= line["steps_large"] / line["trials_large"] <= limit
+    assert line["per_step"] > 0 and line["physics"] > 0

@@ -217,6 +217,7 @@ def exp1_line(small: int = 2, large: int = 100, rounds: int = 3) -> dict[str, fl
 
     raw, _ = raw_physics(truck.load("push"))
     samples: dict[int, list[tuple[float, float, int]]] = {small: [], large: []}
+    trials: dict[int, int] = {}  # rows of trials.csv: every Follower's trials
     for _ in range(rounds):
         for tpp in (small, large):
             config = Exp1Config(
@@ -227,7 +228,9 @@ def exp1_line(small: int = 2, large: int = 100, rounds: int = 3) -> dict[str, fl
                 run_exp1(config, d, workers=1, figures=False, quiet=True, fresh=True)
                 t_run = time.perf_counter() - t0
                 with open(f"{d}/trials.csv") as f:
-                    steps = sum(int(r["steps"]) for r in csv.DictReader(f))
+                    rows = list(csv.DictReader(f))
+            steps = sum(int(r["steps"]) for r in rows)
+            trials[tpp] = len(rows)
             t0 = time.perf_counter()
             raw(steps)
             samples[tpp].append((t_run, time.perf_counter() - t0, steps))
@@ -242,7 +245,7 @@ def exp1_line(small: int = 2, large: int = 100, rounds: int = 3) -> dict[str, fl
         "fixed": t_small - per_step * n_small,
         "physics": phys,
         "steps_large": n_large,
-        "trials_large": 3 * large,
+        "trials_large": trials[large],  # every Follower's, as steps_large counts
     }
     _EXP1_LINE[key] = out
     return out
