@@ -444,7 +444,7 @@ def test_the_bench_repeats_table_is_what_the_repeat_files_hold():
         for row in bench["rows"]:
             for prefix, col in REPEAT_ROWS.items():
                 if row["name"].startswith(prefix):
-                    cells[col] = f"{row['ratio']:.2f}"
+                    cells[col] = f"{row['ratio']:.3f}"
         label = f"{i} (committed)" if path == BENCH else str(i)
         code = bench["provenance"]["commit"][:7]
         line = f"| {label} | {code} | " + " | ".join(cells) + " |"
