@@ -297,6 +297,40 @@ def test_exp2_runs_end_to_end(tmp_path):
     assert "1%" in summary["situation_definition"]
 
 
+def test_a_checkpoint_stores_from_dir_relative_and_an_older_absolute_one_resumes(tmp_path):
+    """The checkpoint's config is the one config.json stores: no absolute path in the run
+    folder. A checkpoint written before that (its from_dir absolute) still resumes."""
+    import json
+
+    from ssrl.engine import runs
+    from ssrl.experiments.exp2 import EXP2, load_config
+    from ssrl.storage import load_npz
+
+    exp1_dir = tmp_path / "exp1"
+    exp1_dir.mkdir()
+    f = build_follower("ssrl", GOALS, FollowerConfig(), 0)
+    atomic_savez(exp1_dir / "follower_ssrl.npz", f.state_dict())
+    out = tmp_path / "run"
+    # 3 episodes, checkpoints every 2: one checkpoint left mid-run and one at the end.
+    assert exp2.exp2_main(str(exp1_dir.resolve()), 0, str(out), 3, "ssrl", 1, False, 2, True) == 0
+    path = runs.checkpoint_path(out, "ssrl")
+    d = load_npz(path)
+    header = json.loads(str(d["checkpoint"]))
+    assert header["config"]["from_dir"] == "../exp1"
+    assert str(tmp_path) not in str(d["checkpoint"])
+    config = load_config(out)
+    assert EXP2.load_checkpoint(out, "ssrl", config)[0] == 3
+    # The same checkpoint as an older version wrote it: the absolute path still compares equal.
+    header["config"]["from_dir"] = str(exp1_dir.resolve())
+    atomic_savez(path, {**d, "checkpoint": np.array(json.dumps(header))})
+    assert EXP2.load_checkpoint(out, "ssrl", config)[0] == 3
+    # Another Exp1 folder is another config.
+    header["config"]["from_dir"] = str(tmp_path / "other")
+    atomic_savez(path, {**d, "checkpoint": np.array(json.dumps(header))})
+    with pytest.raises(runs.CheckpointError, match="another config"):
+        EXP2.load_checkpoint(out, "ssrl", config)
+
+
 def test_lattice_follower_shifts_into_the_checkpoint_frame():
     seen = []
 

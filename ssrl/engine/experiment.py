@@ -163,10 +163,16 @@ class Experiment:
 
     # -- one Follower's run ---------------------------------------------------------------------
 
-    def checkpoint_meta(self, config: Any) -> dict:
-        """What a checkpoint must agree with to be resumed in this run."""
-        config_json = json_ready(to_dict(config))
+    def checkpoint_meta(self, config: Any, run_dir: str | os.PathLike) -> dict:
+        """What a checkpoint must agree with to be resumed in this run; its config as the run
+        folder's config.json stores it (`stored`: paths relative to the folder)."""
+        config_json = self.stored(json_ready(to_dict(config)), Path(run_dir))
         return {"experiment": self.name, "n_trials": self.n_trials(config), "config": config_json}
+
+    def _stored_config(self, run_dir: Path) -> Callable[[dict], dict]:
+        """A checkpoint's config as this version stores it, for comparing: an older
+        checkpoint's absolute paths become the relative ones `checkpoint_meta` writes."""
+        return lambda config_json: self.stored(config_json, run_dir)
 
     def checkpoint_trials(self, run_dir: str | os.PathLike, name: str) -> int:
         """Trials Follower `name`'s checkpoint holds (0 if none or unreadable)."""
@@ -178,8 +184,10 @@ class Experiment:
         path = runs.checkpoint_path(run_dir, file_label(name))
         member = self.member(config, name, run_dir)
         try:
-            meta = self.checkpoint_meta(config)
-            next_trial, state = runs.load_checkpoint(path, name, meta, self.n_trials(config))
+            meta = self.checkpoint_meta(config, run_dir)
+            next_trial, state = runs.load_checkpoint(
+                path, name, meta, self.n_trials(config), self._stored_config(run_dir)
+            )
             member.load_state_dict(state)
         except (ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
             raise runs.damaged(path, name, e) from None
@@ -208,12 +216,13 @@ class Experiment:
             run_dir,
             self.n_trials(config),
             config.checkpoint_every,
-            self.checkpoint_meta(config),
+            self.checkpoint_meta(config, run_dir),
             self.trial_columns,
             progress,
             stop_after,
             stop,
             unit=self.unit,
+            stored_config=self._stored_config(run_dir),
         )
 
     def member_job(self, config_dict: dict, name: str, run_dir: str, report, stop) -> None:

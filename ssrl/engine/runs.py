@@ -363,9 +363,15 @@ def save_checkpoint(
 
 
 def load_checkpoint(
-    path: Path, name: str, meta: Mapping, n_trials: int
+    path: Path,
+    name: str,
+    meta: Mapping,
+    n_trials: int,
+    stored_config: Callable[[dict], dict] | None = None,
 ) -> tuple[int, dict[str, np.ndarray]]:
-    """(next trial, member state) of a checkpoint, checked against this run; ValueError else."""
+    """(next trial, member state) of a checkpoint, checked against this run; ValueError else.
+    `stored_config` maps the checkpoint's config to the form `meta` holds it in before they
+    are compared (an older checkpoint's absolute paths to relative ones)."""
     d = load_npz(path)  # truncated or corrupted: a ValueError naming the file
     header = json.loads(str(d["checkpoint"]))
     if not isinstance(header, dict):
@@ -380,7 +386,10 @@ def load_checkpoint(
     if header.get("follower") != name:
         raise ValueError(f"it belongs to follower {header.get('follower')!r}, not {name!r}")
     for key, value in meta.items():
-        if header.get(key) != value:
+        got = header.get(key)
+        if key == "config" and stored_config is not None and isinstance(got, dict):
+            got = stored_config(got)
+        if got != value:
             what = "another config" if key == "config" else f"another {key}"
             raise ValueError(f"it was written by a run with {what}")
     next_trial = int(d["next_trial"])
@@ -417,6 +426,7 @@ def run_member(
     stop: Callable[[], int | bool | None] | None = None,
     unit: str = "trial",
     on_checkpoint: Callable[[int, float], None] | None = None,
+    stored_config: Callable[[dict], dict] | None = None,
 ) -> None:
     """Runs one member's trials from its last checkpoint to the end, holding its lock.
 
@@ -425,7 +435,8 @@ def run_member(
     trial boundary; once it returns a true value (a signal number, or True for SIGINT) the
     member is checkpointed there and `RunInterrupted` raised. When all trials are done it
     writes ``trials_<label>.csv`` (the mark of a finished member) and `member.finish`.
-    `on_checkpoint(done, seconds)` hears how long each checkpoint took to write.
+    `on_checkpoint(done, seconds)` hears how long each checkpoint took to write;
+    `stored_config` is `load_checkpoint`'s.
     """
     with follower_lock(run_dir, label).acquire(wait=FOLLOWER_LOCK_WAIT):
         ckpt = checkpoint_path(run_dir, label)
@@ -433,7 +444,7 @@ def run_member(
         start = 0
         try:
             if ckpt.exists():
-                start, state = load_checkpoint(ckpt, name, meta, n_trials)
+                start, state = load_checkpoint(ckpt, name, meta, n_trials, stored_config)
                 member.load_state_dict(state)
             writer = records.ChunkWriter(folder, start)
             rows = records.read_rows(run_dir, label, start, check=True)

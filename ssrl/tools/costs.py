@@ -52,7 +52,7 @@ def checkpoint_times(
             run_dir,
             config.n_trials,
             every,
-            exp1.EXP1.checkpoint_meta(config),
+            exp1.EXP1.checkpoint_meta(config, run_dir),
             exp1.TRIAL_COLUMNS,
             on_checkpoint=lambda done, s: times.__setitem__(done, s),
         )
