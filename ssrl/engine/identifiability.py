@@ -152,9 +152,10 @@ class SwitchProbe:
     make the next observation differ (then it stops forking: the cost ends at identification).
 
     Use: `start(leader, old_xy)` at the switch step before the real Leader acts; per step
-    `before_step(stepper.leader_pose(obs), follower_action)` before the real step and
-    `after_step(timestep)` after it (True at t*, once); `stop()` at the end of the switch's
-    window.
+    `before_step(stepper, obs, follower_action)` before the real step and `after_step(stepper)`
+    after it (True at t*, once); `stop()` at the end of the switch's window. The probe reads
+    the stepper's pose and `TimeStep` only while it forks: on the lean path the `TimeStep` is
+    a whole observation, built on demand.
     """
 
     def __init__(self, env, tolerance: np.ndarray = TOLERANCE) -> None:
@@ -173,23 +174,22 @@ class SwitchProbe:
     def stop(self) -> None:
         self.shadow, self.predicted = None, None
 
-    def before_step(
-        self, pose: tuple[Sequence[float], float], follower_action: Sequence[float]
-    ) -> None:
-        """Forks this step with the old goal's command; `pose` is the (position, heading) the
-        real Leader steers by (`Stepper.leader_pose`), so that without a switch the shadow's
-        command is the real one bit for bit, sensor noise or not."""
+    def before_step(self, stepper, obs, follower_action: Sequence[float]) -> None:
+        """Forks this step with the old goal's command, steering by the (position, heading)
+        the real Leader steers by (`stepper.leader_pose(obs)`), so that without a switch the
+        shadow's command is the real one bit for bit, sensor noise or not."""
         if self.shadow is None:
             return
-        tl, wl = self.shadow.act(*pose, "old")
+        tl, wl = self.shadow.act(*stepper.leader_pose(obs), "old")
         self.predicted = self.fork.predict((tl, wl, *follower_action))
 
-    def after_step(self, timestep) -> bool:
-        """True if this step's next observation tells the old goal from the new (once)."""
+    def after_step(self, stepper) -> bool:
+        """True if this step's next observation (`stepper.timestep`) tells the old goal from
+        the new (once)."""
         if self.shadow is None:
             return False
         p = self.predicted
-        hit = p is None or differs(sense_timestep(timestep), p, self.tolerance)
+        hit = p is None or differs(sense_timestep(stepper.timestep), p, self.tolerance)
         if hit:
             self.stop()
         return hit

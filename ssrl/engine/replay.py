@@ -130,11 +130,11 @@ def replay_trial(
         if probe is not None:  # as play_trial does, around the same step
             if t == identify[0]:
                 probe.start(stepper.leader, stepper.leader.goals[identify[1]])
-            probe.before_step(stepper.leader_pose(obs), actions[t])
+            probe.before_step(stepper, obs, actions[t])
         if not stepper.step(obs, goal, actions[t]):
             break  # the recorded trial ended on a fault here too: its steps are all replayed
         if probe is not None:
-            flags[t] = int(probe.after_step(stepper.timestep))
+            flags[t] = int(probe.after_step(stepper))
     if probe is not None:
         probe.stop()
     if on_step is not None and b > a:

@@ -159,12 +159,10 @@ def play_trial(
         if probe is not None:
             if step == identify[0]:
                 probe.start(stepper.leader, stepper.leader.goals[identify[1]])
-            if probe.active:  # forking until identified; after that, nothing to build
-                probe.before_step(stepper.leader_pose(obs), action)
+            probe.before_step(stepper, obs, action)
         if not stepper.step(obs, current, action):
             break  # the step never completed: it is not recorded, and the trial ends here
-        # The lean stepper builds its TimeStep only when asked: only while the probe forks.
-        hit = probe is not None and probe.active and probe.after_step(stepper.timestep)
+        hit = probe is not None and probe.after_step(stepper)
         if hit:
             identified_step = step
         if flags is not None:

@@ -173,8 +173,10 @@ class GoalPredictions:
     def stop(self) -> None:
         self.leader = None
 
-    def before_step(self, pose, follower_action) -> None:
-        """`SwitchProbe.before_step`'s protocol: `pose` is what the real Leader steers by."""
+    def before_step(self, stepper, obs, follower_action) -> None:
+        """`SwitchProbe.before_step`'s protocol: the shadows steer by what the real Leader
+        steers by, `stepper.leader_pose(obs)`."""
+        pose = stepper.leader_pose(obs)
         row = []
         for xy in self.goals:
             tl, wl = shadow_leader(self.leader, xy).act(*pose, "old")
@@ -182,9 +184,9 @@ class GoalPredictions:
             row.append(np.full(4, np.nan) if p is None else p)
         self.predicted.append(np.array(row))
 
-    def after_step(self, timestep) -> bool:
+    def after_step(self, stepper) -> bool:
 
-        self.real.append(sense_timestep(timestep))
+        self.real.append(sense_timestep(stepper.timestep))
         return False
 
 

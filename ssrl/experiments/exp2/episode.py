@@ -96,11 +96,11 @@ def run_episode(
         leader_moves[t] = move
         segments[t] = len(moves) - 1
         if probe is not None:
-            probe.before_step(stepper.leader_pose(obs), action)
+            probe.before_step(stepper, obs, action)
         if not stepper.step(obs, str(target), action):
             status = UNSTABLE
             break
-        hit = probe is not None and probe.after_step(stepper.timestep)
+        hit = probe is not None and probe.after_step(stepper)
         if flags is not None:
             flags[t] = int(hit)
         step += 1
