@@ -70,6 +70,21 @@ def follower_observation(
     )
 
 
+def _task_calls(task):
+    """`truck.Push.lean_step`'s signature for a task without one: its calls one by one, in
+    `control.Environment.step`'s order (the termination not asked at the step limit)."""
+
+    def step(action, physics, n_sub_steps: int, at_step_limit: bool):
+        task.before_step(action, physics)
+        physics.step(n_sub_steps)
+        task.after_step(physics)
+        reward = task.get_reward(physics)
+        termination = None if at_step_limit else task.get_termination(physics)
+        return reward, termination, task.cart_reading(physics)
+
+    return step
+
+
 class StepBuffer:
     """One trial's per-step records in preallocated storage, reused from trial to trial.
 
@@ -169,7 +184,9 @@ class Stepper:
         self.lean = can if lean is None else bool(lean)
         # A task's `lean_step` (truck.Push) runs the lean step's task calls from one sensor
         # read; other tasks (Experiment 2's) go through the calls one by one.
-        self._task_step = getattr(env.task, "lean_step", None) if self.lean else None
+        self._task_step = None
+        if self.lean:
+            self._task_step = getattr(env.task, "lean_step", None) or _task_calls(env.task)
         # A task whose Follower's sensors are noisy (`tasks.conditions`): the Follower gets
         # the task's `follower_reading`, the Leader keeps steering by the true pose.
         conditions = getattr(getattr(env, "task", None), "conditions", None)
@@ -285,10 +302,7 @@ class Stepper:
         """One control step: the Leader's PD command toward `leader_goal` from `obs`, with the
         Follower's (theta_F, omega_F). False on a physics fault (the step is not counted).
         Where the Follower's sensors are noisy the Leader steers by the true pose instead."""
-        if self.noisy:
-            theta_l, omega_l = self.leader.act(*self._true_pose(), leader_goal)
-        else:  # leader_pose(obs), without its call
-            theta_l, omega_l = self.leader.act(obs.position, obs.heading, leader_goal)
+        theta_l, omega_l = self.leader.act(*self.leader_pose(obs), leader_goal)
         theta_f, omega_f = follower_action
         if self.buffer is not None:
             self.buffer.reserve(self.steps)  # room for the path row after this step
@@ -299,25 +313,11 @@ class Stepper:
         # control.Environment.step without the observation (dm_control 1.0's order).
         task, physics = env._task, env._physics
         try:
-            if self._task_step is not None:  # the same calls, fused by the task
-                at_limit = env._step_count + 1 >= env._step_limit
-                reward, discount, reading = self._task_step(
-                    action, physics, env._n_sub_steps, at_limit
-                )
-                env._step_count += 1
-                if at_limit:
-                    discount = 1.0
-            else:
-                task.before_step(action, physics)
-                physics.step(env._n_sub_steps)
-                task.after_step(physics)
-                reward = task.get_reward(physics)
-                env._step_count += 1
-                if env._step_count >= env._step_limit:
-                    discount = 1.0
-                else:
-                    discount = task.get_termination(physics)
-                reading = task.cart_reading(physics)
+            at_limit = env._step_count + 1 >= env._step_limit
+            reward, discount, reading = self._task_step(action, physics, env._n_sub_steps, at_limit)
+            env._step_count += 1
+            if at_limit:
+                discount = 1.0
         except PHYSICS_FAULTS as e:
             self.fault = f"{type(e).__name__} at step {self.steps}: {e}"
             self._stale = True
